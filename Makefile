@@ -1,0 +1,41 @@
+# `make demo` and `make test` each do all set-up on a fresh Debian machine, then run.
+SHELL := /bin/bash
+VENV ?= .venv
+PY := $(VENV)/bin/python
+# System libraries: open3d needs libusb; moderngl's headless EGL needs Mesa.
+DEBS := libusb-1.0-0 libegl1 libegl-mesa0 libgl1-mesa-dri libgl1
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+RETARGET_DATA ?= $(if $(wildcard ../shared/data),$(abspath ../shared/data),)
+export RETARGET_DATA
+export DEPTHAI_TELEMETRY := 0
+export DEPTHAI_PROTOCOL := usb
+
+.PHONY: setup test demo bench clean
+
+setup: $(VENV)/.installed
+
+$(VENV)/.debs:
+	@missing=$$(for p in $(DEBS); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
+	if [ -n "$$missing" ]; then \
+	  echo "installing Debian packages: $$missing"; \
+	  $(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq $$missing; \
+	fi
+	@mkdir -p $(VENV) && touch $@
+
+$(VENV)/.installed: pyproject.toml $(VENV)/.debs
+	@[ -x $(PY) ] || python3 -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[test]'
+	@touch $@
+
+test: setup
+	$(PY) -m pytest
+
+demo: setup
+	$(VENV)/bin/retarget demo
+
+bench: setup
+	for b in benchmarks/*.py; do $(PY) $$b || exit 1; done
+
+clean:
+	rm -rf $(VENV) demo-output .pytest_cache

@@ -1,0 +1,1 @@
+"""The `retarget` command line, sessions, outputs and the sample-data locator (the top layer)."""

@@ -1,0 +1,190 @@
+"""The 51-point landmark scheme (dlib / Multi-PIE points 17-67) and landmark files.
+
+A landmark is a vertex index or a surface point (face, barycentric). Files:
+JSON ``{"scheme": "dlib51", "points": [{"vertex": i} | {"face": f, "bary": [a, b, c]}, ...]}``, or plain text of
+51 whitespace-separated vertex indices in dlib order 17-67 (the original authors' tool).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import atomic_path
+from .errors import InputError
+
+N_LANDMARKS = 51
+FIRST_DLIB = 17  # scheme index i is dlib point i + 17
+
+# The paper's six parts (section 4.3.2), as indices into the 51 points.
+PARTS = {
+    "brow_right": np.arange(17, 22) - FIRST_DLIB,
+    "brow_left": np.arange(22, 27) - FIRST_DLIB,
+    "nose": np.arange(27, 36) - FIRST_DLIB,
+    "eye_right": np.arange(36, 42) - FIRST_DLIB,
+    "eye_left": np.arange(42, 48) - FIRST_DLIB,
+    "mouth": np.arange(48, 68) - FIRST_DLIB,
+}
+
+_NAMES = (
+    [f"right brow {i + 1} (outer to inner)" for i in range(5)]
+    + [f"left brow {i + 1} (inner to outer)" for i in range(5)]
+    + [f"nose bridge {i + 1} (top to tip)" for i in range(4)]
+    + ["nostril right outer", "nostril right", "nose bottom centre", "nostril left", "nostril left outer"]
+    + ["right eye outer corner", "right eye upper outer", "right eye upper inner", "right eye inner corner",
+       "right eye lower inner", "right eye lower outer"]
+    + ["left eye inner corner", "left eye upper inner", "left eye upper outer", "left eye outer corner",
+       "left eye lower outer", "left eye lower inner"]
+    + ["mouth right corner"] + [f"upper lip outer {i}" for i in range(1, 6)] + ["mouth left corner"]
+    + [f"lower lip outer {i}" for i in range(1, 6)]
+    + ["inner lip right corner"] + [f"upper lip inner {i}" for i in range(1, 4)] + ["inner lip left corner"]
+    + [f"lower lip inner {i}" for i in range(1, 4)]
+)
+NAMES = tuple(f"{n} (dlib {i + FIRST_DLIB})" for i, n in enumerate(_NAMES))
+
+
+def dlib(i: int) -> int:
+    """Scheme index of dlib/Multi-PIE point `i` (17..67)."""
+    return i - FIRST_DLIB
+
+
+@dataclass
+class Landmarks:
+    """51 surface points: `face (51,)`, `bary (51,3)`, and `vertex (51,)` (the vertex index, or -1 for a
+    barycentric point) so that vertex landmarks are written back as vertices."""
+
+    face: np.ndarray
+    bary: np.ndarray
+    vertex: np.ndarray
+
+    @staticmethod
+    def from_vertices(indices, faces: np.ndarray) -> "Landmarks":
+        """Vertex landmarks; each gets one face that contains it, with a one-hot barycentric."""
+        indices = np.asarray(indices, dtype=np.int64)
+        faces = np.asarray(faces)
+        corner_face = np.full(int(faces.max()) + 1 if faces.size else 0, -1, dtype=np.int64)
+        corner_slot = np.zeros_like(corner_face)
+        for slot in range(3):
+            corner_face[faces[:, slot]] = np.arange(len(faces))
+            corner_slot[faces[:, slot]] = slot
+        if (indices >= len(corner_face)).any() or (corner_face[indices] < 0).any():
+            bad = indices[(indices >= len(corner_face)) | (corner_face[np.minimum(indices, len(corner_face) - 1)] < 0)]
+            raise InputError(f"landmark vertex {int(bad[0])} belongs to no face of the mesh; pick a surface vertex")
+        bary = np.zeros((len(indices), 3))
+        bary[np.arange(len(indices)), corner_slot[indices]] = 1.0
+        return Landmarks(corner_face[indices], bary, indices.copy())
+
+    def positions(self, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+        """The points `(51,3)` on a mesh with this topology."""
+        return np.einsum("ij,ijk->ik", self.bary, vertices[faces[self.face]])
+
+    def matrix(self, faces: np.ndarray, n_vertices: int):
+        """Sparse `(51, n)` matrix L with ``L @ V = positions``."""
+        import scipy.sparse as sp
+
+        rows = np.repeat(np.arange(len(self.face)), 3)
+        return sp.csr_matrix((self.bary.ravel(), (rows, faces[self.face].ravel())), shape=(len(self.face), n_vertices))
+
+    def validate(self, n_vertices: int, n_faces: int, where: str = "landmarks") -> None:
+        if len(self.face) != N_LANDMARKS:
+            raise InputError(f"{where}: expected {N_LANDMARKS} landmarks (dlib points 17-67), found {len(self.face)}")
+        if (self.face < 0).any() or (self.face >= n_faces).any():
+            i = int(np.argmax((self.face < 0) | (self.face >= n_faces)))
+            raise InputError(f"{where}: point {i} names face {int(self.face[i])}, but the mesh has {n_faces} faces")
+        if (self.vertex >= n_vertices).any():
+            raise InputError(f"{where}: a vertex index is out of range (mesh has {n_vertices} vertices)")
+        if not np.isfinite(self.bary).all() or (self.bary < -1e-6).any() or np.abs(self.bary.sum(1) - 1).max() > 1e-4:
+            raise InputError(f"{where}: barycentric coordinates must be >= 0 and sum to 1")
+        vertex_marks = self.vertex[self.vertex >= 0]
+        if len(np.unique(vertex_marks)) != len(vertex_marks):
+            dup = next(int(v) for v in vertex_marks if (vertex_marks == v).sum() > 1)
+            raise InputError(f"{where}: vertex {dup} is used for two landmarks; each landmark needs its own point")
+        pts = np.round(np.c_[self.face, self.bary], 6)
+        if len(np.unique(pts[self.vertex < 0], axis=0)) != int((self.vertex < 0).sum()):
+            raise InputError(f"{where}: two landmarks are the same surface point; each landmark needs its own point")
+
+    def to_json(self) -> dict:
+        points = [
+            {"vertex": int(v)} if v >= 0 else {"face": int(f), "bary": [float(x) for x in b]}
+            for v, f, b in zip(self.vertex, self.face, self.bary)
+        ]
+        return {"scheme": "dlib51", "points": points}
+
+
+def parse_landmarks(text: str, faces: np.ndarray, where: str) -> Landmarks:
+    """Landmarks from the text of a JSON or plain-text landmark file (see module docstring)."""
+    stripped = text.strip()
+    if stripped.startswith("{"):
+        try:
+            doc = json.loads(stripped)
+            points = doc["points"]
+            if doc.get("scheme", "dlib51") != "dlib51":
+                raise InputError(f"{where}: scheme {doc['scheme']!r} is not supported; use \"dlib51\"")
+            vertex, face, bary, vertex_only = [], [], [], []
+            for p in points:
+                if "vertex" in p:
+                    vertex_only.append(len(vertex))
+                    vertex.append(int(p["vertex"]))
+                    face.append(-1)
+                    bary.append([1.0, 0.0, 0.0])
+                else:
+                    vertex.append(-1)
+                    face.append(int(p["face"]))
+                    bary.append([float(x) for x in p["bary"]])
+                    if len(bary[-1]) != 3:
+                        raise InputError(f"{where}: 'bary' needs three numbers")
+        except (KeyError, TypeError, ValueError, json.JSONDecodeError) as exc:
+            if isinstance(exc, InputError):
+                raise
+            raise InputError(f"{where}: not a landmark file ({exc}); expected {{\"scheme\": \"dlib51\", \"points\": [...]}}") from None
+        vertex = np.asarray(vertex, dtype=np.int64)
+        face = np.asarray(face, dtype=np.int64)
+        bary = np.asarray(bary, dtype=np.float64).reshape(-1, 3)
+        if len(vertex) != N_LANDMARKS:
+            raise InputError(f"{where}: expected {N_LANDMARKS} landmarks (dlib points 17-67), found {len(vertex)}")
+        if vertex_only:
+            idx = vertex[vertex_only]
+            _check_vertex_indices(idx, faces, where)
+            from_v = Landmarks.from_vertices(idx, faces)
+            face[vertex_only] = from_v.face
+            bary[vertex_only] = from_v.bary
+        return Landmarks(face, bary, vertex)
+    try:
+        idx = np.array([int(t) for t in stripped.split()], dtype=np.int64)
+    except ValueError:
+        raise InputError(f"{where}: plain landmark files hold {N_LANDMARKS} whitespace-separated vertex indices") from None
+    if len(idx) != N_LANDMARKS:
+        raise InputError(f"{where}: expected {N_LANDMARKS} landmarks (dlib points 17-67), found {len(idx)}")
+    _check_vertex_indices(idx, faces, where)
+    return Landmarks.from_vertices(idx, faces)
+
+
+def _check_vertex_indices(idx: np.ndarray, faces: np.ndarray, where: str) -> None:
+    n = int(faces.max()) + 1 if faces.size else 0
+    bad = (idx < 0) | (idx >= n)
+    if bad.any():
+        raise InputError(f"{where}: landmark {int(np.argmax(bad))} is vertex {int(idx[bad][0])}, out of range 0..{n - 1}")
+    if len(np.unique(idx)) != len(idx):
+        dup = next(int(v) for v in idx if (idx == v).sum() > 1)
+        raise InputError(f"{where}: vertex {dup} is used for two landmarks; each landmark needs its own point")
+
+
+def load_landmarks(path, faces: np.ndarray, n_vertices: int) -> Landmarks:
+    """Read and validate a landmark file for a mesh with `faces` and `n_vertices`."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: cannot read landmark file ({exc.__class__.__name__}); check the path") from None
+    marks = parse_landmarks(text, np.asarray(faces), str(path))
+    marks.validate(n_vertices, len(faces), str(path))
+    return marks
+
+
+def save_landmarks(path, landmarks: Landmarks) -> None:
+    """Write landmarks as JSON (atomically)."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(landmarks.to_json(), indent=1) + "\n")

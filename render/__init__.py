@@ -1,0 +1,1 @@
+"""moderngl rendering of blendshape models (EGL headless or a window)."""

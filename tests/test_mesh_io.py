@@ -1,0 +1,118 @@
+import numpy as np
+import pytest
+import trimesh
+from hypothesis import given, settings, strategies as st
+from hypothesis.extra.numpy import arrays
+
+from keyshapes import InputError
+from keyshapes.mesh_io import cleanup_report, load_mesh
+from keyshapes.model_io import load_obj_folder
+
+
+def grid(nx=4, ny=3):
+    """A small quad grid as OBJ text (quads, so loading must triangulate)."""
+    lines = [f"v {x} {y} {0.1 * x * y}" for y in range(ny) for x in range(nx)]
+    for y in range(ny - 1):
+        for x in range(nx - 1):
+            a = y * nx + x + 1
+            lines.append(f"f {a} {a + 1} {a + nx + 1} {a + nx}")
+    return "\n".join(lines) + "\n"
+
+
+def test_obj_quads_are_triangulated_and_order_kept(tmp_path):
+    p = tmp_path / "grid.obj"
+    p.write_text(grid())
+    m = load_mesh(p)
+    assert m.neutral.shape == (12, 3) and m.faces.shape == (12, 3)
+    np.testing.assert_allclose(m.neutral[5], [1, 1, 0.1])
+
+
+vertex_sets = arrays(np.float64, st.tuples(st.integers(4, 30), st.just(3)),
+                     elements=st.floats(-100, 100, allow_nan=False, width=32), unique=True)
+
+
+@settings(max_examples=30, deadline=None)
+@given(vertices=vertex_sets, suffix=st.sampled_from([".obj", ".ply", ".off"]), seed=st.integers(0, 1000))
+def test_readers_keep_vertex_order(tmp_path_factory, vertices, suffix, seed):
+    rng = np.random.default_rng(seed)
+    n = len(vertices)
+    faces = np.array([rng.choice(n, 3, replace=False) for _ in range(2 * n)])
+    path = tmp_path_factory.mktemp("mesh") / f"m{suffix}"
+    trimesh.Trimesh(vertices, faces, process=False).export(path)
+    m = load_mesh(path)
+    used = np.unique(faces)
+    # Exporters may drop vertices no face uses; every used vertex must keep its index and position.
+    np.testing.assert_allclose(m.neutral[used], vertices[used], rtol=1e-6, atol=1e-4)
+    assert {tuple(sorted(f)) for f in m.faces} == {tuple(sorted(f)) for f in faces}
+
+
+def test_glb_scene_with_two_objects_gives_labelled_parts(tmp_path):
+    a = trimesh.creation.box()
+    b = trimesh.creation.icosphere(subdivisions=1)
+    b.apply_translation([3, 0, 0])
+    scene = trimesh.Scene({"head": a, "hat": b})
+    p = tmp_path / "two.glb"
+    scene.export(p)
+    m = load_mesh(p)
+    assert m.n_vertices == len(a.vertices) + len(b.vertices)
+    assert sorted(m.part_names) == ["hat", "head"]
+    hat = m.part_names.index("hat")
+    assert np.allclose(m.neutral[m.vertex_part == hat].mean(axis=0), [3, 0, 0], atol=1e-6)
+
+
+def test_vertex_colours_are_kept(tmp_path):
+    box = trimesh.creation.box()
+    box.visual.vertex_colors = np.tile([200, 10, 30, 255], (len(box.vertices), 1))
+    p = tmp_path / "c.ply"
+    box.export(p)
+    m = load_mesh(p)
+    assert m.colors is not None and tuple(m.colors[0, :3]) == (200, 10, 30)
+
+
+@pytest.mark.parametrize("content,suffix,message", [
+    (None, ".obj", "no such file"),
+    ("hello", ".txt", "not a mesh file"),
+    ("this is not an obj\n", ".obj", "no triangles"),
+    ("", ".obj", "no triangles"),
+    ("v 0 0 0\nv 1 0 0\nv nan 1 0\nf 1 2 3\n", ".obj", "NaN or infinite"),
+    ("v 0 0 0\nv 1 0 0\nv inf 1 0\nf 1 2 3\n", ".obj", "NaN or infinite"),
+    ("ply\nformat ascii 1.0\nelement vertex 2\nend_header\n0 0\n", ".ply", "cannot read|no triangles"),
+])
+def test_bad_mesh_files_raise_one_clear_error(tmp_path, content, suffix, message):
+    p = tmp_path / f"bad{suffix}"
+    if content is not None:
+        p.write_text(content)
+    with pytest.raises(InputError, match=message) as info:
+        load_mesh(p)
+    assert "\n" not in str(info.value) and str(p) in str(info.value)
+
+
+def test_cleanup_report_counts_without_fixing():
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 0], [9, 9, 9], [0.5, 0, 0.0]], float)
+    f = np.array([
+        [0, 1, 2], [0, 1, 3], [0, 1, 4],  # edge 0-1 shared by three faces: non-manifold
+        [0, 1, 6],                         # collinear: zero area
+    ])
+    r = cleanup_report(v, f)
+    assert r["degenerate_faces"] == 1
+    assert r["unreferenced_vertices"] == 1  # vertex 5
+    assert r["non_manifold_edges"] == 1
+    assert r["components"] == 1
+
+
+def test_folder_with_mismatched_topology_names_file_and_counts(tmp_path):
+    (tmp_path / "neutral.obj").write_text(grid())
+    (tmp_path / "smile.obj").write_text(grid())
+    (tmp_path / "bad.obj").write_text(grid(4, 4))
+    with pytest.raises(InputError, match=r"bad\.obj: topology differs .* 16 vertices and 9 polygons, expected 12 and 6"):
+        load_obj_folder(tmp_path)
+    (tmp_path / "bad.obj").unlink()
+    m = load_obj_folder(tmp_path)
+    assert m.names == ["smile"] and np.abs(m.deltas).max() == 0
+
+
+def test_folder_needs_a_neutral(tmp_path):
+    (tmp_path / "a.obj").write_text(grid())
+    with pytest.raises(InputError, match="--neutral"):
+        load_obj_folder(tmp_path)
+    assert load_obj_folder(tmp_path, neutral="a.obj").n_shapes == 0

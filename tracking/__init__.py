@@ -1,0 +1,1 @@
+"""RGB-D frames, sources, the landmark detector and the face fitter."""
