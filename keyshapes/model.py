@@ -117,6 +117,6 @@ class BlendshapeModel:
         """Refuse NaN or inf anywhere in the geometry: no NaN ever reaches an output file."""
         if not np.isfinite(self.neutral).all():
             raise InputError(f"{where}: neutral vertices contain NaN or inf; fix the mesh")
-        bad = ~np.isfinite(self.deltas).reshape(self.n_shapes, -1).all(axis=1)
+        bad = ~np.isfinite(self.deltas).all(axis=(1, 2))
         if bad.any():
             raise InputError(f"{where}: key shape {self.names[int(np.argmax(bad))]!r} contains NaN or inf")

@@ -1,0 +1,24 @@
+"""Step 3: face correspondences between the registered avatar and the source, both ways (paper §4.2.3, eq. 14)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .closest import Surface
+
+
+def correspondences(avatar: Surface, source: Surface, max_distance: float) -> np.ndarray:
+    """The list M of eq. 14 as pairs `(p,2)` of (source face, avatar face).
+
+    Every avatar face is paired with the source face under its centroid's closest valid surface point, and every
+    source face with the avatar face under its centroid's: one-to-many and many-to-one, so meshes of very different
+    density still cover each other. Pairs farther apart than `max_distance` are dropped (those faces are not
+    part of the source's surface, e.g. a hat or the back of a long skull).
+    """
+    _, s_face, ok_a = source.closest_valid(avatar.centroids, avatar.normals, max_distance)
+    _, a_face, ok_s = avatar.closest_valid(source.centroids, source.normals, max_distance)
+    pairs = np.concatenate([
+        np.stack([s_face[ok_a], np.flatnonzero(ok_a)], axis=1),
+        np.stack([np.flatnonzero(ok_s), a_face[ok_s]], axis=1),
+    ])
+    return np.unique(pairs, axis=0)

@@ -1,0 +1,103 @@
+"""Deformation gradients of triangle meshes (paper §3.2, eqs. 2-7) as dense arrays and sparse operators."""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+
+def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Unit normals `(m,3)`; zero for degenerate faces."""
+    n = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals `(n,3)`."""
+    n = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
+    out = np.zeros_like(vertices)
+    for k in range(3):
+        np.add.at(out, faces[:, k], n)
+    length = np.linalg.norm(out, axis=1, keepdims=True)
+    return np.divide(out, length, out=np.zeros_like(out), where=length > 0)
+
+
+def frames(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Eq. 5: ``V = [v2-v1, v3-v1, v4-v1]`` per face `(m,3,3)` (columns), with v4 from eq. 2 (unit normal)."""
+    e1 = vertices[faces[:, 1]] - vertices[faces[:, 0]]
+    e2 = vertices[faces[:, 2]] - vertices[faces[:, 0]]
+    return np.stack([e1, e2, face_normals(vertices, faces)], axis=2)
+
+
+def deformation_gradients(rest: np.ndarray, deformed: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Eq. 7: ``S = Ṽ V⁻¹`` per face, `(m,3,3)`, or `(k,m,3,3)` for `deformed` of shape `(k,n,3)`.
+
+    Both V and Ṽ take their fourth vertex from eq. 2, as Sumner & Popović do for the known source meshes.
+    Degenerate rest faces get the identity.
+    """
+    v = frames(rest, faces)
+    det = np.linalg.det(v)
+    ok = np.abs(det) > 1e-300
+    inv = np.zeros_like(v)
+    inv[ok] = np.linalg.inv(v[ok])
+    deformed = np.asarray(deformed)
+    batch = deformed[None] if deformed.ndim == 2 else deformed
+    out = np.empty((len(batch), len(faces), 3, 3))
+    for i, d in enumerate(batch):
+        out[i] = frames(d, faces) @ inv
+        out[i, ~ok] = np.eye(3)
+    return out[0] if deformed.ndim == 2 else out
+
+
+def gradient_operator(vertices: np.ndarray, faces: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
+    """Sparse G `(3m, n)` with ``(G @ X)[3f + c, r] = T_f[r, c]``: the deformation gradient of eq. 7 with the
+    fourth vertex eliminated.
+
+    In eq. 8 each face's v4 only sets ``T n``, so minimising over it leaves ``T = Ẽ E⁺`` with ``E = [v2-v1, v3-v1]``
+    (the gradient-domain form of deformation transfer, Botsch et al. 2006): n unknowns instead of n + m, and
+    ``G @ rest = P_f``, the projector onto each face's plane. Also returns the `(m,3,3)` projectors P_f.
+    Degenerate faces get zero rows (they constrain nothing).
+    """
+    m = len(faces)
+    e = np.stack([vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]]], axis=2)
+    gram = np.einsum("mki,mkj->mij", e, e)
+    det = gram[:, 0, 0] * gram[:, 1, 1] - gram[:, 0, 1] ** 2
+    scale = np.einsum("mii->m", gram)
+    ok = det > 1e-12 * scale**2
+    pinv = np.zeros((m, 2, 3))
+    pinv[ok] = np.linalg.solve(gram[ok], np.transpose(e[ok], (0, 2, 1)))  # (EᵀE)⁻¹Eᵀ
+    rows = (3 * np.arange(m)[:, None] + np.arange(3)[None, :]).repeat(3, axis=1).reshape(-1)
+    cols = np.stack([faces[:, 0], faces[:, 1], faces[:, 2]], axis=1)[:, None, :].repeat(3, axis=1).reshape(-1)
+    vals = np.stack([-pinv[:, 0] - pinv[:, 1], pinv[:, 0], pinv[:, 1]], axis=2).reshape(-1)  # (m, c, corner)
+    g = sp.csr_matrix((vals, (rows, cols)), shape=(3 * m, len(vertices)))
+    projectors = e @ pinv
+    return g, projectors
+
+
+def to_rows(t: np.ndarray) -> np.ndarray:
+    """Per-face 3x3 matrices `(..., m, 3, 3)` in G's row layout `(..., 3m, 3)`: row 3f+c holds column c of T_f."""
+    t = np.asarray(t)
+    return np.swapaxes(t, -1, -2).reshape(*t.shape[:-3], 3 * t.shape[-3], 3)
+
+
+def face_adjacency(faces: np.ndarray) -> np.ndarray:
+    """Pairs `(p,2)` of faces sharing an edge (every pair of faces around an edge, so non-manifold edges too)."""
+    m = len(faces)
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    owner = np.tile(np.arange(m), 3)
+    order = np.lexsort((edges[:, 1], edges[:, 0]))
+    edges, owner = edges[order], owner[order]
+    same = (edges[1:] == edges[:-1]).all(axis=1)
+    return np.stack([owner[:-1][same], owner[1:][same]], axis=1)
+
+
+def smoothness_operator(faces: np.ndarray) -> sp.csr_matrix:
+    """D `(3p, 3m)`: ``D @ rows(T)`` stacks ``T_i - T_j`` for adjacent faces, the terms of eq. 10."""
+    pairs = face_adjacency(faces)
+    p = len(pairs)
+    d = sp.csr_matrix(
+        (np.r_[np.ones(p), -np.ones(p)], (np.r_[np.arange(p), np.arange(p)], np.r_[pairs[:, 0], pairs[:, 1]])),
+        shape=(p, len(faces)),
+    )
+    return sp.kron(d, sp.identity(3), format="csr")

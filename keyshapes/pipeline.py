@@ -1,0 +1,204 @@
+"""The key-shape generator: an avatar neutral + 51 landmarks in, the source's key shapes on the avatar out
+(paper §4; the four steps of DESIGN.md). Everything runs in the avatar's frame after step 1; the rig comes back
+in the avatar's own frame, units and vertex order."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from .align import align_to_source
+from .closest import Surface, closest_on_triangles
+from .correspondence import correspondences
+from .errors import InputError
+from .gradients import deformation_gradients
+from .landmark_motion import part_frames
+from .landmarks import Landmarks, dlib
+from .model import BlendshapeModel
+from .quality import shape_report
+from .registration import PAPER_SCHEDULE, register
+from .transfer import Transfer, TransferWeights, far_weights
+
+METHODS = ("paper", "sumner")
+
+
+@dataclass
+class Options:
+    """Every knob of the pipeline, with the paper's values as defaults."""
+
+    method: str = "paper"
+    weights: TransferWeights = field(default_factory=TransferWeights)
+    schedule: tuple = PAPER_SCHEDULE
+    pair_distance: float = 5.0  # correspondences farther apart than this many source edge lengths are dropped
+    min_edges_per_eye: float = 6.0  # up-sample until an eye is at least this many avatar edges wide
+    max_upsample: int = 2
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise InputError(f"unknown method {self.method!r}; use one of: {', '.join(METHODS)}")
+        if self.method == "sumner":
+            self.weights = TransferWeights.sumner()
+
+
+def mean_edge(vertices: np.ndarray, faces: np.ndarray) -> float:
+    e = vertices[faces] - vertices[np.roll(faces, 1, axis=1)]
+    return float(np.linalg.norm(e, axis=2).mean())
+
+
+def face_component(model: BlendshapeModel) -> np.ndarray:
+    """Faces of the connected part that carries the landmarks; refuses landmarks spread over several parts."""
+    n, f = model.n_vertices, model.faces
+    adj = sp.coo_matrix((np.ones(3 * len(f)), (f.ravel(), np.roll(f, 1, axis=1).ravel())), shape=(n, n))
+    _, label = connected_components(adj, directed=False)
+    marks = label[f[model.landmarks.face, 0]]
+    if len(np.unique(marks)) > 1:
+        counts = np.unique(marks, return_counts=True)[1]
+        raise InputError(
+            f"the landmarks lie on {len(counts)} separate parts of the avatar ({'+'.join(map(str, counts))} points); "
+            "put all 51 on the face surface"
+        )
+    return np.flatnonzero(label[f[:, 0]] == marks[0])
+
+
+def barycentric(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """Barycentric coordinates `(k,3)` of points `(k,3)` in triangles `(k,3,3)` (least squares, clipped)."""
+    e1, e2, q = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0], p - tri[:, 0]
+    d00, d01, d11 = (e1 * e1).sum(1), (e1 * e2).sum(1), (e2 * e2).sum(1)
+    d20, d21 = (q * e1).sum(1), (q * e2).sum(1)
+    den = d00 * d11 - d01**2
+    v = (d11 * d20 - d01 * d21) / den
+    w = (d00 * d21 - d01 * d20) / den
+    b = np.clip(np.stack([1 - v - w, v, w], axis=1), 0, 1)
+    return b / b.sum(axis=1, keepdims=True)
+
+
+def landmarks_on(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray) -> Landmarks:
+    """Surface landmarks at the points `(51,3)` of a mesh (each on its closest face)."""
+    _, face = Surface(vertices, faces).closest(points)
+    tri = vertices[faces[face]]
+    q = closest_on_triangles(points, tri[:, 0], tri[:, 1], tri[:, 2])
+    return Landmarks(face, barycentric(q, tri), -np.ones(len(points), dtype=np.int64))
+
+
+def upsample(vertices, faces, landmark_points, options: Options, length_of_eye: float):
+    """Midpoint subdivision (original vertices first) until an eye spans `min_edges_per_eye` edges."""
+    import trimesh
+
+    levels = 0
+    while levels < options.max_upsample and length_of_eye / mean_edge(vertices, faces) < options.min_edges_per_eye:
+        vertices, faces = trimesh.remesh.subdivide(vertices, faces)
+        levels += 1
+    return vertices, faces, levels
+
+
+class Source:
+    """The source model prepared for transfer: its skin surface, gradients of every key shape, landmark motion."""
+
+    def __init__(self, model: BlendshapeModel):
+        if model.landmarks is None or model.n_shapes == 0:
+            raise InputError("the source model needs landmarks and key shapes (use the ICT-FaceKit folder)")
+        self.model = model
+        skin = np.flatnonzero(model.surface[model.faces].all(axis=1))
+        self.faces = model.faces[skin]
+        self.surface = Surface(model.neutral, self.faces)
+        self.length = mean_edge(model.neutral, self.faces)
+        self.landmarks = model.landmark_positions()
+        self.gradients = deformation_gradients(model.neutral, model.neutral + model.deltas, self.faces)
+        self.landmark_motion = np.stack([model.landmarks.positions(d, model.faces) for d in model.deltas])
+
+
+def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options: Options | None = None,
+             progress=None) -> tuple[BlendshapeModel, dict]:
+    """The avatar's key shapes (one per source shape, same names) and a report of timings and quality.
+
+    `progress(stage, done, total)` is called as work proceeds.
+    """
+    options = options or Options()
+    say = progress or (lambda *a: None)
+    timings = {}
+    clock = time.perf_counter()
+
+    def lap(stage):
+        nonlocal clock
+        now = time.perf_counter()
+        timings[stage] = round(now - clock, 4)
+        clock = now
+
+    if not isinstance(source, Source):
+        source = Source(source)
+    lap("source")
+    if avatar.landmarks is None:
+        raise InputError("the avatar has no landmarks; give a landmark file with --landmarks")
+    avatar.check_finite("avatar")
+    avatar.landmarks.validate(avatar.n_vertices, len(avatar.faces), "avatar landmarks")
+
+    # The face's part only: other parts (eyeballs, a hat) carry no landmarks and stay as they are.
+    comp_faces = face_component(avatar)
+    used = np.unique(avatar.faces[comp_faces])
+    remap = np.full(avatar.n_vertices, -1)
+    remap[used] = np.arange(len(used))
+    faces = remap[avatar.faces[comp_faces]]
+    face_pos = np.full(len(avatar.faces), -1)
+    face_pos[comp_faces] = np.arange(len(comp_faces))
+    marks = Landmarks(face_pos[avatar.landmarks.face], avatar.landmarks.bary, avatar.landmarks.vertex)
+    points = avatar.landmark_positions()
+
+    # Step 1: rescale (eq. 9) and align by the landmarks.
+    sim = align_to_source(avatar.neutral[used], points, source.model.neutral[source.model.surface], source.landmarks)
+    vertices = sim.apply(avatar.neutral[used])
+    aligned_points = sim.apply(points)
+    eye = np.linalg.norm(aligned_points[dlib(36)] - aligned_points[dlib(39)]) + np.linalg.norm(
+        aligned_points[dlib(42)] - aligned_points[dlib(45)])
+    n_original = len(vertices)
+    vertices, faces, levels = upsample(vertices, faces, aligned_points, options, eye / 2)
+    if levels:
+        marks = landmarks_on(vertices, faces, aligned_points)
+    lmat = marks.matrix(faces, len(vertices))
+    lap("align")
+
+    # Step 2: non-rigid registration onto the source skin (eqs. 10-13).
+    registered = register(vertices, faces, lmat, source.landmarks, source.surface, source.length, options.schedule,
+                          progress=lambda i, n: say("register", i, n))
+    lap("register")
+
+    # Step 3: correspondences both ways (eq. 14).
+    pairs = correspondences(Surface(registered, faces), source.surface, options.pair_distance * source.length)
+    lap("correspond")
+
+    # Step 4: the transfer system, factorised once (eqs. 15-19).
+    transfer = Transfer(vertices, faces, lmat, pairs, len(source.faces), source.length, options.weights,
+                        anchor=far_weights(vertices, aligned_points))
+    lap("factorise")
+    motion = part_frames(source.landmarks, aligned_points).motion(source.landmark_motion)
+    k = source.model.n_shapes
+    deltas = np.zeros((k, avatar.n_vertices, 3))
+    batch = 8
+    for start in range(0, k, batch):
+        chunk = slice(start, min(start + batch, k))
+        solved = transfer.solve(source.gradients[chunk], motion[chunk])
+        deltas[chunk, used] = sim.inverse_vectors(solved[:, :n_original])
+        say("transfer", chunk.stop, k)
+    lap("transfer")
+    if not np.isfinite(deltas).all():
+        raise InputError("the transfer produced non-finite vertices; check the avatar mesh (retarget info)")
+
+    rig = avatar.with_shapes(deltas, source.model.names)
+    report = {
+        "method": options.method,
+        "weights": asdict(options.weights),
+        "avatar": {"vertices": avatar.n_vertices, "faces": len(avatar.faces), "face_part_vertices": int(len(used)),
+                   "upsample_levels": levels, "scale_to_source": sim.scale},
+        "pairs": int(len(pairs)),
+        "unpaired_faces": int((~transfer.paired).sum()),
+        "factor_nonzeros": transfer.factor.fill,
+        "timings_s": timings,
+        "per_shape_ms": round(1000 * timings["transfer"] / k, 2),
+        "shapes": shape_report(rig, source.model),
+    }
+    lap("report")
+    report["timings_s"] = timings
+    return rig, report

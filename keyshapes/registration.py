@@ -1,0 +1,61 @@
+"""Step 2: non-rigid registration of the avatar neutral onto the source surface (paper §4.2.2, eqs. 10-13)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from .closest import Surface
+from .gradients import gradient_operator, smoothness_operator, vertex_normals
+from .solver import Factorised
+
+
+@dataclass(frozen=True)
+class RegistrationWeights:
+    """One round of eq. 13: ``ws·ES + wi·EI + wc·EC``."""
+
+    ws: float
+    wi: float
+    wc: float
+
+
+# The paper's schedule: four rounds, the first without closest points.
+PAPER_SCHEDULE = (
+    RegistrationWeights(1.0, 0.1, 0.0),
+    RegistrationWeights(1.0, 0.001, 1.0),
+    RegistrationWeights(1.0, 0.001, 1.0),
+    RegistrationWeights(1.0, 0.001, 1.0),
+)
+HARD = 1e5  # the landmark constraints of eq. 13, as a penalty this much stiffer than the other terms
+
+
+def register(vertices: np.ndarray, faces: np.ndarray, landmark_matrix: sp.spmatrix, target_landmarks: np.ndarray,
+             source: Surface, length: float, schedule=PAPER_SCHEDULE, progress=None) -> np.ndarray:
+    """Deform the avatar `(n,3)` onto `source`, landmarks pinned to `target_landmarks (51,3)`; returns `(n,3)`.
+
+    ES (eq. 10) and EI (eq. 11) measure each face's deformation from the avatar's rest shape; EC (eq. 12) pulls
+    each vertex to its closest valid source point (normals within 90°), recomputed every round. Position terms
+    are in units of `length` (the source's mean edge), so the paper's weights do not depend on the mesh's units.
+    """
+    g, _ = gradient_operator(vertices, faces)
+    d = smoothness_operator(faces)
+    smooth = (g.T @ (d.T @ d) @ g).tocsr()
+    ident = (g.T @ g).tocsr()
+    pin = (HARD / length**2) * (landmark_matrix.T @ landmark_matrix)
+    pin_rhs = (HARD / length**2) * (landmark_matrix.T @ (target_landmarks - landmark_matrix @ vertices))
+    ridge = sp.identity(len(vertices)) * (1e-9 / length**2)  # fixes parts no term reaches; negligible elsewhere
+    current = vertices.copy()
+    for i, w in enumerate(schedule):
+        k = w.ws * smooth + w.wi * ident + pin + ridge
+        rhs = pin_rhs.copy()
+        if w.wc > 0:
+            target, _, valid = source.closest_valid(current, vertex_normals(current, faces))
+            weight = (w.wc / length**2) * valid
+            k = k + sp.diags(weight)
+            rhs += weight[:, None] * (target - vertices)
+        current = vertices + Factorised(k).solve(rhs)
+        if progress:
+            progress(i + 1, len(schedule))
+    return current
