@@ -46,6 +46,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("path", type=Path)
     p.add_argument("--mesh", type=Path, help="with a landmark file: the mesh it belongs to")
     p.set_defaults(run=cmd_info)
+
+    p = verbs.add_parser("keyshapes", help="generate an avatar's key shapes (landmark-guided deformation transfer)")
+    p.add_argument("avatar", type=Path, help="the avatar's neutral mesh (OBJ, PLY, OFF, GLB)")
+    p.add_argument("--landmarks", type=Path, required=True, help="its 51 landmarks (JSON or plain text)")
+    p.add_argument("--source", type=Path, help="source model: ICT-FaceKit folder or a rig (default: sample ICT)")
+    p.add_argument("--method", choices=["paper", "sumner"], default="paper",
+                   help="paper: landmark-guided (default); sumner: Sumner & Popovic 2004, the baseline")
+    p.add_argument("-o", "--output", type=Path, required=True, help="the rig to write (.glb or .npz)")
+    p.add_argument("--report", type=Path, help="write per-stage timings and per-shape quality as JSON")
+    p.set_defaults(run=cmd_keyshapes)
     return parser
 
 
@@ -101,6 +111,39 @@ def cmd_info(args) -> int:
         mags = np.linalg.norm(model.deltas, axis=2).max(axis=1)
         print("  shapes: " + ", ".join(f"{n} ({m:.3g})" for n, m in zip(model.names, mags)))
     print("  clean-up: " + json.dumps(cleanup_report(model.neutral, model.faces)))
+    return 0
+
+
+def cmd_keyshapes(args) -> int:
+    from keyshapes.atomic import atomic_path
+    from keyshapes.landmarks import load_landmarks
+    from keyshapes.model_io import load_model, save_model
+    from keyshapes.pipeline import Options, generate
+
+    from .progress import Progress
+    from .sources import load_source
+
+    if args.output.suffix.lower() not in (".glb", ".npz"):
+        raise InputError(f"{args.output}: name the rig .glb or .npz")
+    avatar = load_model(args.avatar)
+    avatar.landmarks = load_landmarks(args.landmarks, avatar.faces, avatar.n_vertices)
+    source = load_source(args.source)
+    bar = Progress()
+    rig, report = generate(avatar, source, Options(method=args.method), progress=bar)
+    bar.done()
+    save_model(args.output, rig)
+    if args.report:
+        with atomic_path(args.report) as tmp:
+            tmp.write_text(json.dumps(report, indent=1) + "\n")
+    t = report["timings_s"]
+    print(f"{args.output}: {rig.n_shapes} key shapes on {rig.n_vertices} vertices ({args.method}) in "
+          f"{sum(t.values()):.1f} s; " + ", ".join(f"{k} {v:.2f} s" for k, v in t.items()))
+    for name in ("eyeBlink_L", "eyeBlink_R"):
+        if name in report["shapes"]:
+            print(f"  {name}: eyelid gap {report['shapes'][name]['eyelid_gap_ratio']:.2f} of neutral")
+    if "jawOpen" in report["shapes"]:
+        s = report["shapes"]["jawOpen"]
+        print(f"  jawOpen: opens {s['jaw_open_ratio']:.2f} mouth sizes (source {s['source_jaw_open_ratio']:.2f})")
     return 0
 
 

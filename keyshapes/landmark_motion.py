@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .landmarks import PARTS, dlib
+from .quality import eyelid_gap
 
 # L'_k of eq. 17: the landmarks that fix each part's orientation. A brow alone is a curve whose best-fit plane is
 # often horizontal, so the brows borrow their eye's points. The nose's own points lie closest to the sagittal
@@ -72,7 +73,11 @@ def part_frames(source_landmarks: np.ndarray, avatar_landmarks: np.ndarray) -> P
             # The closed mouth says nothing of its opening range: use nose bottom to lower-lip centre, z = 1.
             a[1] = _distance(avatar_landmarks, 33, 57) / _distance(source_landmarks, 33, 57)
             a[2] = 1.0
-        elif size_s[2] < THIN * size_s[0]:
+        elif part.startswith("eye"):
+            # Likewise an eye's bounding box mixes the tilt of its corners with the lid opening a blink closes.
+            side = "L" if part.endswith("left") else "R"
+            a[1] = eyelid_gap(avatar_landmarks, side) / eyelid_gap(source_landmarks, side)
+        if part != "mouth" and size_s[2] < THIN * size_s[0]:
             a[2] = np.sqrt(a[0] * a[1])
         ratio[part] = np.clip(a, *RATIO_RANGE)
     return PartFrames(rs, rt, ratio)

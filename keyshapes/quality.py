@@ -29,8 +29,14 @@ def mouth_size(points: np.ndarray) -> float:
 
 
 def blink_ratio(model: BlendshapeModel, shape: str, side: str) -> float:
-    """Eyelid gap in `shape` over the neutral's: 0 is fully closed, 1 is unchanged."""
-    return eyelid_gap(model.landmark_positions(model.shape(shape)), side) / eyelid_gap(model.landmark_positions(), side)
+    """Signed eyelid gap in `shape` over the neutral's, measured along each neutral lower-to-upper direction:
+    1 is unchanged, 0 fully closed, negative an upper lid pushed through the lower one."""
+    rest, moved = model.landmark_positions(), model.landmark_positions(model.shape(shape))
+    ratios = []
+    for upper, lower in EYELIDS[side]:
+        gap = rest[dlib(upper)] - rest[dlib(lower)]
+        ratios.append((moved[dlib(upper)] - moved[dlib(lower)]) @ gap / (gap @ gap))
+    return float(np.mean(ratios))
 
 
 def jaw_ratio(model: BlendshapeModel, shape: str = "jawOpen") -> float:

@@ -85,7 +85,8 @@ class Transfer:
         k = k + sp.diags(pos * (a + 1e-9))  # the ridge pins parts that nothing else reaches
         self._pos_wl = pos * weights.wl
         self.n, self.m = n, m
-        self.factor = Factorised(k.tocsc())
+        self.matrix = k.tocsc()
+        self.factor = Factorised(self.matrix)
 
     def targets(self, source_gradients: np.ndarray) -> np.ndarray:
         """Departures ``(Ŝ_t − I) P_t`` `(k, m, 3, 3)` of the transferred gradients; zero on unpaired faces."""

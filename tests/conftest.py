@@ -20,3 +20,19 @@ def ict(_private_cache):
     from keyshapes.ict import load_ict
 
     return load_ict(ict_dir())
+
+
+@pytest.fixture(scope="session")
+def source(ict):
+    """The ICT model prepared for transfer (skin surface, gradients of all key shapes)."""
+    from keyshapes.pipeline import Source
+
+    return Source(ict)
+
+
+@pytest.fixture(scope="session")
+def skin(ict):
+    """The ICT skin as an avatar, with its own key shapes as the ground truth of self-transfer."""
+    from keyshapes.variants import skin_avatar
+
+    return skin_avatar(ict)

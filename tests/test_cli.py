@@ -57,3 +57,33 @@ def test_console_script_exits_2_without_traceback(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.strip().startswith("retarget: error:") and "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_keyshapes_verb_writes_a_rig_and_a_report(tmp_path, capsys, skin):
+    import json
+
+    import trimesh
+
+    from keyshapes.landmarks import save_landmarks
+    from keyshapes.model_io import load_model
+
+    mesh = tmp_path / "avatar.ply"
+    trimesh.Trimesh(skin.neutral * 100, skin.faces, process=False).export(mesh)  # centimetres, like many tools
+    marks = tmp_path / "avatar.json"
+    save_landmarks(marks, skin.landmarks)
+    code, out, err = run(capsys, "keyshapes", mesh, "--landmarks", marks, "-o", tmp_path / "rig.glb",
+                         "--report", tmp_path / "report.json")
+    assert code == 0, err
+    rig = load_model(tmp_path / "rig.glb")
+    assert rig.n_shapes == 57 and rig.n_vertices == skin.n_vertices
+    np.testing.assert_allclose(rig.neutral, skin.neutral * 100, rtol=1e-6)
+    i = rig.index("jawOpen")
+    np.testing.assert_allclose(rig.deltas[i] / 100, skin.deltas[i], atol=2e-4)
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert set(report["timings_s"]) >= {"align", "register", "correspond", "factorise", "transfer"}
+    assert report["shapes"]["eyeBlink_L"]["eyelid_gap_ratio"] < 0.2
+    assert "eyeBlink_L" in out
+
+    code, _, err = run(capsys, "keyshapes", mesh, "--landmarks", marks, "-o", tmp_path / "rig.fbx")
+    assert code == 2 and ".glb or .npz" in err
+    assert not (tmp_path / "rig.fbx").exists()

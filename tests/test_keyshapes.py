@@ -1,0 +1,189 @@
+"""The key-shape generator against ground truth: self-transfer, known transforms, remeshing, shape warps."""
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from keyshapes import BlendshapeModel, InputError, Landmarks
+from keyshapes.closest import Surface, closest_on_triangles
+from keyshapes.correspondence import correspondences
+from keyshapes.pipeline import Options, generate
+from keyshapes.quality import blink_ratio, jaw_ratio
+from keyshapes.registration import register
+from keyshapes.variants import WARPS, remeshed, warped
+
+
+def relative_errors(rig, truth, names, min_motion=5e-4):
+    """Per shape ‖error‖ / ‖truth‖ over the shapes that move the avatar by at least `min_motion` (metres)."""
+    out = {}
+    for i, name in enumerate(names):
+        if np.abs(truth[i]).max() >= min_motion:
+            out[name] = np.linalg.norm(rig.deltas[i] - truth[i]) / np.linalg.norm(truth[i])
+    return out
+
+
+def test_self_transfer_reproduces_the_source_within_1_percent(skin, source):
+    rig, report = generate(BlendshapeModel(skin.neutral, skin.faces, landmarks=skin.landmarks), source)
+    errors = relative_errors(rig, skin.deltas, skin.names)
+    assert len(errors) >= 50
+    worst = max(errors, key=errors.get)
+    assert errors[worst] <= 0.01, (worst, errors[worst])
+    np.testing.assert_array_equal(rig.neutral, skin.neutral)  # the avatar's own vertices, in input order
+    assert max(s["far_drift"] for s in report["shapes"].values()) < 1e-4  # no free translation
+
+
+def test_self_transfer_after_a_similarity_transform(skin, source):
+    rot = Rotation.from_euler("xyz", [25, -70, 40], degrees=True).as_matrix()
+    scale, move = 7.0, np.array([3.0, -1.0, 12.0])
+    avatar = BlendshapeModel(scale * skin.neutral @ rot.T + move, skin.faces, landmarks=skin.landmarks)
+    rig, _ = generate(avatar, source)
+    truth = scale * skin.deltas @ rot.T
+    errors = relative_errors(rig, truth, skin.names, min_motion=5e-4 * scale)
+    assert max(errors.values()) <= 0.01, max(errors.items(), key=lambda kv: kv[1])
+
+
+@pytest.fixture(scope="module")
+def coarse(skin):
+    return remeshed(skin, 1 / 3)
+
+
+def test_remeshed_avatar_reproduces_the_interpolated_shapes(coarse, source):
+    avatar, truth = coarse
+    assert len(avatar.faces) < len(source.faces) / 2.5
+    rig, _ = generate(avatar, source)
+    errors = np.array(list(relative_errors(rig, truth, source.model.names).values()))
+    # A face three times larger spans several source faces whose gradients differ (the crease of a smile, the
+    # eyelid fold): one linear map cannot match them all, so the transfer is only as good as that average.
+    # Measured: median 0.11, worst 0.30. Bounds leave some room for the platform, not for a regression.
+    assert np.median(errors) <= 0.15
+    assert errors.max() <= 0.35
+
+
+def test_correspondences_lie_on_the_surface_not_on_vertices(coarse, source):
+    avatar, _ = coarse
+    lmat = avatar.landmarks.matrix(avatar.faces, avatar.n_vertices)
+    registered = register(avatar.neutral, avatar.faces, lmat, source.landmarks, source.surface, source.length)
+    mesh = Surface(registered, avatar.faces)
+    pairs = correspondences(mesh, source.surface, 5 * source.length)
+    tri = source.surface.vertices[source.surface.faces[pairs[:, 0]]]
+    # distance from each avatar face's centroid to the source face it is paired with, and back
+    a2s = np.linalg.norm(closest_on_triangles(mesh.centroids[pairs[:, 1]], *tri.transpose(1, 0, 2))
+                         - mesh.centroids[pairs[:, 1]], axis=1)
+    atri = registered[avatar.faces[pairs[:, 1]]]
+    s2a = np.linalg.norm(closest_on_triangles(source.surface.centroids[pairs[:, 0]], *atri.transpose(1, 0, 2))
+                         - source.surface.centroids[pairs[:, 0]], axis=1)
+    gap = np.minimum(a2s, s2a)
+    assert (gap > 0.01).mean() == 0.0
+    assert np.quantile(gap, 0.99) < 0.002
+    assert np.isin(np.arange(len(avatar.faces)), pairs[:, 1]).all()
+
+
+@pytest.fixture(scope="module")
+def warp_results(skin, source):
+    base = BlendshapeModel(skin.neutral, skin.faces, landmarks=skin.landmarks)
+    out = {}
+    for warp in WARPS:
+        avatar = warped(base, warp)
+        for method in ("paper", "sumner"):
+            rig, _ = generate(avatar, source, Options(method=method))
+            out[warp, method] = {
+                "blink": [blink_ratio(rig, "eyeBlink_L", "L"), blink_ratio(rig, "eyeBlink_R", "R")],
+                "jaw": jaw_ratio(rig) / jaw_ratio(source.model),
+            }
+    return out
+
+
+@pytest.mark.parametrize("warp", list(WARPS))
+def test_paper_method_closes_eyes_and_opens_jaw_in_proportion(warp_results, warp):
+    r = warp_results[warp, "paper"]
+    assert all(-0.2 <= b <= 0.2 for b in r["blink"]), r
+    assert abs(r["jaw"] - 1) <= 0.1, r
+
+
+def test_paper_method_beats_sumner_on_shape_changed_avatars(warp_results, source):
+    src_blink = blink_ratio(source.model, "eyeBlink_L", "L")
+
+    def error(r):
+        return sum(abs(b - src_blink) for b in r["blink"]) / 2 + abs(r["jaw"] - 1)
+
+    paper = sum(error(warp_results[w, "paper"]) for w in WARPS)
+    sumner = sum(error(warp_results[w, "sumner"]) for w in WARPS)
+    assert paper < 0.6 * sumner, (paper, sumner)
+    sumner_fails = [w for w in WARPS if not (all(-0.2 <= b <= 0.2 for b in warp_results[w, "sumner"]["blink"])
+                                             and abs(warp_results[w, "sumner"]["jaw"] - 1) <= 0.1)]
+    assert sumner_fails  # the baseline really is worse somewhere, or the comparison shows nothing
+
+
+@pytest.mark.parametrize("scale", [1000.0, 0.001])
+def test_avatar_at_any_scale(skin, source, scale):
+    avatar = BlendshapeModel(skin.neutral * scale, skin.faces, landmarks=skin.landmarks)
+    rig, _ = generate(avatar, source)
+    i = skin.index("jawOpen")
+    np.testing.assert_allclose(rig.deltas[i] / scale, skin.deltas[i], atol=2e-4)
+
+
+def test_extra_parts_without_landmarks_stay_still(skin, source):
+    hat = np.array([[0, 0.2, 0], [0.05, 0.2, 0], [0, 0.25, 0], [0, 0.2, 0.05]]) + skin.neutral.mean(axis=0)
+    hat_faces = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]]) + skin.n_vertices
+    avatar = BlendshapeModel(np.r_[skin.neutral, hat], np.r_[skin.faces, hat_faces], landmarks=skin.landmarks)
+    rig, _ = generate(avatar, source)
+    assert np.abs(rig.deltas[:, skin.n_vertices:]).max() == 0
+    i = skin.index("jawOpen")
+    np.testing.assert_allclose(rig.deltas[i, : skin.n_vertices], skin.deltas[i], atol=2e-4)
+
+
+def test_open_and_non_manifold_avatar_still_works(skin, source):
+    # cut a hole in the forehead and glue a fin onto one edge (an edge with three faces)
+    centre = skin.landmark_positions()[:10].mean(axis=0) + [0, 0.03, 0]
+    keep = np.linalg.norm(skin.neutral[skin.faces].mean(axis=1) - centre, axis=1) > 0.01
+    a, b = skin.faces[np.flatnonzero(keep)[0], :2]
+    fin = skin.n_vertices
+    faces = np.r_[skin.faces[keep], [[a, b, fin]]]
+    vertices = np.r_[skin.neutral, [skin.neutral[a] + [0, 0, 0.01]]]
+    face_of = {f: i for i, f in enumerate(np.flatnonzero(keep))}
+    marks = Landmarks(np.array([face_of[f] for f in skin.landmarks.face]), skin.landmarks.bary, skin.landmarks.vertex)
+    rig, _ = generate(BlendshapeModel(vertices, faces, landmarks=marks), source)
+    assert np.isfinite(rig.deltas).all()
+    i = skin.index("eyeBlink_L")
+    assert blink_ratio(rig, "eyeBlink_L", "L") < 0.2
+    assert np.abs(rig.deltas[i]).max() < 2 * np.abs(skin.deltas[i]).max()
+
+
+def test_bad_landmarks_are_refused_in_one_line(skin, source):
+    # collinear: 51 vertices along one straight row of a synthetic strip glued to the mesh
+    line = np.c_[np.linspace(0, 1, 51), np.zeros(51), np.zeros(51)]
+    strip_v = np.r_[line, line + [0, 0.01, 0]]
+    strip_f = np.array([[i, i + 1, i + 51] for i in range(50)] + [[i + 1, i + 52, i + 51] for i in range(50)])
+    collinear = BlendshapeModel(strip_v, strip_f, landmarks=Landmarks.from_vertices(np.arange(51), strip_f))
+    with pytest.raises(InputError, match="collinear"):
+        generate(collinear, source)
+    # on two separate parts
+    hat_v = np.r_[skin.neutral, [[0, 1, 0], [0.1, 1, 0], [0, 1.1, 0]]]
+    hat_f = np.r_[skin.faces, [[skin.n_vertices, skin.n_vertices + 1, skin.n_vertices + 2]]]
+    idx = skin.landmarks.vertex.copy()
+    idx[0] = skin.n_vertices
+    two = BlendshapeModel(hat_v, hat_f, landmarks=Landmarks.from_vertices(idx, hat_f))
+    with pytest.raises(InputError, match="separate parts"):
+        generate(two, source)
+    no_marks = BlendshapeModel(skin.neutral, skin.faces)
+    with pytest.raises(InputError, match="--landmarks"):
+        generate(no_marks, source)
+    with pytest.raises(InputError, match="unknown method"):
+        Options(method="magic")
+
+
+def test_batched_back_substitution_equals_per_shape_solves(skin, source):
+    import scipy.sparse.linalg as spla
+
+    from keyshapes.transfer import Transfer
+
+    pairs = np.stack([np.arange(len(skin.faces))] * 2, axis=1)
+    lmat = skin.landmarks.matrix(skin.faces, skin.n_vertices)
+    tr = Transfer(skin.neutral, skin.faces, lmat, pairs, len(source.faces), source.length)
+    idx = [skin.index("jawOpen"), skin.index("eyeBlink_R")]
+    batched = tr.solve(source.gradients[idx], source.landmark_motion[idx])
+    rhs = tr.rhs(source.gradients[idx], source.landmark_motion[idx])
+    k = tr.matrix
+    for j in range(2):
+        single = spla.spsolve(k.tocsc(), rhs[:, 3 * j: 3 * j + 3])
+        np.testing.assert_allclose(batched[j], single, atol=1e-10)
