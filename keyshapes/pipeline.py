@@ -175,13 +175,9 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
     lap("factorise")
     motion = part_frames(source.landmarks, aligned_points).motion(source.landmark_motion)
     k = source.model.n_shapes
+    solved = transfer.solve(source.gradients, motion, progress=lambda i, n: say("transfer", i, n))
     deltas = np.zeros((k, avatar.n_vertices, 3))
-    batch = 8
-    for start in range(0, k, batch):
-        chunk = slice(start, min(start + batch, k))
-        solved = transfer.solve(source.gradients[chunk], motion[chunk])
-        deltas[chunk, used] = sim.inverse_vectors(solved[:, :n_original])
-        say("transfer", chunk.stop, k)
+    deltas[:, used] = sim.inverse_vectors(solved[:, :n_original])
     lap("transfer")
     if not np.isfinite(deltas).all():
         raise InputError("the transfer produced non-finite vertices; check the avatar mesh (retarget info)")

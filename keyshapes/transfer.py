@@ -105,8 +105,16 @@ class Transfer:
             b += self._pos_wl * (self.landmark_matrix.T @ np.moveaxis(landmark_motion, 0, 1).reshape(-1, 3 * k))
         return b
 
-    def solve(self, source_gradients: np.ndarray, landmark_motion: np.ndarray) -> np.ndarray:
-        """Displacements `(k, n, 3)` of all key shapes: one batched back-substitution."""
+    def solve(self, source_gradients: np.ndarray, landmark_motion: np.ndarray, batch: int = 8,
+              progress=None) -> np.ndarray:
+        """Displacements `(k, n, 3)` of all key shapes: batched back-substitutions of `batch` shapes
+        (3·batch columns) at a time, which keeps the right-hand sides in cache; `progress(done, total)`."""
         k = len(source_gradients)
-        x = self.factor.solve(self.rhs(source_gradients, landmark_motion))
-        return np.moveaxis(x.reshape(self.n, k, 3), 1, 0)
+        out = np.empty((k, self.n, 3))
+        for start in range(0, k, batch):
+            chunk = slice(start, min(start + batch, k))
+            x = self.factor.solve(self.rhs(source_gradients[chunk], landmark_motion[chunk]))
+            out[chunk] = np.moveaxis(x.reshape(self.n, -1, 3), 1, 0)
+            if progress:
+                progress(chunk.stop, k)
+        return out

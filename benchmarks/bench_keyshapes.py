@@ -1,0 +1,117 @@
+"""Key-shape generator speed and memory: a 26,719-vertex avatar, all 57 ICT shapes, on this machine.
+
+Prints per-stage times (median of 3 runs), the per-shape cost after factorisation, peak memory of a fresh
+process, and the ratio against re-solving every shape from scratch (what published implementations do).
+"""
+
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import time
+
+from common import median_time, private_cache
+
+import numpy as np
+
+private_cache()
+from app.data import ict_dir  # noqa: E402
+from keyshapes.ict import load_ict  # noqa: E402
+from keyshapes.model import BlendshapeModel  # noqa: E402
+from keyshapes.pipeline import Options, Source, generate, landmarks_on  # noqa: E402
+from keyshapes.variants import skin_avatar  # noqa: E402
+
+N_TARGET = 26719
+
+
+def make_avatar(source_model):
+    """The ICT skin subdivided then decimated to ~26,719 vertices: one surface, a topology of its own."""
+    import open3d as o3d
+    import trimesh
+
+    skin = skin_avatar(source_model)
+    v, f = trimesh.remesh.subdivide(skin.neutral, skin.faces)
+    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(f.astype(np.int32)))
+    mesh = mesh.simplify_quadric_decimation(2 * N_TARGET - 2)
+    mesh.remove_unreferenced_vertices()
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.triangles).astype(np.int64)
+    return BlendshapeModel(v, f, landmarks=landmarks_on(v, f, skin.landmark_positions()))
+
+
+def child(avatar_file):
+    """One whole run in a fresh process, so the peak memory is the pipeline's own (plus loading the source)."""
+    from keyshapes.model_io import load_npz
+
+    model = load_ict(ict_dir())
+    avatar = load_npz(avatar_file)
+    t = time.perf_counter()
+    generate(avatar, model)
+    wall = time.perf_counter() - t
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    print(json.dumps({"wall": wall, "peak_mb": peak / 1024}))
+
+
+def main():
+    model = load_ict(ict_dir())
+    source = Source(model)
+    avatar = make_avatar(model)
+    print(f"avatar: {avatar.n_vertices} vertices, {len(avatar.faces)} faces; source: {model.n_shapes} shapes, "
+          f"{len(source.faces)} skin faces")
+    runs = []
+    for _ in range(3):
+        t = time.perf_counter()
+        _, report = generate(avatar, model)  # includes preparing the source, as a user's run does
+        runs.append((time.perf_counter() - t, report))
+    wall = statistics.median(r[0] for r in runs)
+    stages = {k: statistics.median(r[1]["timings_s"][k] for r in runs) for k in runs[0][1]["timings_s"]}
+    per_shape = statistics.median(r[1]["per_shape_ms"] for r in runs)
+    print(f"whole run        {wall:6.2f} s   (median of 3; target <= 10 s)")
+    for k, v in stages.items():
+        print(f"  {k:12s}   {v:6.3f} s")
+    print(f"per key shape    {per_shape:6.1f} ms after the factorisation (target <= 50 ms)")
+    print(f"factor non-zeros {runs[0][1]['factor_nonzeros']:,}")
+
+    # The published way: assemble and factor the system again for every shape.
+    from keyshapes.registration import register
+    from keyshapes.correspondence import correspondences
+    from keyshapes.closest import Surface
+    from keyshapes.align import align_to_source
+    from keyshapes.landmark_motion import part_frames
+    from keyshapes.transfer import Transfer, far_weights as anchor
+
+    pts = avatar.landmark_positions()
+    sim = align_to_source(avatar.neutral, pts, model.neutral[model.surface], source.landmarks)
+    v = sim.apply(avatar.neutral)
+    lmat = avatar.landmarks.matrix(avatar.faces, avatar.n_vertices)
+    reg = register(v, avatar.faces, lmat, source.landmarks, source.surface, source.length)
+    t_corr, pairs = median_time(lambda: correspondences(Surface(reg, avatar.faces), source.surface,
+                                                        5 * source.length), 3)
+    motion = part_frames(source.landmarks, sim.apply(pts)).motion(source.landmark_motion)
+    weights = anchor(v, sim.apply(pts))
+
+    def resolve(i):
+        tr = Transfer(v, avatar.faces, lmat, pairs, len(source.faces), source.length, anchor=weights)
+        return tr.solve(source.gradients[i:i + 1], motion[i:i + 1])
+
+    t_resolve, _ = median_time(lambda: resolve(model.index("jawOpen")), 3)
+    tr = Transfer(v, avatar.faces, lmat, pairs, len(source.faces), source.length, anchor=weights)
+    t_batched, _ = median_time(lambda: tr.solve(source.gradients, motion), 3)
+    print(f"correspondence   {1000 * t_corr:6.1f} ms both ways (median of 3)")
+    print(f"re-solve one shape from scratch   {1000 * t_resolve:7.1f} ms  (x57 = {57 * t_resolve:.1f} s)")
+    print(f"batched, per shape                {1000 * t_batched / 57:7.1f} ms  "
+          f"-> {t_resolve / (t_batched / 57):.0f}x faster per shape")
+    from keyshapes.model_io import save_npz
+
+    avatar_file = f"{os.environ['RETARGET_CACHE']}/avatar.npz"
+    save_npz(avatar_file, avatar)
+    out = subprocess.run([sys.executable, __file__, "--child", avatar_file], capture_output=True, text=True,
+                         check=True)
+    mem = json.loads(out.stdout.strip().splitlines()[-1])
+    print(f"peak memory      {mem['peak_mb']:6.0f} MB resident (high-water mark of a fresh process that imports, "
+          f"loads the source and runs once; target <= 2048 MB)")
+
+
+if __name__ == "__main__":
+    child(sys.argv[2]) if "--child" in sys.argv else main()
