@@ -56,6 +56,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", type=Path, required=True, help="the rig to write (.glb or .npz)")
     p.add_argument("--report", type=Path, help="write per-stage timings and per-shape quality as JSON")
     p.set_defaults(run=cmd_keyshapes)
+
+    p = verbs.add_parser("sheet", help="a labelled grid of a rig's neutral and key shapes (PNG)")
+    p.add_argument("rig", type=Path)
+    p.add_argument("-o", "--output", type=Path, required=True)
+    p.add_argument("--compare", type=Path, metavar="OTHER_RIG", help="show another rig beside it, shape by shape")
+    p.add_argument("--titles", nargs=2, default=None, metavar=("A", "B"), help="captions of the two rigs")
+    p.add_argument("--shapes", nargs="+", help="only these key shapes")
+    p.add_argument("--tile", type=int, default=256, help="tile size in pixels")
+    p.set_defaults(run=cmd_sheet)
+
+    p = verbs.add_parser("render", help="render one frame of a rig (PNG)")
+    p.add_argument("rig", type=Path)
+    what = p.add_mutually_exclusive_group()
+    what.add_argument("--weights", type=Path, help='JSON {"shape": weight, ...} (or a tracker output line)')
+    what.add_argument("--shape", help="one key shape at full weight")
+    p.add_argument("--size", type=int, nargs=2, default=(640, 480), metavar=("W", "H"))
+    p.add_argument("-o", "--output", type=Path, required=True)
+    p.set_defaults(run=cmd_render)
     return parser
 
 
@@ -144,6 +162,62 @@ def cmd_keyshapes(args) -> int:
     if "jawOpen" in report["shapes"]:
         s = report["shapes"]["jawOpen"]
         print(f"  jawOpen: opens {s['jaw_open_ratio']:.2f} mouth sizes (source {s['source_jaw_open_ratio']:.2f})")
+    return 0
+
+
+def _subset(model, names):
+    if not names:
+        return model
+    return model.with_shapes(model.deltas[[model.index(n) for n in names]], names)
+
+
+def cmd_sheet(args) -> int:
+    from keyshapes.model_io import load_model
+    from render.context import headless_context
+    from render.images import save_png
+    from render.sheet import compare_sheet, contact_sheet
+
+    rig = _subset(load_model(args.rig), args.shapes)
+    ctx = headless_context()
+    if args.compare:
+        other = _subset(load_model(args.compare), args.shapes)
+        titles = args.titles or (args.rig.stem, args.compare.stem)
+        image = compare_sheet(ctx, rig, other, titles, tile=args.tile)
+    else:
+        image = contact_sheet(ctx, rig, tile=args.tile)
+    save_png(args.output, image)
+    print(f"{args.output}: {image.shape[1]}x{image.shape[0]}, {rig.n_shapes + 1} tiles")
+    return 0
+
+
+def load_weights(path: Path) -> dict:
+    """A weights file: a JSON object of shape weights, or a tracker line with a "weights" object."""
+    try:
+        doc = json.loads(path.read_text().strip().splitlines()[0])
+    except (OSError, IndexError, json.JSONDecodeError) as exc:
+        raise InputError(f"{path}: cannot read weights ({exc.__class__.__name__}); expected JSON {{\"shape\": weight}}") from None
+    weights = doc.get("weights", doc) if isinstance(doc, dict) else None
+    if not isinstance(weights, dict) or not all(isinstance(v, (int, float)) for v in weights.values()):
+        raise InputError(f"{path}: expected a JSON object of shape weights")
+    return weights
+
+
+def cmd_render(args) -> int:
+    from keyshapes.model_io import load_model
+    from render.camera import Intrinsics, look_at_model
+    from render.context import headless_context
+    from render.images import save_png
+    from render.renderer import Renderer
+    from render.sheet import front_rotation
+
+    rig = load_model(args.rig)
+    weights = load_weights(args.weights) if args.weights else ({args.shape: 1.0} if args.shape else {})
+    rig.weight_vector(weights)  # unknown names fail here, before a context is made
+    k = Intrinsics.from_fov(*args.size, 35.0)
+    renderer = Renderer(headless_context(), rig, k)
+    renderer.draw(weights, *look_at_model(rig.neutral, k, front_rotation(rig)))
+    save_png(args.output, renderer.read_color())
+    print(f"{args.output}: {args.size[0]}x{args.size[1]}")
     return 0
 
 

@@ -1,0 +1,53 @@
+"""Renderer speed on this machine's llvmpipe (EGL headless): the ICT head (26,719 vertices, 57 shapes, every
+weight non-zero) at 640x480. GPU blending against uploading CPU-blended vertices every frame, in one run."""
+
+import time
+
+import numpy as np
+from common import private_cache
+
+private_cache()
+from app.data import ict_dir  # noqa: E402
+from keyshapes.ict import load_ict  # noqa: E402
+from render.camera import Intrinsics, look_at_model  # noqa: E402
+from render.context import headless_context  # noqa: E402
+from render.renderer import Renderer  # noqa: E402
+
+FRAMES = 120
+
+
+def fps(renderer, pose, weights, readback):
+    ctx = renderer.ctx
+    for w in weights[:5]:  # warm up: shader compile, first uploads
+        renderer.draw(w, *pose)
+    ctx.finish()
+    runs = []
+    for _ in range(3):
+        t = time.perf_counter()
+        for w in weights:
+            renderer.draw(w, *pose)
+            if readback:
+                renderer.read_color()
+                renderer.read_depth()
+            else:
+                ctx.finish()
+        runs.append(len(weights) / (time.perf_counter() - t))
+    return float(np.median(runs))
+
+
+model = load_ict(ict_dir())
+ctx = headless_context()
+k = Intrinsics.from_fov(640, 480, 40)
+pose = look_at_model(model.neutral[model.surface], k)
+weights = np.random.default_rng(0).uniform(0.05, 0.6, (FRAMES, model.n_shapes))
+print(f"{ctx.info['GL_RENDERER']}; {model.n_vertices} vertices, {len(model.faces)} triangles, {model.n_shapes} shapes")
+results = {}
+for blend in ("gpu", "cpu"):
+    r = Renderer(ctx, model, k, blend=blend)
+    if blend == "gpu":
+        print(f"sparse deltas: {r.entries} entries ({r.entries / model.n_vertices:.1f} shapes per vertex of 57)")
+    results[blend] = (fps(r, pose, weights, False), fps(r, pose, weights, True))
+    print(f"{blend} blending: render+finish {results[blend][0]:6.1f} fps, render+colour+depth read-back "
+          f"{results[blend][1]:6.1f} fps  (median of 3 x {FRAMES} frames)")
+print(f"GPU / CPU blending: {results['gpu'][0] / results['cpu'][0]:.2f}x (render), "
+      f"{results['gpu'][1] / results['cpu'][1]:.2f}x (with read-back)")

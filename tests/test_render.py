@@ -1,0 +1,141 @@
+"""The renderer on this machine's llvmpipe (EGL, headless): GPU blending, depth in metres, pictures."""
+
+import cv2
+import numpy as np
+import pytest
+
+from keyshapes import BlendshapeModel, InputError
+from render.camera import Intrinsics, look_at_model, model_to_camera
+from render.context import headless_context
+from render.renderer import Renderer
+
+
+@pytest.fixture(scope="module")
+def ctx():
+    return headless_context()
+
+
+@pytest.fixture(scope="module")
+def mixed(ict):
+    w = np.zeros(ict.n_shapes)
+    for name, value in [("jawOpen", 0.6), ("eyeBlink_L", 1.0), ("mouthSmile_R", 0.7), ("browInnerUp_L", 0.4)]:
+        w[ict.index(name)] = value
+    return w
+
+
+def test_gpu_blending_equals_cpu_blending(ctx, ict, mixed):
+    k = Intrinsics.from_fov(640, 480, 40)
+    pose = look_at_model(ict.neutral[ict.surface], k)
+    images = []
+    for blend in ("gpu", "cpu"):
+        r = Renderer(ctx, ict, k, blend=blend)
+        r.draw(mixed, *pose)
+        images.append(r.read_color().astype(int))
+    diff = np.abs(images[0] - images[1])
+    assert diff.max() <= 4
+    # and the expression is really there: the blended face differs from the neutral one
+    r.draw(None, *pose)
+    assert np.abs(r.read_color().astype(int) - images[1]).max() > 50
+
+
+def test_depth_matches_a_ray_cast_within_1mm_at_half_a_metre(ctx, ict, mixed):
+    import open3d as o3d
+
+    k = Intrinsics(600.0, 610.0, 318.3, 241.7, 640, 480)
+    rot, t = model_to_camera(translation=(0.01, 0.03, 0.5))
+    r = Renderer(ctx, ict, k)
+    r.draw(mixed, rot, t)
+    depth = r.read_depth()
+    cam = ict.evaluate(mixed) @ rot.T + t
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(cam.astype(np.float32)), o3d.core.Tensor(ict.faces.astype(np.uint32)))
+    u, v = np.meshgrid(np.arange(640), np.arange(480))
+    rays = np.stack([np.zeros_like(u), np.zeros_like(u), np.zeros_like(u),
+                     (u - k.cx) / k.fx, (v - k.cy) / k.fy, np.ones_like(u)], axis=-1).astype(np.float32)
+    truth = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()  # direction has z = 1: t is depth
+    hit = np.isfinite(truth)
+    assert hit.mean() > 0.1
+    both = hit & (depth > 0)
+    # silhouette pixels may fall either way; everything else must agree
+    assert (hit != (depth > 0)).mean() < 0.01
+    err = np.abs(depth[both] - truth[both])
+    assert np.median(err) < 1e-4 and np.quantile(err, 0.99) < 1e-3
+    assert (depth[~hit & ~(depth > 0)] == 0).all()
+
+
+def test_projection_puts_a_vertex_on_its_pixel(ctx):
+    # a small square facing the camera; its centre projected by the intrinsics must be drawn, its corner region not
+    v = np.array([[-0.01, -0.01, 0], [0.01, -0.01, 0], [0.01, 0.01, 0], [-0.01, 0.01, 0.0]])
+    model = BlendshapeModel(v + [0.05, 0.02, 0], np.array([[0, 1, 2], [0, 2, 3]]))
+    k = Intrinsics(500.0, 500.0, 320.0, 240.0, 640, 480)
+    rot, t = model_to_camera(translation=(0, 0, 0.4))
+    r = Renderer(ctx, model, k)
+    r.draw(None, rot, t)
+    depth = r.read_depth()
+    u, v_ = k.project((np.array([[0.05, 0.02, 0]]) @ rot.T + t))[0]
+    assert u > 320 and v_ < 240  # +x model is image right, +y model (up) is image top
+    assert depth[int(round(v_)), int(round(u))] == pytest.approx(0.4, abs=1e-4)
+    ys, xs = np.nonzero(depth)
+    assert abs(xs.mean() - u) < 1.0 and abs(ys.mean() - v_) < 1.0
+    assert (xs.max() - xs.min() + 1) == pytest.approx(500 * 0.02 / 0.4, abs=1.5)
+
+
+def test_vertex_colours_are_drawn(ctx):
+    v = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0.0]]) * 0.05
+    model = BlendshapeModel(v, np.array([[0, 1, 2], [0, 2, 3]]), colors=np.tile([255, 0, 0], (4, 1)))
+    k = Intrinsics.from_fov(64, 64, 40)
+    r = Renderer(ctx, model, k)
+    r.draw(None, *model_to_camera(translation=(0, 0, 0.3)))
+    centre = r.read_color()[32, 32].astype(int)
+    assert centre[0] > 100 and centre[1] < 40 and centre[2] < 40
+
+
+def test_missing_egl_is_one_clear_line(monkeypatch):
+    import moderngl
+
+    def broken(**_):
+        raise Exception("libEGL.so.1: cannot open shared object file")
+
+    monkeypatch.setattr(moderngl, "create_context", broken)
+    with pytest.raises(InputError, match="apt-get install libegl1") as info:
+        headless_context()
+    assert "\n" not in str(info.value)
+
+
+def test_sheet_and_render_verbs_write_pictures(tmp_path, capsys, ict):
+    from app.cli import main
+    from keyshapes.model_io import save_model
+
+    names = ["eyeBlink_L", "jawOpen", "mouthSmile_L"]
+    rig = ict.with_shapes(ict.deltas[[ict.index(n) for n in names]], names)
+    rig = BlendshapeModel(rig.neutral, rig.faces, rig.deltas, rig.names, landmarks=ict.landmarks)
+    save_model(tmp_path / "rig.glb", rig)
+    assert main(["sheet", str(tmp_path / "rig.glb"), "-o", str(tmp_path / "sheet.png"), "--tile", "128"]) == 0
+    sheet = cv2.imread(str(tmp_path / "sheet.png"))
+    assert sheet.shape == (128, 8 * 128, 3)
+    tiles = [sheet[:, i * 128:(i + 1) * 128, :].astype(int) for i in range(4)]
+    assert all(np.abs(t - tiles[0]).max() > 30 for t in tiles[1:])  # each shape looks different from the neutral
+    assert main(["sheet", str(tmp_path / "rig.glb"), "--compare", str(tmp_path / "rig.glb"),
+                 "-o", str(tmp_path / "cmp.png"), "--tile", "96"]) == 0
+    assert cv2.imread(str(tmp_path / "cmp.png")).shape == (96, 4 * 2 * 96, 3)
+    (tmp_path / "w.json").write_text('{"jawOpen": 0.5}')
+    assert main(["render", str(tmp_path / "rig.glb"), "--weights", str(tmp_path / "w.json"),
+                 "-o", str(tmp_path / "one.png")]) == 0
+    assert cv2.imread(str(tmp_path / "one.png")).shape == (480, 640, 3)
+    (tmp_path / "bad.json").write_text('{"jawOpen": "wide"}')
+    assert main(["render", str(tmp_path / "rig.glb"), "--weights", str(tmp_path / "bad.json"),
+                 "-o", str(tmp_path / "x.png")]) == 2
+    assert "shape weights" in capsys.readouterr().err
+
+
+def test_gpu_blend_follows_every_frame(ctx, ict):
+    """Blended vertices are recomputed on each draw, whatever state earlier draws left in the context."""
+    k = Intrinsics.from_fov(64, 48)
+    r = Renderer(ctx, ict, k)
+    pose = model_to_camera(translation=(0, 0, 0.8))
+    for name in ("jawOpen", "eyeBlink_L", "mouthSmile_R"):
+        w = np.zeros(ict.n_shapes)
+        w[ict.index(name)] = 0.8
+        r.draw(w, *pose)
+        blended = np.frombuffer(r._blended_pos.read(), np.float32).reshape(-1, 4)[: ict.n_vertices, :3]
+        assert np.abs(blended - ict.evaluate(w)).max() < 1e-5
