@@ -74,6 +74,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", type=int, nargs=2, default=(640, 480), metavar=("W", "H"))
     p.add_argument("-o", "--output", type=Path, required=True)
     p.set_defaults(run=cmd_render)
+
+    p = verbs.add_parser("devices", help="list connected OAK cameras")
+    p.set_defaults(run=cmd_devices)
+
+    p = verbs.add_parser("record", help="record an RGB-D sequence from a camera")
+    p.add_argument("--camera", default="oak", help="oak, oak:ID, webcam or webcam:N (default: oak)")
+    p.add_argument("-o", "--output", type=Path, required=True, help="a new recording folder")
+    p.add_argument("--seconds", type=float, help="stop after this long (default: until Ctrl-C)")
+    p.add_argument("--size", type=int, nargs=2, default=(640, 480), metavar=("W", "H"))
+    p.add_argument("--fps", type=float, default=30.0)
+    p.add_argument("--calibration", type=Path, help="webcam intrinsics (JSON fx, fy, cx, cy, width, height)")
+    p.set_defaults(run=cmd_record)
+
+    p = verbs.add_parser("synth", help="synthesise an RGB-D performance of the source model with ground truth")
+    p.add_argument("-o", "--output", type=Path, required=True, help="a new recording folder")
+    p.add_argument("--frames", type=int, default=150)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--source", type=Path, help="source model (default: the sample ICT-FaceKit)")
+    p.add_argument("--identity", type=int, help="use ICT identity N (0-9) as the performer's face")
+    p.set_defaults(run=cmd_synth)
     return parser
 
 
@@ -218,6 +238,61 @@ def cmd_render(args) -> int:
     renderer.draw(weights, *look_at_model(rig.neutral, k, front_rotation(rig)))
     save_png(args.output, renderer.read_color())
     print(f"{args.output}: {args.size[0]}x{args.size[1]}")
+    return 0
+
+
+def cmd_devices(args) -> int:
+    from tracking.oak import list_devices
+
+    devices, note = list_devices()
+    for d in devices:
+        print(f"{d['id']}  {d['name']}  {d['state']}")
+    if not devices:
+        print("no OAK devices found" + (f" ({note})" if note else ""))
+    return 0
+
+
+def cmd_record(args) -> int:
+    import time
+
+    from tracking.recording import RecordingWriter
+    from tracking.sources import open_camera
+
+    source = open_camera(args.camera, *args.size, args.fps, args.calibration)
+    start = time.monotonic()
+    n = 0
+    try:
+        with RecordingWriter(args.output, source.intrinsics, device=args.camera) as writer:
+            for frame in source:
+                writer.write(frame.color, frame.depth, frame.timestamp_ns)
+                n += 1
+                if args.seconds is not None and time.monotonic() - start >= args.seconds:
+                    break
+    except KeyboardInterrupt:
+        pass
+    finally:
+        source.close()
+    print(f"{args.output}: {n} frames in {time.monotonic() - start:.1f} s")
+    return 0
+
+
+def cmd_synth(args) -> int:
+    from keyshapes.ict import with_identity
+    from tracking.synthetic import Synthetic, write_synthetic
+
+    from .progress import Progress
+    from .sources import load_source
+
+    model = load_source(args.source)
+    if args.identity is not None:
+        model = with_identity(model, data.ict_dir(), args.identity)
+    if (args.output / "meta.json").exists():
+        raise InputError(f"{args.output}: a recording is already there; choose a new folder")
+    bar = Progress()
+    write_synthetic(args.output, Synthetic(model, frames=args.frames, seed=args.seed),
+                    progress=lambda i, n: bar("synth", i, n))
+    bar.done()
+    print(f"{args.output}: {args.frames} frames with truth.jsonl")
     return 0
 
 

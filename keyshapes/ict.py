@@ -70,3 +70,19 @@ def load_ict(folder, cache: bool = True) -> BlendshapeModel:
 def skin_faces(model: BlendshapeModel) -> np.ndarray:
     """Indices of the faces whose three corners are on the matching surface."""
     return np.flatnonzero(model.surface[model.faces].all(axis=1))
+
+
+def with_identity(model: BlendshapeModel, folder, identity: int) -> BlendshapeModel:
+    """The ICT model with the neutral of identity `identity` (identities/identityNNN.obj, same topology) and the
+    template's expression deltas: another person making the same expressions."""
+    from dataclasses import replace
+
+    from .mesh_io import read_obj_positions
+
+    path = Path(folder) / "identities" / f"identity{identity:03d}.obj"
+    if not path.is_file():
+        raise InputError(f"{path}: no such ICT identity; use 0-9")
+    positions, _ = read_obj_positions(path)
+    if len(positions) != model.n_vertices:
+        raise InputError(f"{path}: {len(positions)} vertices, the model has {model.n_vertices}")
+    return replace(model, neutral=positions * CM)
