@@ -94,6 +94,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--source", type=Path, help="source model (default: the sample ICT-FaceKit)")
     p.add_argument("--identity", type=int, help="use ICT identity N (0-9) as the performer's face")
     p.set_defaults(run=cmd_synth)
+
+    p = verbs.add_parser("track", help="track head pose and blendshape weights through a recording (JSON lines)")
+    p.add_argument("recording", type=Path, help="a recording folder (or TUM RGB-D folder)")
+    p.add_argument("-o", "--output", type=Path, required=True, help="track.jsonl")
+    p.add_argument("--source", type=Path, help="source model (default: the sample ICT-FaceKit)")
+    p.add_argument("--no-calibrate", action="store_true", help="track with the template's own face")
+    p.set_defaults(run=cmd_track)
     return parser
 
 
@@ -293,6 +300,32 @@ def cmd_synth(args) -> int:
                     progress=lambda i, n: bar("synth", i, n))
     bar.done()
     print(f"{args.output}: {args.frames} frames with truth.jsonl")
+    return 0
+
+
+def cmd_track(args) -> int:
+    from keyshapes.atomic import atomic_path
+    from tracking.sources import open_recording
+    from tracking.tracker import Tracker
+
+    from .progress import Progress
+    from .sources import load_source
+
+    recording = open_recording(args.recording)
+    tracker = Tracker(load_source(args.source))
+    bar = Progress()
+    tracked = 0
+    fit_ms = []
+    with atomic_path(args.output) as tmp, open(tmp, "w") as out:
+        for frame in recording:
+            record = tracker.track(frame)
+            tracked += record["status"] == "tracked"
+            fit_ms.append(record["timings_ms"].get("total", 0.0))
+            out.write(json.dumps(record) + "\n")
+            bar("track", frame.index + 1, len(recording))
+    bar.done()
+    recording.close()
+    print(f"{args.output}: {tracked} of {len(recording)} frames tracked, median {np.median(fit_ms):.1f} ms a frame")
     return 0
 
 

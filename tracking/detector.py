@@ -1,6 +1,6 @@
 """Facial landmarks on colour images: dlib's HOG face detector and 68-point shape predictor.
 
-`LandmarkDetector` is the one small interface (`find`, `landmarks`); `Dlib68` implements it. The tracker detects
+`LandmarkDetector` is the one small interface (`find`, `find_near`, `landmarks`); `Dlib68` implements it. The tracker detects
 only when the face is lost; otherwise it predicts from the previous frame's landmarks, and the shape predictor
 alone costs about a millisecond.
 """
@@ -17,6 +17,9 @@ from .models import shape_predictor_68
 class LandmarkDetector(Protocol):
     def find(self, gray: np.ndarray) -> tuple[tuple[int, int, int, int], float] | None:
         """The most confident face box (left, top, right, bottom) and its score, or None."""
+
+    def find_near(self, gray: np.ndarray, box) -> tuple[tuple[int, int, int, int], float] | None:
+        """Like `find`, but only around a box where the face was (cheap; confirms the face is still there)."""
 
     def landmarks(self, gray: np.ndarray, box) -> np.ndarray:
         """68 points `(68,2)` in pixels inside `box`."""
@@ -41,14 +44,27 @@ class Dlib68:
         r = rects[best]
         return (r.left(), r.top(), r.right(), r.bottom()), float(scores[best])
 
+    def find_near(self, gray: np.ndarray, box, face_px: int = 80):
+        """The detector run only on the region around `box`, scaled so the face is ~`face_px` wide (dlib's
+        smallest face is 80 px): a few milliseconds instead of tens for the whole frame."""
+        import cv2
+
+        x0, y0, x1, y1 = box
+        w, h = x1 - x0, y1 - y0
+        left, top = int(max(x0 - 0.5 * w, 0)), int(max(y0 - 0.5 * h, 0))
+        right, bottom = int(min(x1 + 0.5 * w, gray.shape[1])), int(min(y1 + 0.5 * h, gray.shape[0]))
+        if right - left < 8 or bottom - top < 8:
+            return None
+        scale = min(1.0, 1.25 * face_px / max(w, 1.0))
+        crop = cv2.resize(gray[top:bottom, left:right], None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        found = self.find(crop)
+        if found is None:
+            return None
+        (a, b, c, d), score = found
+        return (a / scale + left, b / scale + top, c / scale + left, d / scale + top), score
+
     def landmarks(self, gray: np.ndarray, box) -> np.ndarray:
         rect = self._dlib.rectangle(*(int(round(v)) for v in box))
         shape = self._predictor(np.ascontiguousarray(gray), rect)
         return np.array([[p.x, p.y] for p in shape.parts()], dtype=np.float64)
 
-
-def box_of(points: np.ndarray, grow: float = 0.1) -> tuple[float, float, float, float]:
-    """A face box around landmarks, the way dlib's detector frames a face (a little wider than the points)."""
-    lo, hi = points.min(axis=0), points.max(axis=0)
-    pad = grow * (hi - lo)
-    return (lo[0] - pad[0], lo[1] - pad[1], hi[0] + pad[0], hi[1] + pad[1])

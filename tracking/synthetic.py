@@ -163,7 +163,7 @@ def performance(names: list, frames: int, fps: float = 30.0, seed: int = 0) -> t
                       8 * _smooth_noise(rng, t, 0.1)], axis=1)
     rotations = Rotation.from_euler("xyz", euler, degrees=True).as_matrix()
     positions = np.stack([0.03 * _smooth_noise(rng, t, 0.1), 0.02 * _smooth_noise(rng, t, 0.1),
-                          0.55 + 0.05 * _smooth_noise(rng, t, 0.07)], axis=1)
+                          0.5 + 0.05 * _smooth_noise(rng, t, 0.07)], axis=1)
     return w, rotations, positions
 
 
@@ -179,7 +179,7 @@ class Synthetic:
         from render.renderer import Renderer
 
         self.model = model
-        self.intrinsics = intrinsics or Intrinsics.from_fov(640, 480, 60.0)
+        self.intrinsics = intrinsics or Intrinsics.from_fov(640, 480, 57.0)  # a Kinect's field of view
         self.weights, self.rotations, self.positions = performance(model.names, frames, fps, seed)
         self.fps, self.noise, self.seed = fps, noise, seed
         self.pivot = model.landmark_positions().mean(axis=0)

@@ -1,0 +1,252 @@
+"""Fitting the source model to one RGB-D frame: rigid head pose (6 DOF) and blendshape weights in [0, 1].
+
+Terms: 2D landmark reprojection; 3D landmarks lifted from depth where it is valid; point-to-plane residuals
+between sampled front-facing face vertices and the depth map (projective association); a temporal prior and a
+small sparsity prior on the weights. Pose and weights alternate: Gauss-Newton on the pose, then a bounded
+linear least-squares problem over the precomputed deltas of the sampled points only (no full-mesh work).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from keyshapes.model import BlendshapeModel
+
+from .frames import Intrinsics
+
+
+@dataclass(frozen=True)
+class FitWeights:
+    """Noise scales (a residual of one scale costs 1) and prior strengths."""
+
+    landmark_px: float = 2.0       # 2D landmark noise, pixels
+    landmark_m: float = 0.003      # 3D landmark noise (depth at a landmark), metres
+    plane_m: float = 0.0015        # point-to-plane noise, metres
+    temporal: float = 2.0          # pull of the previous frame's weights (per weight, in units of one residual)
+    sparsity: float = 0.5          # L1 pull toward 0 (per weight)
+    outlier_m: float = 0.012       # depth associations farther than this are ignored
+    samples: int = 300             # face vertices used by the depth term
+
+
+@dataclass
+class Fit:
+    rotation: np.ndarray
+    translation: np.ndarray
+    weights: np.ndarray
+    residual_px: float = 0.0
+    depth_points: int = 0
+    iterations: int = 0
+    timings: dict = field(default_factory=dict)
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrices `(k,3,3)` of vectors `(k,3)`."""
+    z = np.zeros(len(v))
+    return np.stack([np.stack([z, -v[:, 2], v[:, 1]], 1), np.stack([v[:, 2], z, -v[:, 0]], 1),
+                     np.stack([-v[:, 1], v[:, 0], z], 1)], 1)
+
+
+def box_qp(h: np.ndarray, g: np.ndarray, x0: np.ndarray, iterations: int = 80) -> np.ndarray:
+    """min ½xᵀHx − gᵀx over 0 ≤ x ≤ 1 by accelerated projected gradient (FISTA), warm-started at `x0`.
+
+    A 57-variable QP: a few dozen matrix-vector products beat any general solver's set-up cost here.
+    """
+    step = 1.0 / np.linalg.eigvalsh(h)[-1]
+    x = y = np.clip(x0, 0, 1)
+    t = 1.0
+    for _ in range(iterations):
+        x_new = np.clip(y - step * (h @ y - g), 0, 1)
+        t_new = 0.5 * (1 + np.sqrt(1 + 4 * t * t))
+        y = x_new + ((t - 1) / t_new) * (x_new - x)
+        x, t = x_new, t_new
+    return x
+
+
+class Fitter:
+    """State-free fitting against a model: precomputes the landmark and sample-point bases once."""
+
+    def __init__(self, model: BlendshapeModel, weights: FitWeights = FitWeights(), face_region: np.ndarray | None = None,
+                 seed: int = 0):
+        self.model, self.w = model, weights
+        self.k = model.n_shapes
+        marks = model.landmarks
+        corners = model.faces[marks.face]  # (51,3)
+        self.l0 = np.einsum("ij,ijc->ic", marks.bary, model.neutral[corners])
+        self.lb = np.einsum("ij,kijc->ick", marks.bary, model.deltas[:, corners])  # (51,3,k)
+        region = np.flatnonzero(model.surface) if face_region is None else face_region
+        from keyshapes.gradients import vertex_normals
+
+        normals = vertex_normals(model.neutral, model.faces)
+        # Front-facing face vertices, drawn with probability growing with how far the key shapes move them:
+        # the eyelids and lips carry the expression, the forehead mostly the pose; half the draw is uniform.
+        front = region[normals[region, 2] > 0.3]
+        motion = np.linalg.norm(model.deltas[:, front], axis=2).sum(axis=0)
+        p = 0.5 / len(front) + 0.5 * motion / motion.sum()
+        rng = np.random.default_rng(seed)
+        self.samples = np.sort(rng.choice(front, size=min(weights.samples, len(front)), replace=False, p=p / p.sum()))
+        self.v0 = model.neutral[self.samples]
+        self.vb = np.moveaxis(model.deltas[:, self.samples], 0, 2)  # (m,3,k)
+        self.n0 = normals[self.samples]
+
+    # --- geometry of the current estimate --------------------------------------------------------------
+
+    def landmarks3d(self, w: np.ndarray) -> np.ndarray:
+        return self.l0 + self.lb @ w
+
+    def points(self, w: np.ndarray) -> np.ndarray:
+        return self.v0 + self.vb @ w
+
+    # --- residual blocks: (residuals r, jacobian wrt camera-space points dX) --------------------------
+
+    @staticmethod
+    def _project(x: np.ndarray, k: Intrinsics):
+        z = x[:, 2]
+        uv = np.stack([k.fx * x[:, 0] / z + k.cx, k.fy * x[:, 1] / z + k.cy], axis=1)
+        j = np.zeros((len(x), 2, 3))
+        j[:, 0, 0] = k.fx / z
+        j[:, 0, 2] = -k.fx * x[:, 0] / z**2
+        j[:, 1, 1] = k.fy / z
+        j[:, 1, 2] = -k.fy * x[:, 1] / z**2
+        return uv, j
+
+    def _depth_pairs(self, x: np.ndarray, normals_cam: np.ndarray, depth: np.ndarray, k: Intrinsics):
+        """Projective association: each sampled point meets the depth pixel it projects to. The plane's normal
+        comes from the depth map where the four neighbours are measured, else from the model's vertex normal,
+        so a single valid pixel among holes still counts.
+        Returns indices of valid samples, target points q `(s,3)` and normals `(s,3)`."""
+        h, wdt = depth.shape
+        u = np.round(k.fx * x[:, 0] / x[:, 2] + k.cx).astype(int)
+        v = np.round(k.fy * x[:, 1] / x[:, 2] + k.cy).astype(int)
+        inside = (u >= 1) & (u < wdt - 1) & (v >= 1) & (v < h - 1) & (x[:, 2] > 0)
+        facing = (normals_cam * x).sum(axis=1) < 0  # only vertices that face the camera can be seen
+        idx = np.flatnonzero(inside & facing)
+        u, v = u[idx], v[idx]
+        z = depth[v, u]
+        ok = z > 0
+        idx, u, v, z = idx[ok], u[ok], v[ok], z[ok]
+
+        def back(uu, vv, zz):
+            return np.stack([(uu - k.cx) / k.fx * zz, (vv - k.cy) / k.fy * zz, zz], axis=1)
+
+        zr, zl, zd, zu = depth[v, u + 1], depth[v, u - 1], depth[v + 1, u], depth[v - 1, u]
+        q = back(u, v, z)
+        n = np.cross(back(u + 1, v, zr) - back(u - 1, v, zl), back(u, v + 1, zd) - back(u, v - 1, zu))
+        n /= np.linalg.norm(n, axis=1, keepdims=True) + 1e-12
+        n *= -np.sign((n * q).sum(axis=1, keepdims=True))  # toward the camera
+        measured = (zr > 0) & (zl > 0) & (zd > 0) & (zu > 0)
+        n = np.where(measured[:, None], n, normals_cam[idx])
+        return idx, q, n
+
+    def lift_landmarks(self, uv: np.ndarray, depth: np.ndarray, k: Intrinsics):
+        """3D landmarks `(51,3)` from the depth under each 2D landmark (median of a 3x3 patch), and a mask."""
+        h, wdt = depth.shape
+        u = np.clip(np.round(uv[:, 0]).astype(int), 1, wdt - 2)
+        v = np.clip(np.round(uv[:, 1]).astype(int), 1, h - 2)
+        patch = np.stack([depth[v + dv, u + du] for dv in (-1, 0, 1) for du in (-1, 0, 1)], axis=1)
+        patch = np.where(patch > 0, patch, np.nan)
+        valid = np.isfinite(patch).sum(axis=1) >= 2
+        z = np.where(valid, np.nanmedian(np.where(valid[:, None], patch, 1.0), axis=1), 0.0)
+        p = np.stack([(uv[:, 0] - k.cx) / k.fx * z, (uv[:, 1] - k.cy) / k.fy * z, z], axis=1)
+        return p, valid
+
+    # --- the fit ----------------------------------------------------------------------------------------
+
+    def initial_pose(self, uv: np.ndarray, k: Intrinsics, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pose from the 2D landmarks alone (PnP on the current shape), with the model's face toward the camera."""
+        from render.camera import MODEL_TO_CAMERA
+
+        obj = self.landmarks3d(w)
+        r0 = MODEL_TO_CAMERA
+        rvec0, _ = cv2.Rodrigues(r0)
+        size = np.ptp(obj[:, 0])
+        z0 = k.fx * size / max(np.ptp(uv[:, 0]), 1.0)
+        centre = uv.mean(axis=0)
+        t0 = np.array([(centre[0] - k.cx) / k.fx * z0, (centre[1] - k.cy) / k.fy * z0, z0]) - r0 @ obj.mean(axis=0)
+        ok, rvec, tvec = cv2.solvePnP(obj, uv, k.matrix(), None, rvec0, t0.reshape(3, 1), useExtrinsicGuess=True,
+                                      flags=cv2.SOLVEPNP_ITERATIVE)
+        if not ok:
+            return r0, t0
+        return cv2.Rodrigues(rvec)[0], tvec.ravel()
+
+    def fit(self, uv: np.ndarray, depth: np.ndarray | None, k: Intrinsics, rotation=None, translation=None,
+            previous=None, outer: int = 2, pose_steps: int = 2) -> Fit:
+        """Fit pose and weights to 51 landmarks `uv (51,2)` (dlib 17-67) and a depth map (or None)."""
+        cfg = self.w
+        w_prev = np.zeros(self.k) if previous is None else np.asarray(previous, dtype=np.float64)
+        w = w_prev.copy()
+        if rotation is None:
+            rotation, translation = self.initial_pose(uv, k, w)
+        r, t = np.array(rotation, dtype=np.float64), np.array(translation, dtype=np.float64)
+        if depth is not None:
+            depth = np.where(np.isfinite(depth), depth, 0.0).astype(np.float32)
+            if not (depth > 0).any():
+                depth = None
+        lifted, lifted_ok = (self.lift_landmarks(uv, depth, k) if depth is not None
+                             else (np.zeros((len(uv), 3)), np.zeros(len(uv), bool)))
+        n_pairs = 0
+        for _ in range(outer):
+            # -- pose: Gauss-Newton on (δθ, δt), R <- exp(δθ) R
+            for _ in range(pose_steps):
+                rows_j, rows_r = [], []
+                x = self.landmarks3d(w) @ r.T + t
+                uvp, jp = self._project(x, k)
+                jx = np.concatenate([-skew(x - t), np.broadcast_to(np.eye(3), (len(x), 3, 3))], axis=2)  # dX/dξ
+                rows_j.append((jp @ jx).reshape(-1, 6) / cfg.landmark_px)
+                rows_r.append((uvp - uv).ravel() / cfg.landmark_px)
+                use3d = lifted_ok & (np.linalg.norm(x - np.where(lifted_ok[:, None], lifted, x), axis=1) < 3 * cfg.outlier_m)
+                if use3d.any():
+                    rows_j.append(jx[use3d].reshape(-1, 6) / cfg.landmark_m)
+                    rows_r.append((x[use3d] - lifted[use3d]).ravel() / cfg.landmark_m)
+                if depth is not None:
+                    xs = self.points(w) @ r.T + t
+                    idx, q, n = self._depth_pairs(xs, self.n0 @ r.T, depth, k)
+                    d = ((xs[idx] - q) * n).sum(axis=1)
+                    keep = np.abs(d) < cfg.outlier_m
+                    idx, q, n, d = idx[keep], q[keep], n[keep], d[keep]
+                    n_pairs = len(idx)
+                    if len(idx):
+                        js = np.concatenate([np.cross(xs[idx] - t, n), n], axis=1)  # nᵀ dX/dξ
+                        rows_j.append(js / cfg.plane_m)
+                        rows_r.append(d / cfg.plane_m)
+                jac = np.concatenate(rows_j)
+                res = np.concatenate(rows_r)
+                delta = np.linalg.lstsq(jac.T @ jac + 1e-6 * np.eye(6), -jac.T @ res, rcond=None)[0]
+                r = cv2.Rodrigues(delta[:3])[0] @ r
+                t = t + delta[3:]
+            # -- weights: linear least squares over the bases, bounded to [0, 1]
+            blocks_a, blocks_b = [], []
+            lm = self.landmarks3d(w)
+            x = lm @ r.T + t
+            uvp, jp = self._project(x, k)
+            rb = np.einsum("ij,njk->nik", r, self.lb)  # (51,3,k) camera-space landmark deltas
+            a2 = (jp @ rb).reshape(-1, self.k) / cfg.landmark_px
+            blocks_a.append(a2)
+            blocks_b.append((uv - uvp).ravel() / cfg.landmark_px + a2 @ w)
+            use3d = lifted_ok & (np.linalg.norm(x - np.where(lifted_ok[:, None], lifted, x), axis=1) < 3 * cfg.outlier_m)
+            if use3d.any():
+                a3 = rb[use3d].reshape(-1, self.k) / cfg.landmark_m
+                blocks_a.append(a3)
+                blocks_b.append((lifted[use3d] - (self.l0[use3d] @ r.T + t)).ravel() / cfg.landmark_m)
+            if depth is not None:
+                xs = self.points(w) @ r.T + t
+                idx, q, n = self._depth_pairs(xs, self.n0 @ r.T, depth, k)
+                d = ((xs[idx] - q) * n).sum(axis=1)
+                keep = np.abs(d) < cfg.outlier_m
+                idx, q, n = idx[keep], q[keep], n[keep]
+                n_pairs = len(idx)
+                if len(idx):
+                    rv = np.einsum("ij,njk->nik", r, self.vb[idx])  # (s,3,k)
+                    ap = np.einsum("nc,nck->nk", n, rv) / cfg.plane_m
+                    blocks_a.append(ap)
+                    blocks_b.append(((q - (self.v0[idx] @ r.T + t)) * n).sum(axis=1) / cfg.plane_m)
+            a = np.concatenate(blocks_a)
+            b = np.concatenate(blocks_b)
+            h = a.T @ a + cfg.temporal * np.eye(self.k)
+            g = a.T @ b + cfg.temporal * w_prev - 0.5 * cfg.sparsity
+            w = box_qp(h, g, w)
+        x = self.landmarks3d(w) @ r.T + t
+        uvp, _ = self._project(x, k)
+        return Fit(r, t, w, float(np.sqrt(((uvp - uv) ** 2).sum(axis=1).mean())), n_pairs, outer)

@@ -1,0 +1,151 @@
+"""The tracker: frames in, head pose and blendshape weights out, one JSON-ready record per frame.
+
+Detect over the whole frame only when the face is lost; otherwise a detection confined to the region around the
+previous face confirms it is still there, and the shape predictor starts from the previous frame's landmarks.
+The fitter warm-starts from the previous frame; One Euro filters smooth weights and pose. A frame with no face
+eases the weights back to neutral. Duplicated frames repeat the last result; frames older than the last one
+are fitted on their own without touching the tracker's state.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from keyshapes.model import BlendshapeModel
+
+from .detector import Dlib68
+from .filters import OneEuro
+from .fitter import FitWeights, Fitter
+from .frames import RGBDFrame
+
+
+@dataclass(frozen=True)
+class TrackerOptions:
+    """Filter and recovery settings (One Euro: `min_cutoff` Hz at rest, `beta` opening with speed)."""
+
+    weights_min_cutoff: float = 8.0   # speech moves the jaw at ~4 Hz: a lower cut-off flattens it
+    weights_beta: float = 5.0
+    pose_min_cutoff: float = 10.0
+    pose_beta: float = 20.0
+    lost_decay: float = 0.8        # weights multiply by this each frame without a face
+    max_residual_px: float = 8.0   # a worse fit means the landmarks drifted: detect again
+
+
+class Tracker:
+    def __init__(self, model: BlendshapeModel, detector=None, fit_weights: FitWeights = FitWeights(),
+                 options: TrackerOptions = TrackerOptions(), face_region: np.ndarray | None = None):
+        self.model = model
+        self.detector = detector
+        self.fitter = Fitter(model, fit_weights, face_region=face_region)
+        self.options = options
+        self.reset()
+
+    def reset(self) -> None:
+        o = self.options
+        self.weights = np.zeros(self.model.n_shapes)
+        self.rotation = self.translation = None
+        self.landmarks68 = None
+        self.box_offset = np.array([-0.1, -0.1, 0.1, 0.1])
+        self.last = None
+        self.f_weights = OneEuro(o.weights_min_cutoff, o.weights_beta)
+        self.f_pose = OneEuro(o.pose_min_cutoff, o.pose_beta)
+
+    def _landmarks(self, gray: np.ndarray, timings: dict):
+        """68 points: from the previous frame's face box when tracking, from the detector otherwise.
+
+        The shape predictor was trained on detector boxes, so the tracked box keeps the detector's framing:
+        the box is stored relative to the landmarks' bounds at detection and carried along with them.
+        """
+        if self.detector is None:
+            self.detector = Dlib68()
+        t = time.perf_counter()
+        if self.landmarks68 is not None:
+            # confirm the face is still there, near where it was, then predict from the carried box
+            found = self.detector.find_near(gray, self._box_from(self.landmarks68))
+            timings["detect"] = 1000 * (time.perf_counter() - t)
+            if found is None:
+                return None
+            t = time.perf_counter()
+            points = self.detector.landmarks(gray, self._box_from(self.landmarks68))
+            timings["landmarks"] = 1000 * (time.perf_counter() - t)
+            return points
+        found = self.detector.find(gray)
+        timings["detect"] = 1000 * (time.perf_counter() - t)
+        if found is None:
+            return None
+        t = time.perf_counter()
+        points = self.detector.landmarks(gray, found[0])
+        timings["landmarks"] = 1000 * (time.perf_counter() - t)
+        lo, hi = points.min(axis=0), points.max(axis=0)
+        self.box_offset = (np.asarray(found[0], dtype=float) - np.r_[lo, hi]) / np.tile(hi - lo, 2)
+        return points
+
+    def _box_from(self, points: np.ndarray):
+        lo, hi = points.min(axis=0), points.max(axis=0)
+        return tuple(np.r_[lo, hi] + self.box_offset * np.tile(hi - lo, 2))
+
+    def track(self, frame: RGBDFrame, landmarks: np.ndarray | None = None) -> dict:
+        """One record: {"frame", "timestamp_ns", "status", "pose": {"R", "t"}, "weights", "landmarks2d",
+        "timings_ms"}. `landmarks` (68 or 51 points) skips the detector (for ground-truth tests)."""
+        start = time.perf_counter()
+        if self.last is not None and frame.timestamp_ns == self.last["timestamp_ns"]:
+            return {**self.last, "frame": frame.index, "timings_ms": {"total": 0.0}}
+        stale = self.last is not None and frame.timestamp_ns < self.last["timestamp_ns"]
+        timings = {}
+        if landmarks is None:
+            points = self._landmarks(cv2.cvtColor(frame.color, cv2.COLOR_RGB2GRAY), timings)
+        else:
+            points = np.asarray(landmarks, dtype=np.float64)
+            points = np.vstack([np.full((17, 2), np.nan), points]) if len(points) == 51 else points
+        if points is None:
+            return self._lost(frame, timings, start, stale)
+        t = time.perf_counter()
+        fit = self.fitter.fit(points[17:], frame.depth, frame.intrinsics, self.rotation, self.translation,
+                              self.weights)
+        timings["fit"] = 1000 * (time.perf_counter() - t)
+        if fit.residual_px > self.options.max_residual_px and self.rotation is not None:
+            # the warm start led astray (a sudden turn): fit again from the landmarks alone
+            fit = self.fitter.fit(points[17:], frame.depth, frame.intrinsics, None, None, np.zeros(self.model.n_shapes))
+        if fit.residual_px > self.options.max_residual_px:
+            return self._lost(frame, timings, start, stale)
+        seconds = frame.timestamp_ns * 1e-9
+        t = time.perf_counter()
+        if stale:
+            weights, rotation, translation = fit.weights, fit.rotation, fit.translation
+        else:
+            self.rotation, self.translation, self.weights = fit.rotation, fit.translation, fit.weights
+            self.landmarks68 = points if np.isfinite(points).all() else None
+            weights = np.clip(self.f_weights(fit.weights, seconds), 0, 1)
+            pose = self.f_pose(np.r_[cv2.Rodrigues(fit.rotation)[0].ravel(), fit.translation], seconds)
+            rotation, translation = cv2.Rodrigues(pose[:3])[0], pose[3:]
+        timings["filter"] = 1000 * (time.perf_counter() - t)
+        return self._record(frame, "tracked", rotation, translation, weights, points, timings, start, stale)
+
+    def _lost(self, frame, timings, start, stale):
+        if not stale:
+            self.landmarks68 = None
+            self.weights = self.weights * self.options.lost_decay
+            self.f_weights.reset()
+            self.f_pose.reset()
+            self.rotation = self.translation = None
+        rotation = np.eye(3) if self.last is None else np.array(self.last["pose"]["R"])
+        translation = np.zeros(3) if self.last is None else np.array(self.last["pose"]["t"])
+        return self._record(frame, "lost", rotation, translation, self.weights, None, timings, start, stale)
+
+    def _record(self, frame, status, rotation, translation, weights, points, timings, start, stale):
+        timings["total"] = 1000 * (time.perf_counter() - start)
+        record = {
+            "frame": frame.index, "timestamp_ns": frame.timestamp_ns, "status": status,
+            "pose": {"R": np.asarray(rotation).tolist(), "t": np.asarray(translation).tolist()},
+            "weights": {n: float(v) for n, v in zip(self.model.names, weights)},
+            "landmarks2d": None if points is None else [None if not np.isfinite(p).all() else [float(p[0]), float(p[1])]
+                                                         for p in points],
+            "timings_ms": {k: round(v, 3) for k, v in timings.items()},
+        }
+        if not stale:
+            self.last = record
+        return record
