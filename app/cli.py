@@ -101,6 +101,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--source", type=Path, help="source model (default: the sample ICT-FaceKit)")
     p.add_argument("--no-calibrate", action="store_true", help="track with the template's own face")
     p.set_defaults(run=cmd_track)
+
+    p = verbs.add_parser("demo", help="run the whole product on the sample data (writes demo-output/)")
+    p.add_argument("-o", "--output", type=Path, default=Path("demo-output"))
+    p.add_argument("--frames", type=int, default=90, help="length of the synthetic performance")
+    p.set_defaults(run=cmd_demo)
+
+    for name, helptext in (("live", "drive an avatar from a camera"), ("replay", "drive an avatar from a recording")):
+        p = verbs.add_parser(name, help=helptext)
+        if name == "replay":
+            p.add_argument("recording", type=Path)
+            p.add_argument("--every-frame", action="store_true", help="process every frame (offline renders)")
+        else:
+            p.add_argument("--camera", default="oak", help="oak, oak:ID, webcam or webcam:N (default: oak)")
+            p.add_argument("--record", type=Path, help="also record the camera into this new folder")
+        p.add_argument("--rig", type=Path, required=True, help="the avatar rig (.glb or .npz from retarget keyshapes)")
+        p.add_argument("--source", type=Path, help="source model (default: the sample ICT-FaceKit)")
+        p.add_argument("--video", type=Path, help="write the side-by-side (camera | fit | avatar) as MP4")
+        p.add_argument("--avatar-video", type=Path, help="write the avatar alone as MP4")
+        p.add_argument("--frames", type=Path, dest="frames_dir", help="write side-by-side PNG frames into DIR")
+        p.add_argument("--osc", nargs="?", const="127.0.0.1:39539", metavar="HOST:PORT",
+                       help="stream VMC over OSC/UDP (default 127.0.0.1:39539)")
+        p.add_argument("--window", action="store_true", help="show the session in a window")
+        p.set_defaults(run=cmd_session)
     return parser
 
 
@@ -327,6 +350,77 @@ def cmd_track(args) -> int:
     recording.close()
     print(f"{args.output}: {tracked} of {len(recording)} frames tracked, median {np.median(fit_ms):.1f} ms a frame")
     return 0
+
+
+def cmd_demo(args) -> int:
+    from .demo import run_demo
+
+    run_demo(args.output, args.frames)
+    return 0
+
+
+def cmd_session(args) -> int:
+    from keyshapes.model_io import load_model
+    from render.context import headless_context
+    from tracking.sources import open_camera, open_recording
+    from tracking.tracker import Tracker
+
+    from .outputs import FramesOutput, VideoOutput, VmcOutput
+    from .session import Session, Views
+    from .sources import load_source
+
+    if args.window:
+        raise InputError("--window is not available yet; use --video, --frames or --osc")
+    rig = load_model(args.rig)
+    source_model = load_source(args.source)
+    outputs = []
+    if args.video:
+        outputs.append(VideoOutput(args.video))
+    if args.avatar_video:
+        outputs.append(VideoOutput(args.avatar_video, picture="avatar"))
+    if args.frames_dir:
+        outputs.append(FramesOutput(args.frames_dir))
+    if args.osc:
+        outputs.append(VmcOutput(args.osc))
+    if not outputs:
+        raise InputError("no output: add --video FILE, --avatar-video FILE, --frames DIR or --osc [HOST:PORT]")
+    if getattr(args, "recording", None) is not None:
+        frames = open_recording(args.recording)
+        every = args.every_frame
+    else:
+        frames = open_camera(args.camera)
+        every = False
+        if args.record:
+            frames = _recording_tee(frames, args.record)
+    needs_pictures = any(not isinstance(o, VmcOutput) for o in outputs)
+    views = Views(headless_context(), source_model, rig, frames.intrinsics) if needs_pictures else None
+    stats = Session(frames, Tracker(source_model), outputs, views, every_frame=every).run()
+    summary = stats.summary()
+    print(f"done: {stats.line()}")
+    bound = max(summary["stages"], key=lambda k: summary["stages"][k]["median_ms"])
+    print(f"the slowest stage is {bound} ({summary['stages'][bound]['median_ms']:.1f} ms median)")
+    return 0
+
+
+def _recording_tee(source, folder):
+    """A camera source that also writes every frame it yields into a new recording."""
+    from tracking.recording import RecordingWriter
+
+    writer = RecordingWriter(folder, source.intrinsics, device="live")
+
+    class Tee:
+        intrinsics = source.intrinsics
+
+        def __iter__(self):
+            for frame in source:
+                writer.write(frame.color, frame.depth, frame.timestamp_ns)
+                yield frame
+
+        def close(self):
+            source.close()
+            writer.close()
+
+    return Tee()
 
 
 if __name__ == "__main__":

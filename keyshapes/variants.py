@@ -85,6 +85,13 @@ def warped(model: BlendshapeModel, warp: str, **kwargs) -> BlendshapeModel:
     return BlendshapeModel(v, model.faces, landmarks=model.landmarks)
 
 
+def cartoon(model: BlendshapeModel) -> BlendshapeModel:
+    """A cartoonish head from `model`: eyes 1.6x larger, mouth 1.3x wider, a short muzzle (the demo's avatar)."""
+    points = model.landmark_positions()
+    v = snout(wider_mouth(bigger_eyes(model.neutral, points, 1.6), points, 1.3), points, 0.35)
+    return BlendshapeModel(v, model.faces, landmarks=model.landmarks)
+
+
 def remeshed(model: BlendshapeModel, fraction: float = 1 / 3) -> tuple[BlendshapeModel, np.ndarray]:
     """A decimated copy (quadric decimation to `fraction` of the faces: new topology, coarser) with landmarks
     on its surface, and the model's key shapes interpolated onto its vertices `(k, n', 3)` as ground truth."""

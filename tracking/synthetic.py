@@ -175,15 +175,13 @@ class Synthetic:
 
     def __init__(self, model: BlendshapeModel, frames: int = 150, seed: int = 0, intrinsics: Intrinsics | None = None,
                  fps: float = 30.0, noise: DepthNoise | None = DepthNoise(), ctx=None):
-        from render.context import headless_context
-        from render.renderer import Renderer
-
         self.model = model
         self.intrinsics = intrinsics or Intrinsics.from_fov(640, 480, 57.0)  # a Kinect's field of view
         self.weights, self.rotations, self.positions = performance(model.names, frames, fps, seed)
         self.fps, self.noise, self.seed = fps, noise, seed
         self.pivot = model.landmark_positions().mean(axis=0)
-        self.renderer = Renderer(ctx or headless_context(), painted(model), self.intrinsics, background=(0.42, 0.44, 0.47))
+        self.ctx = ctx
+        self.renderer = None  # made on first use, in the thread that iterates (GL contexts belong to one thread)
 
     def __len__(self) -> int:
         return len(self.weights)
@@ -202,6 +200,12 @@ class Synthetic:
         return int(round(i * 1e9 / self.fps))
 
     def __iter__(self):
+        if self.renderer is None:
+            from render.context import headless_context
+            from render.renderer import Renderer
+
+            self.renderer = Renderer(self.ctx or headless_context(), painted(self.model), self.intrinsics,
+                                     background=(0.42, 0.44, 0.47))
         rng = np.random.default_rng(self.seed + 1)
         for i in range(len(self)):
             self.renderer.draw(self.weights[i], *self.pose(i))
@@ -211,6 +215,24 @@ class Synthetic:
             if self.noise is not None:
                 depth = self.noise.apply(depth, self.intrinsics, rng)
             yield RGBDFrame(color, depth, self.intrinsics, self.timestamp(i), i), self.truth(i)
+
+    def close(self) -> None:
+        pass
+
+    def frames(self) -> "SyntheticFrames":
+        """The same sequence as a plain frame source (frames only, no truth)."""
+        return SyntheticFrames(self)
+
+
+class SyntheticFrames:
+    def __init__(self, synthetic: Synthetic):
+        self.synthetic, self.intrinsics = synthetic, synthetic.intrinsics
+
+    def __len__(self) -> int:
+        return len(self.synthetic)
+
+    def __iter__(self):
+        return (frame for frame, _ in self.synthetic)
 
     def close(self) -> None:
         pass

@@ -1,0 +1,137 @@
+"""Where a session's frames go: PNG frames, MP4 video, and the VMC protocol over OSC/UDP.
+
+Every output has `write(item)` and `close()`; an item is a dict with the frame's record (the tracker's JSON)
+and the pictures made for it ("camera", "fit", "avatar", "side_by_side").
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from keyshapes.arkit import to_arkit
+from keyshapes.errors import InputError
+from render.camera import MODEL_TO_CAMERA
+from render.images import save_png
+
+VMC_PORT = 39539
+
+
+class FramesOutput:
+    """PNG frames `DIR/000000.png`, ... of one picture (default the side-by-side)."""
+
+    def __init__(self, folder, picture: str = "side_by_side"):
+        self.folder, self.picture = Path(folder), picture
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.count = 0
+
+    def write(self, item: dict) -> None:
+        save_png(self.folder / f"{self.count:06d}.png", item[self.picture])
+        self.count += 1
+
+    def close(self) -> None:
+        pass
+
+
+class VideoOutput:
+    """An MP4 of one picture through OpenCV's writer, written to a temporary name and renamed on close."""
+
+    def __init__(self, path, fps: float = 30.0, picture: str = "side_by_side"):
+        self.path, self.fps, self.picture = Path(path), fps, picture
+        if self.path.suffix.lower() not in (".mp4", ".avi"):
+            raise InputError(f"{path}: name the video .mp4 (or .avi)")
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._tmp = self.path.with_name(f".{self.path.stem}.part{self.path.suffix}")
+        self.writer = None
+        self.count = 0
+
+    def write(self, item: dict) -> None:
+        image = item[self.picture]
+        if self.writer is None:
+            fourcc = cv2.VideoWriter_fourcc(*("mp4v" if self.path.suffix.lower() == ".mp4" else "MJPG"))
+            self.writer = cv2.VideoWriter(str(self._tmp), fourcc, self.fps, (image.shape[1], image.shape[0]))
+            if not self.writer.isOpened():
+                raise InputError(f"{self.path}: OpenCV cannot write this video format")
+        self.writer.write(cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+        self.count += 1
+
+    def close(self) -> None:
+        """Finish the file: renamed into place when it has frames, removed when it has none."""
+        if self.writer is not None:
+            self.writer.release()
+            self.writer = None
+            if self.count:
+                self._tmp.replace(self.path)
+            else:
+                self._tmp.unlink(missing_ok=True)
+
+
+def head_pose_unity(record: dict) -> tuple[list, list]:
+    """The head's position and rotation quaternion (x, y, z, w) in Unity's frame (left-handed, y up, metres),
+    as VMC expects: model space is right-handed with +z toward the camera, so z flips."""
+    from scipy.spatial.transform import Rotation
+
+    r_model = MODEL_TO_CAMERA.T @ np.asarray(record["pose"]["R"])  # the head's rotation in model space
+    t = MODEL_TO_CAMERA.T @ np.asarray(record["pose"]["t"])
+    qx, qy, qz, qw = Rotation.from_matrix(r_model).as_quat()
+    return [float(t[0]), float(t[1]), float(-t[2])], [float(-qx), float(-qy), float(qz), float(qw)]
+
+
+class VmcOutput:
+    """The VMC protocol: `/VMC/Ext/Blend/Val name value` for the 52 ARKit shapes, `/VMC/Ext/Blend/Apply`, and
+    `/VMC/Ext/Bone/Pos Head px py pz qx qy qz qw`, in one OSC bundle per frame, to HOST:PORT only."""
+
+    def __init__(self, address: str = f"127.0.0.1:{VMC_PORT}"):
+        from pythonosc.udp_client import SimpleUDPClient
+
+        host, _, port = address.rpartition(":")
+        try:
+            self.client = SimpleUDPClient(host or "127.0.0.1", int(port))
+        except (ValueError, OSError) as exc:
+            raise InputError(f"--osc {address}: expected HOST:PORT ({exc})") from None
+
+    def write(self, item: dict) -> None:
+        from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
+        from pythonosc.osc_message_builder import OscMessageBuilder
+
+        record = item["record"]
+        bundle = OscBundleBuilder(IMMEDIATELY)
+
+        def message(address, *args):
+            m = OscMessageBuilder(address=address)
+            for a in args:
+                m.add_arg(a)
+            bundle.add_content(m.build())
+
+        for name, value in to_arkit(record["weights"]).items():
+            message("/VMC/Ext/Blend/Val", name, float(value))
+        message("/VMC/Ext/Blend/Apply")
+        if record["status"] == "tracked":
+            pos, quat = head_pose_unity(record)
+            message("/VMC/Ext/Bone/Pos", "Head", *[float(v) for v in pos + quat])
+        self.client.send(bundle.build())
+
+    def close(self) -> None:
+        pass
+
+
+def side_by_side(pictures: list, height: int = 480) -> np.ndarray:
+    """Pictures scaled to one height and set side by side."""
+    scaled = [p if p.shape[0] == height else cv2.resize(p, (int(round(p.shape[1] * height / p.shape[0])), height))
+              for p in pictures]
+    return np.concatenate(scaled, axis=1)
+
+
+def annotate(image: np.ndarray, record: dict, lines: list) -> np.ndarray:
+    """The camera image with the tracked landmarks and a few lines of text (fps, latency)."""
+    out = image.copy()
+    if record.get("landmarks2d"):
+        for p in record["landmarks2d"]:
+            if p is not None and all(math.isfinite(c) for c in p):
+                cv2.circle(out, (int(round(p[0])), int(round(p[1]))), 2, (60, 230, 90), -1, cv2.LINE_AA)
+    for i, text in enumerate(lines):
+        cv2.putText(out, text, (8, 20 + 18 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+    return out

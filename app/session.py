@@ -1,0 +1,198 @@
+"""Live and replay sessions: capture -> track -> render -> outputs, concurrently.
+
+Capture and tracking run on their own threads; rendering and the outputs on the calling thread (it owns the GL
+context). Queues between stages hold one item: a stage that falls behind finds only the newest frame and the
+stale ones are dropped and counted, so latency does not build up. With `every_frame` the queues block instead
+(offline renders of a recording). Ctrl-C ends the session cleanly: sources closed, files flushed.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from render.camera import MODEL_TO_CAMERA, Intrinsics, look_at_model
+from render.sheet import front_rotation
+
+from .outputs import annotate, side_by_side
+
+_END = object()
+
+
+@dataclass
+class Stats:
+    frames_in: int = 0
+    tracked: int = 0
+    dropped: int = 0
+    out: int = 0
+    stages: dict = field(default_factory=lambda: {"track": [], "render": [], "output": []})
+    latency: list = field(default_factory=list)
+    started: float = field(default_factory=time.perf_counter)
+
+    def summary(self) -> dict:
+        def stat(values):
+            v = np.asarray(values[-1000:]) if values else np.zeros(1)
+            return {"median_ms": round(float(np.median(v)) * 1000, 2), "p95_ms": round(float(np.quantile(v, 0.95)) * 1000, 2)}
+
+        elapsed = time.perf_counter() - self.started
+        return {"frames_in": self.frames_in, "tracked": self.tracked, "dropped": self.dropped, "out": self.out,
+                "fps_out": round(self.out / elapsed, 2) if elapsed > 0 else 0.0,
+                "stages": {k: stat(v) for k, v in self.stages.items()}, "latency": stat(self.latency)}
+
+    def line(self) -> str:
+        s = self.summary()
+        stages = ", ".join(f"{k} {v['median_ms']:.1f}/{v['p95_ms']:.1f}" for k, v in s["stages"].items())
+        return (f"in {s['frames_in']}  tracked {s['tracked']}  dropped {s['dropped']}  out {s['out']} "
+                f"({s['fps_out']:.1f} fps)  stages median/p95 ms: {stages}  latency {s['latency']['median_ms']:.1f}"
+                f"/{s['latency']['p95_ms']:.1f} ms")
+
+
+class Views:
+    """The session's pictures: the camera image with landmarks, the source model's fit over it, the avatar."""
+
+    def __init__(self, ctx, source_model, avatar, intrinsics: Intrinsics, size: int = 480):
+        from render.renderer import Renderer
+
+        self.fit_renderer = Renderer(ctx, source_model, intrinsics, background=(0.0, 0.0, 0.0))
+        k = Intrinsics.from_fov(size, size, 30.0)
+        self.avatar_renderer = Renderer(ctx, avatar, k)
+        self.front = front_rotation(avatar)
+        self.r0, self.t0 = look_at_model(avatar.neutral, k, self.front, margin=1.3)
+        self.centre = avatar.neutral.mean(axis=0)
+        self.avatar = avatar
+
+    def avatar_pose(self, record: dict):
+        """The avatar turned as the tracked head is turned, about its own centre, framed as at rest."""
+        if record["status"] != "tracked":
+            return self.r0, self.t0
+        head = MODEL_TO_CAMERA.T @ np.asarray(record["pose"]["R"])
+        r = MODEL_TO_CAMERA @ head @ self.front
+        return r, self.t0 + self.r0 @ self.centre - r @ self.centre
+
+    def make(self, frame, record: dict, lines: list) -> dict:
+        camera = annotate(frame.color, record, lines)
+        if record["status"] == "tracked":
+            self.fit_renderer.draw(record["weights"], np.asarray(record["pose"]["R"]), record["pose"]["t"])
+            fit = self.fit_renderer.read_color()
+            mask = (self.fit_renderer.read_depth() > 0)[..., None]
+            fit = np.where(mask, (0.35 * frame.color + 0.65 * fit).astype(np.uint8), frame.color // 2)
+        else:
+            fit = frame.color // 2
+        weights = {n: v for n, v in record["weights"].items() if n in set(self.avatar.names)}
+        self.avatar_renderer.draw(weights, *self.avatar_pose(record))
+        avatar = self.avatar_renderer.read_color()
+        return {"record": record, "camera": camera, "fit": fit, "avatar": avatar,
+                "side_by_side": side_by_side([camera, fit, avatar], frame.color.shape[0])}
+
+
+class Session:
+    """One run of a source through the tracker into outputs. `run()` returns the final `Stats`."""
+
+    def __init__(self, source, tracker, outputs: list, views: Views | None = None, every_frame: bool = False,
+                 report=print, report_every_s: float = 1.0, max_frames: int | None = None):
+        self.source, self.tracker, self.outputs, self.views = source, tracker, outputs, views
+        self.every_frame, self.report, self.report_every_s = every_frame, report, report_every_s
+        self.max_frames = max_frames
+        self.stats = Stats()
+        self.stop = threading.Event()
+        self.errors = []
+
+    def _put(self, q: queue.Queue, item) -> None:
+        if self.every_frame or item is _END:
+            while not self.stop.is_set():
+                try:
+                    q.put(item, timeout=0.1)
+                    return
+                except queue.Full:
+                    continue
+            return
+        try:
+            q.put_nowait(item)
+        except queue.Full:
+            try:
+                q.get_nowait()  # the newest frame wins
+                self.stats.dropped += 1
+            except queue.Empty:
+                pass
+            q.put_nowait(item)
+
+    def _capture(self, out: queue.Queue) -> None:
+        try:
+            for frame in self.source:
+                if self.stop.is_set():
+                    break
+                self.stats.frames_in += 1
+                self._put(out, (frame, time.perf_counter()))
+                if self.max_frames is not None and self.stats.frames_in >= self.max_frames:
+                    break
+        except Exception as exc:  # reported by the main thread, which then ends the session
+            self.errors.append(exc)
+        finally:
+            self._put(out, _END)
+
+    def _track(self, inp: queue.Queue, out: queue.Queue) -> None:
+        try:
+            while True:
+                item = inp.get()
+                if item is _END or self.stop.is_set():
+                    break
+                frame, captured = item
+                t = time.perf_counter()
+                record = self.tracker.track(frame)
+                self.stats.stages["track"].append(time.perf_counter() - t)
+                self.stats.tracked += record["status"] == "tracked"
+                self._put(out, (frame, record, captured))
+        except Exception as exc:
+            self.errors.append(exc)
+        finally:
+            self._put(out, _END)
+
+    def run(self) -> Stats:
+        frames, records = queue.Queue(maxsize=1), queue.Queue(maxsize=1)
+        threads = [threading.Thread(target=self._capture, args=(frames,), daemon=True),
+                   threading.Thread(target=self._track, args=(frames, records), daemon=True)]
+        for th in threads:
+            th.start()
+        last_report = time.perf_counter()
+        try:
+            while True:
+                try:
+                    item = records.get(timeout=0.2)
+                except queue.Empty:
+                    if self.errors:
+                        break
+                    continue
+                if item is _END:
+                    break
+                frame, record, captured = item
+                t = time.perf_counter()
+                lines = [f"{self.stats.summary()['fps_out']:.1f} fps", record["status"]]
+                pictures = self.views.make(frame, record, lines) if self.views else {"record": record}
+                self.stats.stages["render"].append(time.perf_counter() - t)
+                t = time.perf_counter()
+                for output in self.outputs:
+                    output.write(pictures)
+                now = time.perf_counter()
+                self.stats.stages["output"].append(now - t)
+                self.stats.latency.append(now - captured)
+                self.stats.out += 1
+                if self.report and now - last_report >= self.report_every_s:
+                    self.report(self.stats.line())
+                    last_report = now
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self.stop.set()
+            threads[0].join(timeout=2)  # a live camera may be blocked on the device: close it after a moment
+            self.source.close()
+            for th in threads:
+                th.join(timeout=5)
+            for output in self.outputs:
+                output.close()
+        if self.errors:
+            raise self.errors[0]
+        return self.stats

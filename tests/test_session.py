@@ -1,0 +1,158 @@
+"""Sessions, outputs and the demo: replay into files, VMC packets on 127.0.0.1, dropping, Ctrl-C, the demo."""
+
+import threading
+import time
+
+import cv2
+import numpy as np
+import pytest
+
+from app.outputs import VideoOutput, VmcOutput
+from app.session import Session, Views
+from keyshapes.arkit import ARKIT_52, to_arkit
+from render.context import headless_context
+from tracking.synthetic import Synthetic
+from tracking.tracker import Tracker
+
+
+def test_arkit_alias_table():
+    assert len(ARKIT_52) == 52 == len(set(ARKIT_52))
+    out = to_arkit({"eyeBlink_L": 0.8, "browInnerUp_L": 0.2, "browInnerUp_R": 0.6, "jawOpen": 0.5})
+    assert out["eyeBlinkLeft"] == 0.8 and out["browInnerUp"] == pytest.approx(0.4) and out["jawOpen"] == 0.5
+    assert out["tongueOut"] == 0.0 and len(out) == 52
+
+
+@pytest.fixture(scope="module")
+def rig(ict):
+    names = ["jawOpen", "eyeBlink_L", "eyeBlink_R", "mouthSmile_L"]
+    return ict.with_shapes(ict.deltas[[ict.index(n) for n in names]], names)
+
+
+@pytest.fixture(scope="module")
+def recording(ict, tmp_path_factory):
+    from tracking.synthetic import write_synthetic
+
+    folder = tmp_path_factory.mktemp("rec") / "synth"
+    write_synthetic(folder, Synthetic(ict, frames=8, seed=3))
+    return folder
+
+
+def test_replay_every_frame_writes_a_video_and_frames(ict, rig, recording, tmp_path, capsys):
+    from app.cli import main
+    from keyshapes.model_io import save_model
+
+    save_model(tmp_path / "rig.glb", rig)
+    code = main(["replay", str(recording), "--rig", str(tmp_path / "rig.glb"), "--every-frame",
+                 "--video", str(tmp_path / "out.mp4"), "--frames", str(tmp_path / "frames")])
+    out = capsys.readouterr().out
+    assert code == 0 and "slowest stage" in out
+    cap = cv2.VideoCapture(str(tmp_path / "out.mp4"))
+    n = 0
+    while cap.read()[0]:
+        n += 1
+    assert n == 8
+    pngs = sorted((tmp_path / "frames").glob("*.png"))
+    assert len(pngs) == 8
+    image = cv2.imread(str(pngs[4]))
+    assert image.shape[0] == 480 and image.shape[1] > 3 * 480  # camera | fit | avatar
+    assert main(["replay", str(recording), "--rig", str(tmp_path / "rig.glb")]) == 2  # no output named
+
+
+def test_vmc_packets_reach_a_local_receiver(ict, rig, recording):
+    from pythonosc.dispatcher import Dispatcher
+    from pythonosc.osc_server import ThreadingOSCUDPServer
+
+    from tracking.recording import Recording
+
+    got = []
+    dispatcher = Dispatcher()
+    dispatcher.set_default_handler(lambda address, *args: got.append((address, args)))
+    server = ThreadingOSCUDPServer(("127.0.0.1", 0), dispatcher)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    port = server.server_address[1]
+    try:
+        Session(Recording(recording), Tracker(ict), [VmcOutput(f"127.0.0.1:{port}")], every_frame=True,
+                report=None).run()
+        deadline = time.time() + 3
+        while time.time() < deadline and sum(a == "/VMC/Ext/Blend/Apply" for a, _ in got) < 8:
+            time.sleep(0.05)
+    finally:
+        server.shutdown()
+    applies = sum(a == "/VMC/Ext/Blend/Apply" for a, _ in got)
+    assert applies == 8
+    values = [args for a, args in got if a == "/VMC/Ext/Blend/Val"]
+    assert len(values) == 8 * 52 and {v[0] for v in values} == set(ARKIT_52)
+    assert all(0.0 <= v[1] <= 1.0 for v in values)
+    heads = [args for a, args in got if a == "/VMC/Ext/Bone/Pos"]
+    assert heads and all(h[0] == "Head" and len(h) == 8 for h in heads)
+    q = np.array(heads[0][4:])
+    assert np.linalg.norm(q) == pytest.approx(1.0, abs=1e-5)
+
+
+class Slow:
+    """An output that takes `delay` seconds a frame, and can raise Ctrl-C after `stop_after` frames."""
+
+    def __init__(self, delay=0.0, stop_after=None):
+        self.delay, self.stop_after, self.count, self.closed = delay, stop_after, 0, False
+
+    def write(self, item):
+        time.sleep(self.delay)
+        self.count += 1
+        if self.stop_after is not None and self.count >= self.stop_after:
+            raise KeyboardInterrupt
+
+    def close(self):
+        self.closed = True
+
+
+class Paced:
+    """A recording played at its frame rate, like a camera."""
+
+    def __init__(self, recording, fps=30.0):
+        self.recording, self.fps, self.intrinsics = recording, fps, recording.intrinsics
+
+    def __iter__(self):
+        for i in range(3):
+            for frame in self.recording:
+                time.sleep(1 / self.fps)
+                yield frame
+
+    def close(self):
+        self.recording.close()
+
+
+def test_a_slow_stage_drops_stale_frames_instead_of_building_latency(ict, recording):
+    from tracking.recording import Recording
+
+    slow = Slow(delay=0.12)
+    stats = Session(Paced(Recording(recording)), Tracker(ict), [slow], report=None).run()
+    assert stats.frames_in == 24 and stats.dropped > 5 and stats.out < 20
+    assert np.median(stats.latency) < 0.4  # a queue of 24 frames at 120 ms each would be seconds
+    assert slow.closed
+
+
+def test_ctrl_c_ends_cleanly_and_flushes_files(ict, rig, recording, tmp_path):
+    from tracking.recording import Recording
+
+    video = VideoOutput(tmp_path / "v.mp4")
+    stopper = Slow(stop_after=4)
+    views = Views(headless_context(), ict, rig, Recording(recording).intrinsics)
+    Session(Recording(recording), Tracker(ict), [video, stopper], views, every_frame=True, report=None).run()
+    cap = cv2.VideoCapture(str(tmp_path / "v.mp4"))
+    n = 0
+    while cap.read()[0]:
+        n += 1
+    assert n == 4 and stopper.closed
+    assert not list(tmp_path.glob(".*part*"))
+
+
+def test_demo_writes_a_video_and_a_sheet(tmp_path):
+    from app.demo import run_demo
+
+    lines = []
+    result = run_demo(tmp_path / "demo", frames=6, say=lines.append)
+    assert result["video"].is_file() and result["sheet"].is_file()
+    sheet = cv2.imread(str(result["sheet"]))
+    assert sheet.shape[1] == 8 * 192
+    assert any(l.startswith("video:") for l in lines) and any(l.startswith("timings:") for l in lines)
+    assert result["stats"]["out"] == 6
