@@ -80,7 +80,7 @@ def test_a_recording_cut_off_mid_frame_opens_with_every_complete_frame(tmp_path)
     proc.wait()
     rec = Recording(folder)
     lines = (folder / "frames.csv").read_text().count("\n") - 1
-    assert len(rec) >= 3 and len(rec) in (lines, lines - 1)
+    assert len(rec) >= 3 and len(rec) == lines
     for f in rec:
         assert f.color.shape == (480, 640, 3)
 
@@ -90,8 +90,8 @@ def test_a_recording_cut_off_mid_frame_opens_with_every_complete_frame(tmp_path)
     (lambda f: (f / "meta.json").write_text("{oops"), "bad meta"),
     (lambda f: (f / "meta.json").write_text(json.dumps({"format": "other"})), "bad meta|not 'retarget"),
     (lambda f: (f / "depth" / "000002.png").unlink(), "frame 2 has no depth image"),
-    (lambda f: (f / "color" / "000009.png").write_bytes((f / "color" / "000000.png").read_bytes()),
-     "000009 has no line in frames.csv"),
+    (lambda f: (f / "color" / "000040.png").write_bytes((f / "color" / "000000.png").read_bytes()),
+     "000040 has no line in frames.csv"),
     (lambda f: (f / "color" / "notes.txt").write_text("hi"), "unexpected file"),
     (lambda f: (f / "frames.csv").write_text("index,timestamp_ns\n0,1\n2,3\n"), "expected 1"),
     (lambda f: (f / "frames.csv").write_text("frame;time\n"), "first line"),

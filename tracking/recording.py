@@ -20,6 +20,8 @@ from .frames import Intrinsics, RGBDFrame
 
 FORMAT = "retarget-rgbd/1"
 _INDEXED = re.compile(r"^(\d{6})\.(png|jpg)$")
+# Frames a writer may have on disk before their line (encoded in parallel); a reader ignores that many.
+MAX_IN_FLIGHT = 16
 # Sensor noise defeats deflate's matching; run-length coding keeps most of the saving at ~2x the speed.
 PNG_FAST = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
 
@@ -32,7 +34,7 @@ class RecordingWriter:
     """
 
     def __init__(self, folder, intrinsics: Intrinsics, depth_scale: float = 0.001, device: str = "",
-                 color_format: str = "png", in_flight: int = 6):
+                 color_format: str = "png", in_flight: int = 8):
         self.folder = Path(folder)
         if (self.folder / "meta.json").exists():
             raise InputError(f"{self.folder}: a recording is already there; choose a new folder")
@@ -48,7 +50,7 @@ class RecordingWriter:
         self._csv.write("index,timestamp_ns\n")
         self._pool = ThreadPoolExecutor(max_workers=3)  # one more than the cores: file I/O waits overlap
         self._pending = deque()
-        self._in_flight = in_flight
+        self._in_flight = min(in_flight, MAX_IN_FLIGHT - 4)
         self.count = 0
 
     def write(self, color: np.ndarray, depth_m: np.ndarray, timestamp_ns: int) -> None:
@@ -135,7 +137,8 @@ class Recording:
             if missing:
                 raise InputError(f"{self.folder}: frame {missing[0]} has no {name} image "
                                  f"({len(missing)} missing); the recording is damaged")
-            extra = sorted(i for i in files if i > len(self.timestamps))  # one frame in flight is allowed
+            # frames a writer had in flight when it was cut off have images but no line yet: ignored
+            extra = sorted(i for i in files if i >= len(self.timestamps) + MAX_IN_FLIGHT)
             if extra:
                 raise InputError(f"{self.folder / name}: image {extra[0]:06d} has no line in frames.csv")
 
