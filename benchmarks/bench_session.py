@@ -1,0 +1,57 @@
+"""Replay of a 640x480 recording through tracker and renderer, headless: sustained output rate, end-to-end
+latency and the stage that bounds it. Paced at 30 fps like a camera (stale frames dropped), and every frame."""
+
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+from common import private_cache
+
+private_cache()
+from app.demo import demo_avatar  # noqa: E402
+from app.outputs import VideoOutput  # noqa: E402
+from app.session import Session, Views  # noqa: E402
+from app.sources import load_source  # noqa: E402
+from keyshapes.pipeline import generate  # noqa: E402
+from render.context import headless_context  # noqa: E402
+from tracking.recording import Recording  # noqa: E402
+from tracking.synthetic import Synthetic, write_synthetic  # noqa: E402
+from tracking.tracker import Tracker  # noqa: E402
+
+N = 150
+source = load_source()
+rig, _ = generate(demo_avatar(source), source)
+root = Path(tempfile.mkdtemp(prefix="retarget-bench-session-"))
+write_synthetic(root / "rec", Synthetic(source, frames=N, seed=11))
+
+
+class Paced:
+    """The recording delivered at 30 fps, as a camera would."""
+
+    def __init__(self, rec):
+        self.rec, self.intrinsics = rec, rec.intrinsics
+
+    def __iter__(self):
+        start = time.perf_counter()
+        for i, frame in enumerate(self.rec):
+            time.sleep(max(0.0, start + i / 30 - time.perf_counter()))
+            yield frame
+
+    def close(self):
+        self.rec.close()
+
+
+ctx = headless_context()
+for label, frames, every in (("paced at 30 fps", lambda: Paced(Recording(root / "rec")), False),
+                             ("every frame", lambda: Recording(root / "rec"), True)):
+    src = frames()
+    views = Views(ctx, source, rig, src.intrinsics)
+    stats = Session(src, Tracker(source), [VideoOutput(root / "out.mp4")], views, every_frame=every, report=None).run()
+    s = stats.summary()
+    bound = max(s["stages"], key=lambda k: s["stages"][k]["median_ms"])
+    print(f"{label:16s} out {s['out']}/{s['frames_in']} frames at {s['fps_out']:.1f} fps, dropped {s['dropped']}; "
+          f"latency median {s['latency']['median_ms']:.0f} ms, p95 {s['latency']['p95_ms']:.0f} ms")
+    print(" " * 17 + "stages median/p95 ms: " + ", ".join(f"{k} {v['median_ms']:.1f}/{v['p95_ms']:.1f}"
+                                                           for k, v in s["stages"].items()) + f"; bound by {bound}")
+shutil.rmtree(root)
