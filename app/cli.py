@@ -107,6 +107,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, default=90, help="length of the synthetic performance")
     p.set_defaults(run=cmd_demo)
 
+    p = verbs.add_parser("landmarks", help="place the avatar's 51 landmarks: automatically, or on a picker page")
+    p.add_argument("action", choices=["auto"], help="auto: find a human-like face and cast the detected points")
+    p.add_argument("avatar", type=Path)
+    p.add_argument("-o", "--output", type=Path, required=True, help="landmarks.json")
+    p.add_argument("--preview", type=Path, help="also write the chosen view with the detected points (PNG)")
+    p.set_defaults(run=cmd_landmarks)
+
     for name, helptext in (("live", "drive an avatar from a camera"), ("replay", "drive an avatar from a recording")):
         p = verbs.add_parser(name, help=helptext)
         if name == "replay":
@@ -349,6 +356,25 @@ def cmd_track(args) -> int:
     bar.done()
     recording.close()
     print(f"{args.output}: {tracked} of {len(recording)} frames tracked, median {np.median(fit_ms):.1f} ms a frame")
+    return 0
+
+
+def cmd_landmarks(args) -> int:
+    from keyshapes.landmarks import save_landmarks
+    from keyshapes.model_io import load_model
+    from render.context import headless_context
+    from render.images import save_png
+
+    from .landmarks_auto import find_landmarks
+
+    avatar = load_model(args.avatar)
+    found = find_landmarks(headless_context(), avatar)
+    save_landmarks(args.output, found.landmarks)
+    if args.preview:
+        save_png(args.preview, found.image)
+    low = int((found.confidence < 0.3).sum())
+    print(f"{args.output}: 51 landmarks (detector score {found.score:.2f}, mean confidence "
+          f"{found.confidence.mean():.2f}{f', {low} below 0.3: check them' if low else ''})")
     return 0
 
 

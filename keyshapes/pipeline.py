@@ -34,8 +34,8 @@ class Options:
     weights: TransferWeights = field(default_factory=TransferWeights)
     schedule: tuple = PAPER_SCHEDULE
     pair_distance: float = 5.0  # correspondences farther apart than this many source edge lengths are dropped
-    min_edges_per_eye: float = 6.0  # up-sample until an eye is at least this many avatar edges wide
-    max_upsample: int = 2
+    min_edges_per_eye: float = 4.0  # up-sample until an eye is at least this many avatar edges wide
+    max_upsample: int = 1  # each level quadruples the faces: one is enough for the landmarks to find a place
 
     def __post_init__(self):
         if self.method not in METHODS:

@@ -14,17 +14,16 @@ from .renderer import Renderer
 
 
 def front_rotation(model: BlendshapeModel) -> np.ndarray:
-    """The rotation that turns the model's face toward +z with +y up, from its landmarks: the eyes give x, the
-    plane of eyes and brows gives the facing (toward the nose tip), which holds for a muzzle too. The identity
-    for a model without landmarks (assumed to follow the convention)."""
+    """The rotation that turns the model's face toward +z with +y up, from its landmarks: the eyes give x and the
+    plane of all 51 points the facing (toward the nose tip, which stands out of it). The identity for a model
+    without landmarks (assumed to follow the convention)."""
     if model.landmarks is None:
         return np.eye(3)
     p = model.landmark_positions()
     x = p[PARTS["eye_left"]].mean(axis=0) - p[PARTS["eye_right"]].mean(axis=0)
     x /= np.linalg.norm(x)
-    upper = p[np.r_[PARTS["eye_left"], PARTS["eye_right"], PARTS["brow_left"], PARTS["brow_right"]]]
-    forward = np.linalg.svd(upper - upper.mean(axis=0))[2][-1]
-    if forward @ (p[dlib(30)] - upper.mean(axis=0)) < 0:
+    forward = np.linalg.svd(p - p.mean(axis=0))[2][-1]
+    if forward @ (p[dlib(30)] - p.mean(axis=0)) < 0:
         forward = -forward
     forward -= (forward @ x) * x
     forward /= np.linalg.norm(forward)
@@ -53,7 +52,7 @@ def shape_tiles(ctx, model: BlendshapeModel, names: list, tile: int = 256, super
 def _face_region(model: BlendshapeModel) -> np.ndarray:
     p = model.landmark_positions()
     centre = p.mean(axis=0)
-    return centre + 1.6 * (p - centre)
+    return centre + 2.0 * (p - centre)
 
 
 def grid(tiles: list, columns: int) -> np.ndarray:

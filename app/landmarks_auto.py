@@ -1,0 +1,146 @@
+"""Automatic avatar landmarks for human-like faces (paper §4.2.2 asks the user for 51 points; this finds them).
+
+Search orientations for the view in which the avatar's face looks at the camera (the detector's score decides),
+render that view, detect the 68 points, and cast each of the 51 back onto the mesh (open3d ray casting) as a
+(face, barycentric) point with a confidence. Avatars with no face the detector knows (animals, cartoons) get one
+line that points to the picker.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from keyshapes.errors import InputError
+from keyshapes.landmarks import Landmarks
+from keyshapes.model import BlendshapeModel
+from keyshapes.pipeline import barycentric
+from render.camera import Intrinsics, look_at_model
+from render.renderer import Renderer
+
+
+@dataclass
+class AutoLandmarks:
+    landmarks: Landmarks
+    confidence: np.ndarray   # (51,) in [0, 1]
+    score: float             # the detector's score of the chosen view
+    rotation: np.ndarray     # model rotation of the chosen view (face toward +z, up +y)
+    image: np.ndarray        # the chosen view with the 68 points drawn
+
+
+def candidate_rotations(step_deg: float = 45.0) -> np.ndarray:
+    """Rotations that bring each of a sphere of directions to face +z, each with four rolls."""
+    dirs = []
+    for pitch in np.arange(-90, 91, step_deg):
+        n = 1 if abs(pitch) == 90 else int(round(360 / step_deg))
+        for yaw in np.arange(0, 360, 360 / n):
+            dirs.append((pitch, yaw))
+    out = []
+    for pitch, yaw in dirs:
+        base = Rotation.from_euler("yx", [-yaw, pitch], degrees=True)
+        for roll in (0, 90, 180, 270):
+            out.append((Rotation.from_euler("z", roll, degrees=True) * base).as_matrix())
+    return np.array(out)
+
+
+MIN_SCORE = 0.5  # HOG scores of statues and clay heads run 1-2; animal heads give false faces under 0.5
+
+
+def find_landmarks(ctx, avatar: BlendshapeModel, detector=None, size: int = 640) -> AutoLandmarks:
+    from tracking.detector import Dlib68
+
+    detector = detector or Dlib68(min_score=MIN_SCORE)
+    centred = BlendshapeModel(avatar.neutral - avatar.neutral.mean(axis=0), avatar.faces)
+    small = Intrinsics.from_fov(256, 256, 30.0)
+    renderer = Renderer(ctx, centred, small, background=(0.35, 0.36, 0.38))
+
+    def score(rot, k, r):
+        r.draw(None, *look_at_model(centred.neutral, k, rot, margin=1.1))
+        found = detector.find(cv2.cvtColor(r.read_color(), cv2.COLOR_RGB2GRAY))
+        return -np.inf if found is None else found[1]
+
+    best_rot, best = None, -np.inf
+    for rot in candidate_rotations():
+        s = score(rot, small, renderer)
+        if s > best:
+            best_rot, best = rot, s
+    if best_rot is None:
+        raise InputError("no human-like face found in any view of the avatar; place the landmarks with "
+                         "'retarget landmarks pick AVATAR'")
+    for step in (20.0, 8.0):  # refine around the best view
+        for axis in "xyz":
+            for sign in (-1, 1):
+                rot = Rotation.from_euler(axis, sign * step, degrees=True).as_matrix() @ best_rot
+                s = score(rot, small, renderer)
+                if s > best:
+                    best_rot, best = rot, s
+    k = Intrinsics.from_fov(size, size, 30.0)
+    big = Renderer(ctx, centred, k, background=(0.35, 0.36, 0.38))
+    r, t = look_at_model(centred.neutral, k, best_rot, margin=1.1)
+    big.draw(None, r, t)
+    image = big.read_color().copy()
+    gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+    found = detector.find(gray)
+    if found is None:
+        raise InputError("the face was found in a small view but not in the full one; place the landmarks with "
+                         "'retarget landmarks pick AVATAR'")
+    points = separate(detector.landmarks(gray, found[0])[17:])
+    marks, confidence = cast_to_mesh(centred, points, k, r, t, found[1])
+    for p in detector.landmarks(gray, found[0]):
+        cv2.circle(image, (int(p[0]), int(p[1])), 2, (60, 230, 90), -1, cv2.LINE_AA)
+    return AutoLandmarks(marks, confidence, float(found[1]), best_rot, image)
+
+
+def separate(points: np.ndarray, min_px: float = 1.0) -> np.ndarray:
+    """On a closed mouth the detector puts upper and lower inner-lip points on the same pixel; a landmark needs
+    its own point, so coincident upper/lower pairs are moved apart vertically (upper up, lower down)."""
+    from keyshapes.landmarks import dlib
+
+    out = points.copy()
+    for upper, lower in ((61, 67), (62, 66), (63, 65)):
+        a, b = dlib(upper), dlib(lower)
+        gap = out[b, 1] - out[a, 1]
+        if gap < min_px:
+            mid = 0.5 * (out[a, 1] + out[b, 1])
+            out[a, 1], out[b, 1] = mid - 0.5 * min_px, mid + 0.5 * min_px
+    return out
+
+
+def cast_to_mesh(model: BlendshapeModel, points: np.ndarray, k: Intrinsics, r: np.ndarray, t: np.ndarray,
+                 score: float) -> tuple[Landmarks, np.ndarray]:
+    """Rays through the pixels `points (51,2)` onto the mesh posed at (r, t): surface landmarks and confidences.
+
+    Confidence falls with the detector's doubt (its score), with grazing surfaces (a point near the silhouette
+    moves far on the mesh for a pixel of error) and to 0 for rays that miss.
+    """
+    import open3d as o3d
+
+    cam = model.neutral @ r.T + t
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(cam.astype(np.float32)), o3d.core.Tensor(model.faces.astype(np.uint32)))
+    dirs = np.c_[(points[:, 0] - k.cx) / k.fx, (points[:, 1] - k.cy) / k.fy, np.ones(len(points))]
+    rays = np.c_[np.zeros((len(points), 3)), dirs].astype(np.float32)
+    hit = scene.cast_rays(o3d.core.Tensor(rays))
+    t_hit = hit["t_hit"].numpy()
+    face = hit["primitive_ids"].numpy().astype(np.int64)
+    normals = hit["primitive_normals"].numpy()
+    view = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+    facing = -(normals * view).sum(axis=1)
+    front = np.isfinite(t_hit) & (facing > 0)
+    if front.sum() < 10:
+        raise InputError("the detected landmarks do not fall on the avatar; place them with 'retarget landmarks pick'")
+    # A ray through an opening (an open mouth, an eye hole) misses or meets the inside of the head: take the
+    # surface point nearest to where the ray passes at the depth of the other landmarks.
+    p = dirs * np.where(front, t_hit, np.median(t_hit[front]))[:, None]
+    gap = ~front
+    if gap.any():
+        near = scene.compute_closest_points(o3d.core.Tensor(p[gap].astype(np.float32)))
+        p[gap] = near["points"].numpy()
+        face[gap] = near["primitive_ids"].numpy()
+    bary = barycentric(p, cam[model.faces[face]])
+    confidence = np.clip(facing, 0, 1) * (1 / (1 + np.exp(-2 * score)))
+    confidence[gap] = 0.1
+    return Landmarks(face, bary, -np.ones(len(points), dtype=np.int64)), confidence

@@ -1,0 +1,63 @@
+"""Automatic landmarks against ICT's own (its authors placed them), the animal refusal, and the sample avatars."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.data import avatar_path
+from app.landmarks_auto import find_landmarks
+from keyshapes import BlendshapeModel, InputError, load_landmarks
+from keyshapes.landmarks import dlib
+from keyshapes.mesh_io import load_mesh
+from keyshapes.pipeline import generate
+from keyshapes.quality import blink_ratio
+from render.context import headless_context
+
+HERE = Path(__file__).parent
+
+
+@pytest.fixture(scope="module")
+def ctx():
+    return headless_context()
+
+
+def test_automatic_landmarks_land_on_icts_own(ctx, skin):
+    turned = BlendshapeModel(skin.neutral @ np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0.0]]).T, skin.faces)  # faces +x
+    found = find_landmarks(ctx, turned)
+    got = found.landmarks.positions(turned.neutral, turned.faces)
+    true = skin.landmark_positions() @ np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0.0]]).T
+    iod = np.linalg.norm(true[dlib(36)] - true[dlib(45)])
+    err = np.linalg.norm(got - true, axis=1) / iod
+    # measured: median 3 %, mean 4 % of the inter-ocular distance
+    assert np.median(err) < 0.06 and err.mean() < 0.08, (np.median(err), err.mean())
+    assert found.confidence.shape == (51,) and 0 < found.confidence.mean() <= 1
+
+
+def test_an_animal_gets_one_line_pointing_to_the_picker(ctx):
+    with pytest.raises(InputError, match="landmarks pick"):
+        find_landmarks(ctx, load_mesh(avatar_path("goathead")))
+
+
+@pytest.mark.parametrize("name", ["demosthenes", "nefertiti"])
+def test_sample_avatars_get_key_shapes(source, name):
+    avatar = load_mesh(avatar_path(name))
+    avatar.landmarks = load_landmarks(HERE / "landmarks" / f"{name}.json", avatar.faces, avatar.n_vertices)
+    rig, report = generate(avatar, source)
+    assert np.isfinite(rig.deltas).all() and rig.n_shapes == 57
+    np.testing.assert_array_equal(rig.neutral, avatar.neutral)
+    # statues' eyes are carved shut and their lips fused: the lids still come down well past halfway
+    assert blink_ratio(rig, "eyeBlink_L", "L") < 0.5 and blink_ratio(rig, "eyeBlink_R", "R") < 0.7
+    assert max(s["far_drift"] for s in report["shapes"].values()) < 0.01 * np.ptp(avatar.neutral, axis=0).max()
+
+
+def test_landmarks_verb(tmp_path, capsys):
+    from app.cli import main
+
+    assert main(["landmarks", "auto", str(avatar_path("nefertiti")), "-o", str(tmp_path / "l.json"),
+                 "--preview", str(tmp_path / "p.png")]) == 0
+    assert (tmp_path / "p.png").is_file()
+    avatar = load_mesh(avatar_path("nefertiti"))
+    assert len(load_landmarks(tmp_path / "l.json", avatar.faces, avatar.n_vertices).face) == 51
+    assert main(["landmarks", "auto", str(avatar_path("goathead")), "-o", str(tmp_path / "g.json")]) == 2
+    assert "landmarks pick" in capsys.readouterr().err and not (tmp_path / "g.json").exists()
