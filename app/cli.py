@@ -108,10 +108,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=cmd_demo)
 
     p = verbs.add_parser("landmarks", help="place the avatar's 51 landmarks: automatically, or on a picker page")
-    p.add_argument("action", choices=["auto"], help="auto: find a human-like face and cast the detected points")
+    p.add_argument("action", choices=["auto", "pick"],
+                   help="auto: find a human-like face and cast the detected points; pick: place them on a local page")
     p.add_argument("avatar", type=Path)
-    p.add_argument("-o", "--output", type=Path, required=True, help="landmarks.json")
-    p.add_argument("--preview", type=Path, help="also write the chosen view with the detected points (PNG)")
+    p.add_argument("-o", "--output", type=Path, help="landmarks.json (default for pick: AVATAR.landmarks.json)")
+    p.add_argument("--preview", type=Path, help="auto: also write the chosen view with the detected points (PNG)")
+    p.add_argument("--from", dest="start", type=Path, help="pick: start from these landmarks")
+    p.add_argument("--open", action="store_true", help="pick: open the page in a browser")
+    p.add_argument("--port", type=int, default=0, help="pick: port on 127.0.0.1 (default: a free one)")
     p.set_defaults(run=cmd_landmarks)
 
     for name, helptext in (("live", "drive an avatar from a camera"), ("replay", "drive an avatar from a recording")):
@@ -368,6 +372,10 @@ def cmd_landmarks(args) -> int:
     from .landmarks_auto import find_landmarks
 
     avatar = load_model(args.avatar)
+    if args.action == "pick":
+        return _pick(args, avatar)
+    if args.output is None:
+        raise InputError("name the landmark file to write with -o landmarks.json")
     found = find_landmarks(headless_context(), avatar)
     save_landmarks(args.output, found.landmarks)
     if args.preview:
@@ -375,6 +383,41 @@ def cmd_landmarks(args) -> int:
     low = int((found.confidence < 0.3).sum())
     print(f"{args.output}: 51 landmarks (detector score {found.score:.2f}, mean confidence "
           f"{found.confidence.mean():.2f}{f', {low} below 0.3: check them' if low else ''})")
+    return 0
+
+
+def _pick(args, avatar) -> int:
+    import webbrowser
+
+    from keyshapes.landmarks import load_landmarks
+    from render.context import headless_context
+
+    from .landmarks_auto import find_landmarks
+    from .picker import Picker, serve
+    from .sources import load_source
+
+    ctx = headless_context()
+    output = args.output or Path(f"{args.avatar.stem}.landmarks.json")
+    if args.start:
+        start = load_landmarks(args.start, avatar.faces, avatar.n_vertices)
+    else:
+        try:
+            start = find_landmarks(ctx, avatar).landmarks
+            print("starting from the automatic landmarks")
+        except InputError:
+            start = None
+    avatar.landmarks = start
+    server = serve(Picker(ctx, avatar, load_source(), output, start), args.port)
+    url = f"http://127.0.0.1:{server.server_address[1]}/"
+    print(f"landmark picker: {url}  (saves to {output}; Ctrl-C to stop)", flush=True)
+    if args.open:
+        webbrowser.open(url)
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.server_close()
     return 0
 
 
