@@ -51,6 +51,20 @@ def test_sample_avatars_get_key_shapes(source, name):
     assert max(s["far_drift"] for s in report["shapes"].values()) < 0.01 * np.ptp(avatar.neutral, axis=0).max()
 
 
+def test_picked_goat_gets_key_shapes_and_paper_beats_sumner(source):
+    from keyshapes.pipeline import Options
+    from keyshapes.quality import jaw_ratio
+
+    goat = load_mesh(avatar_path("goathead"))
+    goat.landmarks = load_landmarks(HERE / "landmarks" / "goathead.json", goat.faces, goat.n_vertices)
+    paper, _ = generate(goat, source)
+    sumner, _ = generate(goat, source, Options(method="sumner"))
+    assert np.isfinite(paper.deltas).all()
+    # a goat's eyes have no slit to close: the lids come down part way, further than Sumner's
+    assert blink_ratio(paper, "eyeBlink_L", "L") < blink_ratio(sumner, "eyeBlink_L", "L") - 0.1
+    assert jaw_ratio(paper) > 0.3
+
+
 def test_landmarks_verb(tmp_path, capsys):
     from app.cli import main
 
