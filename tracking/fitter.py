@@ -49,16 +49,19 @@ def skew(v: np.ndarray) -> np.ndarray:
                      np.stack([-v[:, 1], v[:, 0], z], 1)], 1)
 
 
-def box_qp(h: np.ndarray, g: np.ndarray, x0: np.ndarray, iterations: int = 80) -> np.ndarray:
+def box_qp(h: np.ndarray, g: np.ndarray, x0: np.ndarray, iterations: int = 50) -> np.ndarray:
     """min ½xᵀHx − gᵀx over 0 ≤ x ≤ 1 by accelerated projected gradient (FISTA), warm-started at `x0`.
 
-    A 57-variable QP: a few dozen matrix-vector products beat any general solver's set-up cost here.
+    A 57-variable QP: a few dozen matrix-vector products beat any general solver's set-up cost here. The step
+    is 1/L with L the largest row sum of |H| (Gershgorin), which bounds the largest eigenvalue without a solve.
     """
-    step = 1.0 / np.linalg.eigvalsh(h)[-1]
-    x = y = np.clip(x0, 0, 1)
+    step = 1.0 / np.abs(h).sum(axis=1).max()
+    x = np.clip(x0, 0, 1)
+    y = x.copy()
     t = 1.0
     for _ in range(iterations):
-        x_new = np.clip(y - step * (h @ y - g), 0, 1)
+        x_new = y - step * (h @ y - g)
+        np.minimum(np.maximum(x_new, 0.0, out=x_new), 1.0, out=x_new)
         t_new = 0.5 * (1 + np.sqrt(1 + 4 * t * t))
         y = x_new + ((t - 1) / t_new) * (x_new - x)
         x, t = x_new, t_new
@@ -221,7 +224,7 @@ class Fitter:
             lm = self.landmarks3d(w)
             x = lm @ r.T + t
             uvp, jp = self._project(x, k)
-            rb = np.einsum("ij,njk->nik", r, self.lb)  # (51,3,k) camera-space landmark deltas
+            rb = r @ self.lb  # (51,3,k) camera-space landmark deltas
             a2 = (jp @ rb).reshape(-1, self.k) / cfg.landmark_px
             blocks_a.append(a2)
             blocks_b.append((uv - uvp).ravel() / cfg.landmark_px + a2 @ w)
@@ -238,8 +241,8 @@ class Fitter:
                 idx, q, n = idx[keep], q[keep], n[keep]
                 n_pairs = len(idx)
                 if len(idx):
-                    rv = np.einsum("ij,njk->nik", r, self.vb[idx])  # (s,3,k)
-                    ap = np.einsum("nc,nck->nk", n, rv) / cfg.plane_m
+                    ap = (n @ r)[:, None, :] @ self.vb[idx]  # nᵀ R VB: (s,1,k)
+                    ap = ap[:, 0] / cfg.plane_m
                     blocks_a.append(ap)
                     blocks_b.append(((q - (self.v0[idx] @ r.T + t)) * n).sum(axis=1) / cfg.plane_m)
             a = np.concatenate(blocks_a)

@@ -120,9 +120,11 @@ def _smooth_noise(rng: np.random.Generator, t: np.ndarray, scale: float, octaves
     return out / sum(1 / (1.6**o) for o in range(octaves))
 
 
-def performance(names: list, frames: int, fps: float = 30.0, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def performance(names: list, frames: int, fps: float = 30.0, seed: int = 0, lead_in: float = 0.0
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A scripted performance: weights `(frames, k)` in [0,1], head rotations `(frames,3,3)` (model space) and
-    head positions `(frames,3)` (camera space, metres)."""
+    head positions `(frames,3)` (camera space, metres). The first `lead_in` seconds are a neutral face that
+    expressions then fade into over half a second (the calibration second of a live session)."""
     rng = np.random.default_rng(seed)
     t = np.arange(frames) / fps
     w = np.zeros((frames, len(names)))
@@ -159,6 +161,8 @@ def performance(names: list, frames: int, fps: float = 30.0, seed: int = 0) -> t
     put("browOuterUp_R", 0.6 * brows)
     put("browDown_L", -0.7 * brows)
     put("browDown_R", -0.7 * brows)
+    if lead_in > 0:
+        w *= np.clip((t - lead_in) / 0.5, 0, 1)[:, None]
     euler = np.stack([15 * _smooth_noise(rng, t, 0.12), 30 * _smooth_noise(rng, t, 0.08),
                       8 * _smooth_noise(rng, t, 0.1)], axis=1)
     rotations = Rotation.from_euler("xyz", euler, degrees=True).as_matrix()
@@ -174,10 +178,10 @@ class Synthetic:
     """
 
     def __init__(self, model: BlendshapeModel, frames: int = 150, seed: int = 0, intrinsics: Intrinsics | None = None,
-                 fps: float = 30.0, noise: DepthNoise | None = DepthNoise(), ctx=None):
+                 fps: float = 30.0, noise: DepthNoise | None = DepthNoise(), ctx=None, lead_in: float = 1.0):
         self.model = model
         self.intrinsics = intrinsics or Intrinsics.from_fov(640, 480, 57.0)  # a Kinect's field of view
-        self.weights, self.rotations, self.positions = performance(model.names, frames, fps, seed)
+        self.weights, self.rotations, self.positions = performance(model.names, frames, fps, seed, lead_in)
         self.fps, self.noise, self.seed = fps, noise, seed
         self.pivot = model.landmark_positions().mean(axis=0)
         self.ctx = ctx
