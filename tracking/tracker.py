@@ -55,22 +55,20 @@ class Tracker:
         self.f_pose = OneEuro(o.pose_min_cutoff, o.pose_beta)
 
     def _landmarks(self, gray: np.ndarray, timings: dict):
-        """68 points: from the previous frame's face box when tracking, from the detector otherwise.
-
-        The shape predictor was trained on detector boxes, so the tracked box keeps the detector's framing:
-        the box is stored relative to the landmarks' bounds at detection and carried along with them.
-        """
+        """68 points: the detector over the whole frame when the face is lost, else only in the region around
+        the previous face (its box is kept relative to the landmarks' bounds and carried along with them)."""
         if self.detector is None:
             self.detector = Dlib68()
         t = time.perf_counter()
         if self.landmarks68 is not None:
-            # confirm the face is still there, near where it was, then predict from the carried box
+            # detect again only around where the face was: it confirms the face and gives the predictor the
+            # framing it was trained on
             found = self.detector.find_near(gray, self._box_from(self.landmarks68))
             timings["detect"] = 1000 * (time.perf_counter() - t)
             if found is None:
                 return None
             t = time.perf_counter()
-            points = self.detector.landmarks(gray, self._box_from(self.landmarks68))
+            points = self.detector.landmarks(gray, found[0])
             timings["landmarks"] = 1000 * (time.perf_counter() - t)
             return points
         found = self.detector.find(gray)
