@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from tracking.evaluation import evaluate, rotation_error_deg
 from tracking.fitter import box_qp
 from tracking.frames import RGBDFrame
 from tracking.synthetic import Synthetic
@@ -17,27 +18,9 @@ def sequence(ict):
 
 
 def run(ict, sequence, landmark_noise=None):
-    tracker = Tracker(ict, face_region=FACE)
-    rng = np.random.default_rng(0)
-    out = []
-    for frame, truth in sequence:
-        r, t = np.array(truth["pose"]["R"]), np.array(truth["pose"]["t"])
-        wt = ict.weight_vector(truth["weights"])
-        marks = None
-        if landmark_noise is not None:
-            marks = frame.intrinsics.project(ict.landmark_positions(ict.evaluate(wt)) @ r.T + t)
-            marks = marks + rng.normal(0, landmark_noise, marks.shape)
-        rec = tracker.track(frame, marks)
-        assert rec["status"] == "tracked", frame.index
-        w, rf, tf = ict.weight_vector(rec["weights"]), np.array(rec["pose"]["R"]), np.array(rec["pose"]["t"])
-        angle = np.degrees(np.arccos(np.clip((np.trace(rf @ r.T) - 1) / 2, -1, 1)))
-        fitted = ict.evaluate(w)[FACE] @ rf.T + tf
-        true = ict.evaluate(wt)[FACE] @ r.T + t
-        out.append((w, wt, angle, np.linalg.norm(tf - t), np.sqrt(((fitted - true) ** 2).sum(axis=1).mean())))
-    w, wt = np.array([o[0] for o in out]), np.array([o[1] for o in out])
-    return {"mae": np.abs(w - wt).mean(), "rot": np.mean([o[2] for o in out]), "trans": np.mean([o[3] for o in out]),
-            "rms": np.mean([o[4] for o in out]),
-            "corr": {n: np.corrcoef(w[:, ict.index(n)], wt[:, ict.index(n)])[0, 1] for n in ("jawOpen", "eyeBlink_L")}}
+    r = evaluate(Tracker(ict, face_region=FACE), ict, sequence, FACE, landmark_noise)
+    assert not r["lost"], r["lost"]
+    return r
 
 
 def test_tracking_with_true_landmarks_and_1_5px_noise(ict, sequence):
@@ -89,8 +72,7 @@ def test_bad_depth_falls_back_to_landmarks(ict, sequence, depth):
             d[rng.random(d.shape) < 0.8] = 0
         rec = tracker.track(frame_like(frame, depth=d))
         assert rec["status"] == "tracked"
-        angle = np.degrees(np.arccos(np.clip((np.trace(np.array(rec["pose"]["R"]) @ np.array(truth["pose"]["R"]).T) - 1) / 2, -1, 1)))
-        errors.append(angle)
+        errors.append(rotation_error_deg(np.array(rec["pose"]["R"]), np.array(truth["pose"]["R"])))
     # landmarks alone fix the pose only to a few degrees (depth along the ray trades against face shape);
     # a fifth of the depth pixels is already enough to pin it
     assert np.median(errors) < (3.0 if depth == "holes" else 10.0)
@@ -104,8 +86,7 @@ def test_sudden_head_turn(ict, sequence):
     for n, i in enumerate(order):
         rec = tracker.track(frame_like(frames[i], timestamp_ns=n * 33_333_333, index=n))
     assert rec["status"] == "tracked"
-    angle = np.degrees(np.arccos(np.clip((np.trace(np.array(rec["pose"]["R"]) @ np.array(truths[69]["pose"]["R"]).T) - 1) / 2, -1, 1)))
-    assert angle < 3.0
+    assert rotation_error_deg(np.array(rec["pose"]["R"]), np.array(truths[69]["pose"]["R"])) < 3.0
 
 
 def test_duplicated_and_out_of_order_frames(ict, sequence):

@@ -60,18 +60,10 @@ class Tracker:
         if self.detector is None:
             self.detector = Dlib68()
         t = time.perf_counter()
-        if self.landmarks68 is not None:
-            # detect again only around where the face was: it confirms the face and gives the predictor the
-            # framing it was trained on
-            found = self.detector.find_near(gray, self._box_from(self.landmarks68))
-            timings["detect"] = 1000 * (time.perf_counter() - t)
-            if found is None:
-                return None
-            t = time.perf_counter()
-            points = self.detector.landmarks(gray, found[0])
-            timings["landmarks"] = 1000 * (time.perf_counter() - t)
-            return points
-        found = self.detector.find(gray)
+        tracking = self.landmarks68 is not None
+        # when tracking, detect only around where the face was: it confirms the face and gives the predictor
+        # the framing it was trained on
+        found = self.detector.find_near(gray, self._box_from(self.landmarks68)) if tracking else self.detector.find(gray)
         timings["detect"] = 1000 * (time.perf_counter() - t)
         if found is None:
             return None

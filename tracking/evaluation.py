@@ -1,0 +1,46 @@
+"""Scoring a tracker against a synthetic sequence's ground truth (what the tests assert and the benchmark prints)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from keyshapes.model import BlendshapeModel
+
+
+def rotation_error_deg(a: np.ndarray, b: np.ndarray) -> float:
+    """The angle of the rotation between `a` and `b`, degrees."""
+    return float(np.degrees(np.arccos(np.clip((np.trace(a @ b.T) - 1) / 2, -1, 1))))
+
+
+def evaluate(tracker, model: BlendshapeModel, sequence: list, region: np.ndarray, landmark_noise: float | None = None,
+             seed: int = 0, correlate=("eyeBlink_L", "eyeBlink_R", "jawOpen")) -> dict:
+    """Track `sequence` ((frame, truth) pairs) and compare with the truth: weight MAE, correlation per shape,
+    rotation (degrees), translation (metres), RMS of the fitted `region` vertices (metres, camera space), the
+    timings of each frame. `landmark_noise` (pixels) feeds true landmarks plus noise instead of the detector."""
+    rng = np.random.default_rng(seed)
+    fitted_w, true_w, rot, trans, rms, timings, lost = [], [], [], [], [], [], []
+    for frame, truth in sequence:
+        r, t = np.array(truth["pose"]["R"]), np.array(truth["pose"]["t"])
+        wt = model.weight_vector(truth["weights"])
+        marks = None
+        if landmark_noise is not None:
+            marks = frame.intrinsics.project(model.landmark_positions(model.evaluate(wt)) @ r.T + t)
+            marks = marks + rng.normal(0, landmark_noise, marks.shape)
+        rec = tracker.track(frame, marks)
+        timings.append(rec["timings_ms"])
+        if rec["status"] != "tracked":
+            lost.append(frame.index)
+            continue
+        w, rf, tf = model.weight_vector(rec["weights"]), np.array(rec["pose"]["R"]), np.array(rec["pose"]["t"])
+        fitted_w.append(w)
+        true_w.append(wt)
+        rot.append(rotation_error_deg(rf, r))
+        trans.append(np.linalg.norm(tf - t))
+        diff = (model.evaluate(w)[region] @ rf.T + tf) - (model.evaluate(wt)[region] @ r.T + t)
+        rms.append(np.sqrt((diff**2).sum(axis=1).mean()))
+    w, wt = np.array(fitted_w), np.array(true_w)
+    return {
+        "tracked": len(fitted_w), "lost": lost, "mae": float(np.abs(w - wt).mean()),
+        "corr": {n: float(np.corrcoef(w[:, model.index(n)], wt[:, model.index(n)])[0, 1]) for n in correlate},
+        "rot": float(np.mean(rot)), "trans": float(np.mean(trans)), "rms": float(np.mean(rms)), "timings": timings,
+    }
