@@ -3,8 +3,8 @@ SHELL := /bin/bash
 VENV ?= .venv
 PY := $(VENV)/bin/python
 # System libraries: open3d needs libusb; moderngl's headless EGL needs Mesa; the picker page's test drives
-# Debian's chromium (Playwright never downloads a browser here).
-DEBS := libusb-1.0-0 libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 chromium
+# Debian's chromium (Playwright never downloads a browser here); the window's test runs on Xvfb.
+DEBS := libusb-1.0-0 libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 chromium xvfb
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 RETARGET_DATA ?= $(if $(wildcard ../shared/data),$(abspath ../shared/data),)
 export RETARGET_DATA

@@ -438,8 +438,6 @@ def cmd_session(args) -> int:
     from .session import Session, Views
     from .sources import load_source
 
-    if args.window:
-        raise InputError("--window is not available yet; use --video, --frames or --osc")
     rig = load_model(args.rig)
     source_model = load_source(args.source)
     outputs = []
@@ -451,8 +449,8 @@ def cmd_session(args) -> int:
         outputs.append(FramesOutput(args.frames_dir))
     if args.osc:
         outputs.append(VmcOutput(args.osc))
-    if not outputs:
-        raise InputError("no output: add --video FILE, --avatar-video FILE, --frames DIR or --osc [HOST:PORT]")
+    if not outputs and not args.window:
+        raise InputError("no output: add --window, --video FILE, --avatar-video FILE, --frames DIR or --osc [HOST:PORT]")
     if getattr(args, "recording", None) is not None:
         frames = open_recording(args.recording)
         every = args.every_frame
@@ -461,8 +459,16 @@ def cmd_session(args) -> int:
         every = False
         if args.record:
             frames = _recording_tee(frames, args.record)
+    ctx = None
+    if args.window:
+        from .window import WindowOutput
+
+        k = frames.intrinsics
+        window = WindowOutput(k.width * 3, k.height, title=f"retarget: {args.rig.name}")
+        outputs.append(window)
+        ctx = window.ctx  # one context: the views draw offscreen in the window's own
     needs_pictures = any(not isinstance(o, VmcOutput) for o in outputs)
-    views = Views(headless_context(), source_model, rig, frames.intrinsics) if needs_pictures else None
+    views = Views(ctx or headless_context(), source_model, rig, frames.intrinsics) if needs_pictures else None
     stats = Session(frames, Tracker(source_model), outputs, views, every_frame=every).run()
     summary = stats.summary()
     print(f"done: {stats.line()}")

@@ -170,7 +170,9 @@ class Session:
                     break
                 frame, record, captured = item
                 t = time.perf_counter()
-                lines = [f"{self.stats.summary()['fps_out']:.1f} fps", record["status"]]
+                summary = self.stats.summary()
+                lines = [f"{summary['fps_out']:.1f} fps  latency {summary['latency']['median_ms']:.0f} ms",
+                         record["status"]]
                 pictures = self.views.make(frame, record, lines) if self.views else {"record": record}
                 self.stats.stages["render"].append(time.perf_counter() - t)
                 t = time.perf_counter()
