@@ -25,19 +25,31 @@ def display():
     proc.wait(timeout=10)
 
 
-def test_the_window_shows_the_picture(display, monkeypatch):
-    monkeypatch.setenv("DISPLAY", display)
-    from app.window import WindowOutput
+SHOW = """
+import sys, numpy as np
+sys.path.insert(0, {root!r})
+from app.window import WindowOutput
+window = WindowOutput(320, 240)
+picture = np.load({picture!r})
+for _ in range(2):  # double buffered: after the second flip the first picture is on screen for sure
+    window.write({{"side_by_side": picture}})
+np.save({shown!r}, window.screen())
+window.close()
+"""
 
-    window = WindowOutput(320, 240)
+
+def test_the_window_shows_the_picture(display, tmp_path):
+    # in a fresh process: a headless EGL context made earlier on the same thread hides GLX from moderngl
     rng = np.random.default_rng(0)
     picture = np.zeros((240, 320, 3), np.uint8)
     picture[:120, :160] = (250, 30, 30)
     picture[120:, 160:] = rng.integers(0, 255, (120, 160, 3), dtype=np.uint8)
-    for _ in range(2):  # double buffered: the second flip shows the first picture for sure
-        window.write({"side_by_side": picture})
-    shown = window.screen()
-    window.close()
+    np.save(tmp_path / "picture.npy", picture)
+    script = SHOW.format(root=str(ROOT), picture=str(tmp_path / "picture.npy"), shown=str(tmp_path / "shown.npy"))
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "DISPLAY": display})
+    assert proc.returncode == 0, proc.stderr
+    shown = np.load(tmp_path / "shown.npy")
     assert shown.shape == picture.shape
     assert np.abs(shown.astype(int) - picture).mean() < 2.0
 
