@@ -11,8 +11,9 @@ from __future__ import annotations
 import queue
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
+import cv2
 import numpy as np
 
 from render.camera import MODEL_TO_CAMERA, Intrinsics, look_at_model
@@ -57,7 +58,10 @@ class Views:
     def __init__(self, ctx, source_model, avatar, intrinsics: Intrinsics, size: int = 480):
         from render.renderer import Renderer
 
-        self.fit_renderer = Renderer(ctx, source_model, intrinsics, background=(0.0, 0.0, 0.0))
+        # the fit is drawn as its skin only: the overlay needs the face, not the teeth and eyelashes behind it
+        skin = np.flatnonzero(source_model.surface[source_model.faces].all(axis=1))
+        self.fit_renderer = Renderer(ctx, replace(source_model, faces=source_model.faces[skin]), intrinsics,
+                                     background=(0.0, 0.0, 0.0))
         k = Intrinsics.from_fov(size, size, 30.0)
         self.avatar_renderer = Renderer(ctx, avatar, k)
         self.front = front_rotation(avatar)
@@ -75,13 +79,12 @@ class Views:
 
     def make(self, frame, record: dict, lines: list) -> dict:
         camera = annotate(frame.color, record, lines)
+        fit = frame.color // 2
         if record["status"] == "tracked":
             self.fit_renderer.draw(record["weights"], np.asarray(record["pose"]["R"]), record["pose"]["t"])
-            fit = self.fit_renderer.read_color()
-            mask = (self.fit_renderer.read_depth() > 0)[..., None]
-            fit = np.where(mask, (0.35 * frame.color + 0.65 * fit).astype(np.uint8), frame.color // 2)
-        else:
-            fit = frame.color // 2
+            drawn = self.fit_renderer.read_depth() > 0
+            blended = cv2.addWeighted(frame.color, 0.35, self.fit_renderer.read_color(), 0.65, 0.0)
+            np.copyto(fit, blended, where=drawn[..., None])
         weights = {n: v for n, v in record["weights"].items() if n in set(self.avatar.names)}
         self.avatar_renderer.draw(weights, *self.avatar_pose(record))
         avatar = self.avatar_renderer.read_color()
