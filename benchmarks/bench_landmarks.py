@@ -1,0 +1,30 @@
+"""Automatic landmarks: error against the ICT head's own landmarks (placed by its authors), as a fraction of the
+inter-ocular distance, the head turned away from the camera's axes; and the time of the view search."""
+
+import time
+
+import numpy as np
+from common import private_cache
+
+private_cache()
+from app.data import ict_dir  # noqa: E402
+from app.landmarks_auto import find_landmarks  # noqa: E402
+from keyshapes.ict import load_ict  # noqa: E402
+from keyshapes.landmarks import dlib  # noqa: E402
+from keyshapes.model import BlendshapeModel  # noqa: E402
+from keyshapes.variants import skin_avatar  # noqa: E402
+from render.context import headless_context  # noqa: E402
+
+skin = skin_avatar(load_ict(ict_dir()))
+ctx = headless_context()
+for name, turn in (("facing +z", np.eye(3)), ("facing +x", np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0.0]])),
+                   ("lying on its back", np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0.0]]))):
+    avatar = BlendshapeModel(skin.neutral @ turn.T, skin.faces)
+    t = time.perf_counter()
+    found = find_landmarks(ctx, avatar)
+    seconds = time.perf_counter() - t
+    got = found.landmarks.positions(avatar.neutral, avatar.faces)
+    true = skin.landmark_positions() @ turn.T
+    err = np.linalg.norm(got - true, axis=1) / np.linalg.norm(true[dlib(36)] - true[dlib(45)])
+    print(f"ICT head {name:18s} error / inter-ocular: median {np.median(err):.3f}, mean {err.mean():.3f}, "
+          f"worst {err.max():.3f}; detector score {found.score:.2f}; {seconds:.1f} s")
