@@ -20,7 +20,7 @@ private_cache()
 from app.data import ict_dir  # noqa: E402
 from keyshapes.ict import load_ict  # noqa: E402
 from keyshapes.model import BlendshapeModel  # noqa: E402
-from keyshapes.pipeline import Options, Source, generate, landmarks_on  # noqa: E402
+from keyshapes.pipeline import Source, generate, landmarks_on  # noqa: E402
 from keyshapes.variants import skin_avatar  # noqa: E402
 
 N_TARGET = 26719

@@ -1,7 +1,6 @@
 """Tracker accuracy and speed on a synthetic sequence with known pose and weights (the ICT template as the
 performer), with true landmarks + 1.5 px noise and with the detector in the loop. Prints the breakdown."""
 
-import time
 
 import numpy as np
 from common import private_cache

@@ -84,7 +84,7 @@ def landmarks_on(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray) ->
     return Landmarks(face, barycentric(q, tri), -np.ones(len(points), dtype=np.int64))
 
 
-def upsample(vertices, faces, landmark_points, options: Options, length_of_eye: float):
+def upsample(vertices, faces, options: Options, length_of_eye: float):
     """Midpoint subdivision (original vertices first) until an eye spans `min_edges_per_eye` edges."""
     import trimesh
 
@@ -154,7 +154,7 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
     eye = np.linalg.norm(aligned_points[dlib(36)] - aligned_points[dlib(39)]) + np.linalg.norm(
         aligned_points[dlib(42)] - aligned_points[dlib(45)])
     n_original = len(vertices)
-    vertices, faces, levels = upsample(vertices, faces, aligned_points, options, eye / 2)
+    vertices, faces, levels = upsample(vertices, faces, options, eye / 2)
     if levels:
         marks = landmarks_on(vertices, faces, aligned_points)
     lmat = marks.matrix(faces, len(vertices))

@@ -4,7 +4,6 @@ server's refusals."""
 import json
 import subprocess
 import sys
-import time
 import urllib.error
 import urllib.request
 from pathlib import Path

@@ -8,7 +8,7 @@ linear least-squares problem over the precomputed deltas of the sampled points o
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -39,7 +39,6 @@ class Fit:
     residual_px: float = 0.0
     depth_points: int = 0
     iterations: int = 0
-    timings: dict = field(default_factory=dict)
 
 
 def skew(v: np.ndarray) -> np.ndarray:
