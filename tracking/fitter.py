@@ -154,6 +154,11 @@ class Fitter:
         p = np.stack([(uv[:, 0] - k.cx) / k.fx * z, (uv[:, 1] - k.cy) / k.fy * z, z], axis=1)
         return p, valid
 
+    def _near(self, x: np.ndarray, lifted: np.ndarray, ok: np.ndarray) -> np.ndarray:
+        """The lifted 3D landmarks close enough to the model's to trust (depth at a landmark can hit the
+        background or an eye socket)."""
+        return ok & (np.linalg.norm(x - np.where(ok[:, None], lifted, x), axis=1) < 3 * self.w.outlier_m)
+
     # --- the fit ----------------------------------------------------------------------------------------
 
     def initial_pose(self, uv: np.ndarray, k: Intrinsics, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -190,60 +195,48 @@ class Fitter:
                              else (np.zeros((len(uv), 3)), np.zeros(len(uv), bool)))
         n_pairs = 0
         for _ in range(outer):
+            # one projective association per round serves its pose steps and its weight step
+            idx = np.zeros(0, dtype=int)
+            if depth is not None:
+                xs = self.points(w) @ r.T + t
+                idx, q, n = self._depth_pairs(xs, self.n0 @ r.T, depth, k)
+                keep = np.abs(((xs[idx] - q) * n).sum(axis=1)) < cfg.outlier_m
+                idx, q, n = idx[keep], q[keep], n[keep]
+                n_pairs = len(idx)
             # -- pose: Gauss-Newton on (δθ, δt), R <- exp(δθ) R
             for _ in range(pose_steps):
-                rows_j, rows_r = [], []
                 x = self.landmarks3d(w) @ r.T + t
                 uvp, jp = self._project(x, k)
                 jx = np.concatenate([-skew(x - t), np.broadcast_to(np.eye(3), (len(x), 3, 3))], axis=2)  # dX/dξ
-                rows_j.append((jp @ jx).reshape(-1, 6) / cfg.landmark_px)
-                rows_r.append((uvp - uv).ravel() / cfg.landmark_px)
-                use3d = lifted_ok & (np.linalg.norm(x - np.where(lifted_ok[:, None], lifted, x), axis=1) < 3 * cfg.outlier_m)
+                rows_j = [(jp @ jx).reshape(-1, 6) / cfg.landmark_px]
+                rows_r = [(uvp - uv).ravel() / cfg.landmark_px]
+                use3d = self._near(x, lifted, lifted_ok)
                 if use3d.any():
                     rows_j.append(jx[use3d].reshape(-1, 6) / cfg.landmark_m)
                     rows_r.append((x[use3d] - lifted[use3d]).ravel() / cfg.landmark_m)
-                if depth is not None:
-                    xs = self.points(w) @ r.T + t
-                    idx, q, n = self._depth_pairs(xs, self.n0 @ r.T, depth, k)
-                    d = ((xs[idx] - q) * n).sum(axis=1)
-                    keep = np.abs(d) < cfg.outlier_m
-                    idx, q, n, d = idx[keep], q[keep], n[keep], d[keep]
-                    n_pairs = len(idx)
-                    if len(idx):
-                        js = np.concatenate([np.cross(xs[idx] - t, n), n], axis=1)  # nᵀ dX/dξ
-                        rows_j.append(js / cfg.plane_m)
-                        rows_r.append(d / cfg.plane_m)
+                if len(idx):
+                    xs = self.points(w)[idx] @ r.T + t
+                    rows_j.append(np.concatenate([np.cross(xs - t, n), n], axis=1) / cfg.plane_m)  # nᵀ dX/dξ
+                    rows_r.append(((xs - q) * n).sum(axis=1) / cfg.plane_m)
                 jac = np.concatenate(rows_j)
                 res = np.concatenate(rows_r)
                 delta = np.linalg.lstsq(jac.T @ jac + 1e-6 * np.eye(6), -jac.T @ res, rcond=None)[0]
                 r = cv2.Rodrigues(delta[:3])[0] @ r
                 t = t + delta[3:]
             # -- weights: linear least squares over the bases, bounded to [0, 1]
-            blocks_a, blocks_b = [], []
-            lm = self.landmarks3d(w)
-            x = lm @ r.T + t
+            x = self.landmarks3d(w) @ r.T + t
             uvp, jp = self._project(x, k)
             rb = r @ self.lb  # (51,3,k) camera-space landmark deltas
             a2 = (jp @ rb).reshape(-1, self.k) / cfg.landmark_px
-            blocks_a.append(a2)
-            blocks_b.append((uv - uvp).ravel() / cfg.landmark_px + a2 @ w)
-            use3d = lifted_ok & (np.linalg.norm(x - np.where(lifted_ok[:, None], lifted, x), axis=1) < 3 * cfg.outlier_m)
+            blocks_a = [a2]
+            blocks_b = [(uv - uvp).ravel() / cfg.landmark_px + a2 @ w]
+            use3d = self._near(x, lifted, lifted_ok)
             if use3d.any():
-                a3 = rb[use3d].reshape(-1, self.k) / cfg.landmark_m
-                blocks_a.append(a3)
+                blocks_a.append(rb[use3d].reshape(-1, self.k) / cfg.landmark_m)
                 blocks_b.append((lifted[use3d] - (self.l0[use3d] @ r.T + t)).ravel() / cfg.landmark_m)
-            if depth is not None:
-                xs = self.points(w) @ r.T + t
-                idx, q, n = self._depth_pairs(xs, self.n0 @ r.T, depth, k)
-                d = ((xs[idx] - q) * n).sum(axis=1)
-                keep = np.abs(d) < cfg.outlier_m
-                idx, q, n = idx[keep], q[keep], n[keep]
-                n_pairs = len(idx)
-                if len(idx):
-                    ap = (n @ r)[:, None, :] @ self.vb[idx]  # nᵀ R VB: (s,1,k)
-                    ap = ap[:, 0] / cfg.plane_m
-                    blocks_a.append(ap)
-                    blocks_b.append(((q - (self.v0[idx] @ r.T + t)) * n).sum(axis=1) / cfg.plane_m)
+            if len(idx):
+                blocks_a.append(((n @ r)[:, None, :] @ self.vb[idx])[:, 0] / cfg.plane_m)  # nᵀ R VB
+                blocks_b.append(((q - (self.v0[idx] @ r.T + t)) * n).sum(axis=1) / cfg.plane_m)
             a = np.concatenate(blocks_a)
             b = np.concatenate(blocks_b)
             h = a.T @ a + cfg.temporal * np.eye(self.k)
