@@ -99,7 +99,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("recording", type=Path, help="a recording folder (or TUM RGB-D folder)")
     p.add_argument("-o", "--output", type=Path, required=True, help="track.jsonl")
     p.add_argument("--source", type=Path, help="source model (default: the sample ICT-FaceKit)")
-    p.add_argument("--no-calibrate", action="store_true", help="track with the template's own face")
     p.set_defaults(run=cmd_track)
 
     p = verbs.add_parser("demo", help="run the whole product on the sample data (writes demo-output/)")
