@@ -348,17 +348,17 @@ def cmd_track(args) -> int:
     tracker = Tracker(load_source(args.source))
     bar = Progress()
     tracked = 0
-    fit_ms = []
+    frame_ms = []
     with atomic_path(args.output) as tmp, open(tmp, "w") as out:
         for frame in recording:
             record = tracker.track(frame)
             tracked += record["status"] == "tracked"
-            fit_ms.append(record["timings_ms"].get("total", 0.0))
+            frame_ms.append(record["timings_ms"].get("total", 0.0))
             out.write(json.dumps(record) + "\n")
             bar("track", frame.index + 1, len(recording))
     bar.done()
     recording.close()
-    print(f"{args.output}: {tracked} of {len(recording)} frames tracked, median {np.median(fit_ms):.1f} ms a frame")
+    print(f"{args.output}: {tracked} of {len(recording)} frames tracked, median {np.median(frame_ms):.1f} ms a frame")
     return 0
 
 

@@ -44,6 +44,13 @@ class Stats:
                 "fps_out": round(self.out / elapsed, 2) if elapsed > 0 else 0.0,
                 "stages": {k: stat(v) for k, v in self.stages.items()}, "latency": stat(self.latency)}
 
+    def overlay(self) -> str:
+        """The per-frame caption: output rate and the recent latency (cheap: no full summary each frame)."""
+        elapsed = time.perf_counter() - self.started
+        recent = self.latency[-30:]
+        latency = 1000 * float(np.median(recent)) if recent else 0.0
+        return f"{self.out / elapsed if elapsed > 0 else 0.0:.1f} fps  latency {latency:.0f} ms"
+
     def line(self) -> str:
         s = self.summary()
         stages = ", ".join(f"{k} {v['median_ms']:.1f}/{v['p95_ms']:.1f}" for k, v in s["stages"].items())
@@ -68,6 +75,7 @@ class Views:
         self.r0, self.t0 = look_at_model(avatar.neutral, k, self.front, margin=1.3)
         self.centre = avatar.neutral.mean(axis=0)
         self.avatar = avatar
+        self.avatar_names = set(avatar.names)
 
     def avatar_pose(self, record: dict):
         """The avatar turned as the tracked head is turned, about its own centre, framed as at rest."""
@@ -85,7 +93,7 @@ class Views:
             drawn = self.fit_renderer.read_depth() > 0
             blended = cv2.addWeighted(frame.color, 0.35, self.fit_renderer.read_color(), 0.65, 0.0)
             np.copyto(fit, blended, where=drawn[..., None])
-        weights = {n: v for n, v in record["weights"].items() if n in set(self.avatar.names)}
+        weights = {n: v for n, v in record["weights"].items() if n in self.avatar_names}
         self.avatar_renderer.draw(weights, *self.avatar_pose(record))
         avatar = self.avatar_renderer.read_color()
         return {"record": record, "camera": camera, "fit": fit, "avatar": avatar,
@@ -173,9 +181,7 @@ class Session:
                     break
                 frame, record, captured = item
                 t = time.perf_counter()
-                summary = self.stats.summary()
-                lines = [f"{summary['fps_out']:.1f} fps  latency {summary['latency']['median_ms']:.0f} ms",
-                         record["status"]]
+                lines = [self.stats.overlay(), record["status"]]
                 pictures = self.views.make(frame, record, lines) if self.views else {"record": record}
                 self.stats.stages["render"].append(time.perf_counter() - t)
                 t = time.perf_counter()

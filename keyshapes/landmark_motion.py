@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .landmarks import PARTS, dlib
-from .quality import eyelid_gap
+from .quality import eyelid_gap, mouth_size
 
 # L'_k of eq. 17: the landmarks that fix each part's orientation. A brow alone is a curve whose best-fit plane is
 # often horizontal, so the brows borrow their eye's points. The nose's own points lie closest to the sagittal
@@ -71,7 +71,7 @@ def part_frames(source_landmarks: np.ndarray, avatar_landmarks: np.ndarray) -> P
         a = size_t / np.maximum(size_s, 1e-12)
         if part == "mouth":
             # The closed mouth says nothing of its opening range: use nose bottom to lower-lip centre, z = 1.
-            a[1] = _distance(avatar_landmarks, 33, 57) / _distance(source_landmarks, 33, 57)
+            a[1] = mouth_size(avatar_landmarks) / mouth_size(source_landmarks)
             a[2] = 1.0
         elif part.startswith("eye"):
             # Likewise an eye's bounding box mixes the tilt of its corners with the lid opening a blink closes.
@@ -82,6 +82,3 @@ def part_frames(source_landmarks: np.ndarray, avatar_landmarks: np.ndarray) -> P
         ratio[part] = np.clip(a, *RATIO_RANGE)
     return PartFrames(rs, rt, ratio)
 
-
-def _distance(points: np.ndarray, i: int, j: int) -> float:
-    return float(np.linalg.norm(points[dlib(i)] - points[dlib(j)]))

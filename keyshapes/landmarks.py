@@ -163,13 +163,11 @@ def parse_landmarks(text: str, faces: np.ndarray, where: str) -> Landmarks:
 
 
 def _check_vertex_indices(idx: np.ndarray, faces: np.ndarray, where: str) -> None:
+    """Indices within the mesh (duplicates are `Landmarks.validate`'s to refuse)."""
     n = int(faces.max()) + 1 if faces.size else 0
     bad = (idx < 0) | (idx >= n)
     if bad.any():
         raise InputError(f"{where}: landmark {int(np.argmax(bad))} is vertex {int(idx[bad][0])}, out of range 0..{n - 1}")
-    if len(np.unique(idx)) != len(idx):
-        dup = next(int(v) for v in idx if (idx == v).sum() > 1)
-        raise InputError(f"{where}: vertex {dup} is used for two landmarks; each landmark needs its own point")
 
 
 def load_landmarks(path, faces: np.ndarray, n_vertices: int) -> Landmarks:

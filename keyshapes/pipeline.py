@@ -12,7 +12,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from .align import align_to_source
-from .closest import Surface, closest_on_triangles
+from .closest import Surface
 from .correspondence import correspondences
 from .errors import InputError
 from .gradients import deformation_gradients
@@ -78,10 +78,8 @@ def barycentric(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
 
 def landmarks_on(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray) -> Landmarks:
     """Surface landmarks at the points `(51,3)` of a mesh (each on its closest face)."""
-    _, face = Surface(vertices, faces).closest(points)
-    tri = vertices[faces[face]]
-    q = closest_on_triangles(points, tri[:, 0], tri[:, 1], tri[:, 2])
-    return Landmarks(face, barycentric(q, tri), -np.ones(len(points), dtype=np.int64))
+    q, face = Surface(vertices, faces).closest(points)
+    return Landmarks(face, barycentric(q, vertices[faces[face]]), -np.ones(len(points), dtype=np.int64))
 
 
 def upsample(vertices, faces, options: Options, length_of_eye: float):
@@ -195,6 +193,5 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
         "per_shape_ms": round(1000 * timings["transfer"] / k, 2),
         "shapes": shape_report(rig, source.model),
     }
-    lap("report")
-    report["timings_s"] = timings
+    lap("report")  # `report` holds the same dict, so this last lap shows in it too
     return rig, report

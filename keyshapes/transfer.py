@@ -64,7 +64,6 @@ class Transfer:
                  n_source_faces: int, length: float, weights: TransferWeights = TransferWeights(),
                  anchor: np.ndarray | None = None):
         n, m = len(vertices), len(faces)
-        self.weights = weights
         self.landmark_matrix = sp.csr_matrix(landmark_matrix)
         self.g, self.projectors = gradient_operator(vertices, faces)
         count = np.bincount(pairs[:, 1], minlength=m).astype(np.float64)
@@ -81,7 +80,7 @@ class Transfer:
         self._rhs_face = (self.g.T @ metric).tocsr()
         pos = 1.0 / length**2
         a = np.zeros(n) if anchor is None else weights.anchor * anchor
-        k = self.g.T @ metric @ self.g + pos * weights.wl * (self.landmark_matrix.T @ self.landmark_matrix)
+        k = self._rhs_face @ self.g + pos * weights.wl * (self.landmark_matrix.T @ self.landmark_matrix)
         k = k + sp.diags(pos * (a + 1e-9))  # the ridge pins parts that nothing else reaches
         self._pos_wl = pos * weights.wl
         self.n, self.m = n, m

@@ -195,17 +195,19 @@ class Fitter:
                              else (np.zeros((len(uv), 3)), np.zeros(len(uv), bool)))
         n_pairs = 0
         for _ in range(outer):
-            # one projective association per round serves its pose steps and its weight step
+            # the shape is fixed until this round's weight step: its points, and one projective association,
+            # serve all the pose steps
+            lm, pts = self.landmarks3d(w), self.points(w)
             idx = np.zeros(0, dtype=int)
             if depth is not None:
-                xs = self.points(w) @ r.T + t
+                xs = pts @ r.T + t
                 idx, q, n = self._depth_pairs(xs, self.n0 @ r.T, depth, k)
                 keep = np.abs(((xs[idx] - q) * n).sum(axis=1)) < cfg.outlier_m
                 idx, q, n = idx[keep], q[keep], n[keep]
                 n_pairs = len(idx)
             # -- pose: Gauss-Newton on (δθ, δt), R <- exp(δθ) R
             for _ in range(pose_steps):
-                x = self.landmarks3d(w) @ r.T + t
+                x = lm @ r.T + t
                 uvp, jp = self._project(x, k)
                 jx = np.concatenate([-skew(x - t), np.broadcast_to(np.eye(3), (len(x), 3, 3))], axis=2)  # dX/dξ
                 rows_j = [(jp @ jx).reshape(-1, 6) / cfg.landmark_px]
@@ -215,7 +217,7 @@ class Fitter:
                     rows_j.append(jx[use3d].reshape(-1, 6) / cfg.landmark_m)
                     rows_r.append((x[use3d] - lifted[use3d]).ravel() / cfg.landmark_m)
                 if len(idx):
-                    xs = self.points(w)[idx] @ r.T + t
+                    xs = pts[idx] @ r.T + t
                     rows_j.append(np.concatenate([np.cross(xs - t, n), n], axis=1) / cfg.plane_m)  # nᵀ dX/dξ
                     rows_r.append(((xs - q) * n).sum(axis=1) / cfg.plane_m)
                 jac = np.concatenate(rows_j)
@@ -224,7 +226,7 @@ class Fitter:
                 r = cv2.Rodrigues(delta[:3])[0] @ r
                 t = t + delta[3:]
             # -- weights: linear least squares over the bases, bounded to [0, 1]
-            x = self.landmarks3d(w) @ r.T + t
+            x = lm @ r.T + t
             uvp, jp = self._project(x, k)
             rb = r @ self.lb  # (51,3,k) camera-space landmark deltas
             a2 = (jp @ rb).reshape(-1, self.k) / cfg.landmark_px
