@@ -16,23 +16,30 @@ from render.renderer import Renderer  # noqa: E402
 FRAMES = 120
 
 
-def fps(renderer, pose, weights, readback):
-    ctx = renderer.ctx
+def per_second(renderer, step, weights):
+    """Median over 3 runs of frames per second of `step(w)` (the last one followed by finish())."""
     for w in weights[:5]:  # warm up: shader compile, first uploads
-        renderer.draw(w, *pose)
-    ctx.finish()
+        step(w)
+    renderer.ctx.finish()
     runs = []
     for _ in range(3):
         t = time.perf_counter()
         for w in weights:
-            renderer.draw(w, *pose)
-            if readback:
-                renderer.read_color()
-                renderer.read_depth()
-            else:
-                ctx.finish()
+            step(w)
+        renderer.ctx.finish()
         runs.append(len(weights) / (time.perf_counter() - t))
     return float(np.median(runs))
+
+
+def fps(renderer, pose, weights, readback):
+    def step(w):
+        renderer.draw(w, *pose)
+        if readback:
+            renderer.read_color()
+            renderer.read_depth()
+        else:
+            renderer.ctx.finish()
+    return per_second(renderer, step, weights)
 
 
 model = load_ict(ict_dir())
@@ -49,5 +56,16 @@ for blend in ("gpu", "cpu"):
     results[blend] = (fps(r, pose, weights, False), fps(r, pose, weights, True))
     print(f"{blend} blending: render+finish {results[blend][0]:6.1f} fps, render+colour+depth read-back "
           f"{results[blend][1]:6.1f} fps  (median of 3 x {FRAMES} frames)")
+# where a GPU-blended frame goes: the blend pass, the draw, and the draw's per-vertex/per-triangle part alone
+# (the same frame at 64x48, where almost no fragments are shaded): llvmpipe runs that part on one thread
+r = Renderer(ctx, model, k)
+blend_ms = 1e3 / per_second(r, lambda w: (r.blend_vertices(w), ctx.finish()), weights)
+frame_ms = 1e3 / results["gpu"][0]
+small = Intrinsics.from_fov(64, 48, 40)
+tiny = Renderer(ctx, model, small)
+small_pose = look_at_model(model.neutral[model.surface], small)
+geometry_ms = 1e3 / per_second(tiny, lambda w: (tiny.draw(w, *small_pose), ctx.finish()), weights) - blend_ms
+print(f"GPU frame {frame_ms:.1f} ms: blend pass + copy {blend_ms:.1f} ms, draw {frame_ms - blend_ms:.1f} ms "
+      f"(of which vertices and triangles {geometry_ms:.1f} ms, pixels {frame_ms - blend_ms - geometry_ms:.1f} ms)")
 print(f"GPU / CPU blending: {results['gpu'][0] / results['cpu'][0]:.2f}x (render), "
       f"{results['gpu'][1] / results['cpu'][1]:.2f}x (with read-back)")

@@ -2,12 +2,14 @@
 depth in metres.
 
 The key-shape deltas are uploaded once, *sparsely*: each vertex keeps only the shapes that move it (an eyelid
-vertex is untouched by jawOpen, the back of the head by almost everything), as (shape, delta) entries in a float
-texture. Each frame a blend pass draws one fragment per vertex into a position and a normal texture, summing
-``neutral + Σ w_s · delta_s`` over the vertex's own entries and blending the shapes' normal deltas the same way
-(as glTF morph targets do), so the shading follows the expression. Then the mesh is drawn with a vertex shader
-that only fetches its blended vertex. Why a fragment pass: fragments run on every core and SIMD lane (llvmpipe
-runs vertex shaders on one thread), and each vertex is blended once, not once per triangle corner.
+vertex is untouched by jawOpen, the back of the head by almost everything), as (shape, delta) entries in an integer
+texture, position and normal delta packed as six halves in one texel. Each frame a blend pass draws one fragment per
+vertex into a position and a normal texture, summing ``neutral + Σ w_s · delta_s`` over the vertex's own entries
+and blending the shapes' normal deltas the same way (as glTF morph targets do), so the shading follows the
+expression; the two textures are then copied (on the GPU) into the vertex buffers the mesh is drawn from. Why a
+fragment pass: fragments run on every core and SIMD lane (llvmpipe runs vertex shaders on one thread), and each
+vertex is blended once, not once per triangle corner. Why the copy: a vertex attribute is cheaper to fetch than a
+texel in llvmpipe's vertex stage, which is the single-threaded part of the frame.
 
 With `blend="cpu"` the same drawing code reads vertices blended by numpy and uploaded every frame: the baseline
 the benchmark compares against.
@@ -34,11 +36,11 @@ void main() { gl_Position = vec4(in_xy, 0.0, 1.0); }
 
 BLEND_SHADER = """
 #version 330
+#extension GL_ARB_shading_language_packing : require
 uniform sampler2D neutral_pos;
 uniform sampler2D neutral_nrm;
 uniform isampler2D spans;     // (first entry, entry count) of each vertex's key-shape deltas
-uniform sampler2D delta_pos;  // rgb = position delta, a = shape index
-uniform sampler2D delta_nrm;  // rgb = normal delta
+uniform usampler2D deltas;    // halves (dx, dy), (dz, nx), (ny, nz) of position and normal delta; shape index
 uniform float weights[%SHAPES%];
 layout(location = 0) out vec4 out_pos;
 layout(location = 1) out vec4 out_nrm;
@@ -50,10 +52,11 @@ void main() {
     for (int i = 0; i < span.y; ++i) {
         int e = span.x + i;
         ivec2 where = ivec2(e % %TEX_WIDTH%, e / %TEX_WIDTH%);
-        vec4 d = texelFetch(delta_pos, where, 0);
-        float w = weights[int(d.a)];
-        p += w * d.xyz;
-        n += w * texelFetch(delta_nrm, where, 0).xyz;
+        uvec4 d = texelFetch(deltas, where, 0);
+        vec2 a = unpackHalf2x16(d.x), b = unpackHalf2x16(d.y), c = unpackHalf2x16(d.z);
+        float w = weights[d.w];
+        p += w * vec3(a, b.x);
+        n += w * vec3(b.y, c);
     }
     out_pos = vec4(p, 1.0);
     out_nrm = vec4(n, 0.0);
@@ -62,10 +65,10 @@ void main() {
 
 VERTEX_SHADER = """
 #version 330
+in vec3 in_pos;
+in vec3 in_normal;
 in vec3 in_color;
 in vec2 in_uv;
-uniform sampler2D blended_pos;
-uniform sampler2D blended_nrm;
 uniform mat3 rot;             // model -> camera (OpenCV)
 uniform vec3 trans;
 uniform vec4 proj;            // fx, fy, cx, cy in pixels
@@ -76,10 +79,9 @@ out vec3 v_normal;
 out vec3 v_color;
 out vec2 v_uv;
 void main() {
-    ivec2 at = ivec2(gl_VertexID % %TEX_WIDTH%, gl_VertexID / %TEX_WIDTH%);
-    vec3 c = rot * texelFetch(blended_pos, at, 0).xyz + trans;
+    vec3 c = rot * in_pos + trans;
     v_pos = c;
-    v_normal = rot * texelFetch(blended_nrm, at, 0).xyz;
+    v_normal = rot * in_normal;
     v_color = in_color;
     v_uv = in_uv;
     float near = depth_range.x, far = depth_range.y;
@@ -101,8 +103,7 @@ in vec3 v_color;
 in vec2 v_uv;
 uniform sampler2D albedo;
 uniform bool textured;
-layout(location = 0) out vec4 out_color;
-layout(location = 1) out float out_depth;
+out vec4 out_color;
 void main() {
     vec3 n = normalize(v_normal);
     vec3 view = normalize(-v_pos);
@@ -117,24 +118,41 @@ void main() {
     float r = 1.0 - max(dot(n, view), 0.0);
     vec3 rgb = base * (0.2 + 0.95 * diffuse) + vec3(0.12 * s + 0.15 * r * r * r);
     out_color = vec4(clamp(rgb, 0.0, 1.0), 1.0);
-    out_depth = v_pos.z;
 }
 """
 
 
 def sparse_deltas(model: BlendshapeModel, normal_deltas: np.ndarray, tolerance: float):
-    """Per-vertex lists of the shapes that move each vertex: spans `(n,2)` and entries `(E,4)`, `(E,3)`.
+    """Per-vertex lists of the shapes that move each vertex: spans `(n,2)` int32 (first entry, count) and entries
+    `(E,4)` uint32, each the halves of (dx, dy), (dz, nx), (ny, nz) and the shape index.
 
     A shape "moves" a vertex when its position delta exceeds `tolerance` or its normal turns by more than
-    ~0.06°; below that is scan noise (ICT's shapes jitter every vertex by ~1e-7 m), and dropping it halves the work.
+    ~0.2°; below that is scan noise (ICT's shapes jitter every vertex by ~1e-7 m), and dropping it saves a fifth
+    of the work. Halves keep 11 bits of each delta: 5 µm of a 1 cm move.
     """
-    moves = (np.abs(model.deltas).max(axis=2) > tolerance) | (np.abs(normal_deltas).max(axis=2) > 1e-3)
+    moves = (np.abs(model.deltas).max(axis=2) > tolerance) | (np.abs(normal_deltas).max(axis=2) > 3e-3)
     vertex, shape = np.nonzero(moves.T)  # vertex-major: each vertex's entries are contiguous
     counts = np.bincount(vertex, minlength=model.n_vertices)
     spans = np.stack([np.r_[0, np.cumsum(counts)[:-1]], counts], axis=1).astype(np.int32)
-    pos = np.c_[model.deltas[shape, vertex], shape].astype(np.float32)
-    nrm = normal_deltas[shape, vertex].astype(np.float32)
-    return spans, pos, nrm
+    halves = np.c_[model.deltas[shape, vertex], normal_deltas[shape, vertex]].astype(np.float16)
+    entries = np.c_[halves.view(np.uint32), shape].astype(np.uint32)  # little-endian: first half in the low bits
+    return spans, entries
+
+
+def draw_order(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """A permutation of `faces` (m,3) along a Morton curve through their centroids.
+
+    Neighbouring triangles then share corners within llvmpipe's small vertex cache, so each vertex is shaded
+    about once rather than once per corner: a fifth less time in the draw, the same picture.
+    """
+    centroids = vertices[faces].mean(axis=1)
+    low, extent = centroids.min(axis=0), max(float(np.ptp(centroids, axis=0).max()), 1e-12)
+    cells = np.minimum((centroids - low) / extent * 1024, 1023).astype(np.uint64)
+    code = np.zeros(len(faces), dtype=np.uint64)
+    for bit in range(10):
+        for axis in range(3):
+            code |= ((cells[:, axis] >> np.uint64(bit)) & np.uint64(1)) << np.uint64(3 * bit + axis)
+    return np.argsort(code, kind="stable")
 
 
 class Renderer:
@@ -154,48 +172,54 @@ class Renderer:
         self._normal_deltas = np.stack([vertex_normals(model.neutral + d, model.faces) for d in model.deltas]) \
             - self.normals if model.n_shapes else np.zeros((0, n, 3))
         size = np.linalg.norm(np.ptp(model.neutral, axis=0))
-        spans, pos, nrm = sparse_deltas(model, self._normal_deltas, 1e-6 * size)
-        self.entries = len(pos)
+        spans, entries = sparse_deltas(model, self._normal_deltas, 1e-5 * size)
+        self.entries = len(entries)
 
         def source(text):
             return text.replace("%TEX_WIDTH%", str(TEX_WIDTH)).replace("%SHAPES%", str(max(model.n_shapes, 1)))
 
-        # blend pass: one fragment per vertex
+        # blend pass: one fragment per vertex, into textures that are copied into the vertex buffers
         self._rows = max(1, -(-n // TEX_WIDTH))
-        self._blended_pos = self._texture(model.neutral, 4)
-        self._blended_nrm = self._texture(self.normals, 4)
-        self._blend_fbo = ctx.framebuffer(color_attachments=[self._blended_pos, self._blended_nrm])
+        self._blend_fbo = ctx.framebuffer(color_attachments=[
+            ctx.texture((TEX_WIDTH, self._rows), 4, dtype="f4") for _ in range(2)])
         self._blend_prog = ctx.program(vertex_shader=QUAD_SHADER, fragment_shader=source(BLEND_SHADER))
         quad = ctx.buffer(np.array([[-1, -1], [1, -1], [-1, 1], [1, 1]], dtype="f4").tobytes())
         self._quad = ctx.vertex_array(self._blend_prog, [(quad, "2f", "in_xy")])
         self._blend_inputs = [
             ("neutral_pos", self._texture(model.neutral, 4)), ("neutral_nrm", self._texture(self.normals, 4)),
-            ("spans", self._texture(spans, 2, "i4")), ("delta_pos", self._texture(pos, 4)),
-            ("delta_nrm", self._texture(nrm, 3)),
+            ("spans", self._texture(spans, 2, "i4")), ("deltas", self._texture(entries, 4, "u4")),
         ]
 
         # draw pass
         self.prog = ctx.program(vertex_shader=source(VERTEX_SHADER), fragment_shader=FRAGMENT_SHADER)
+        self.positions = ctx.buffer(self._padded(model.neutral))  # (rows·TEX_WIDTH, 4) f4, the blended vertices
+        self.vertex_normals = ctx.buffer(self._padded(self.normals))
         color = np.tile(np.float32(CLAY), (n, 1)) if model.colors is None else model.colors[:, :3] / 255.0
         uv = np.zeros((n, 2)) if model.uv is None else model.uv
-        self._ibo = ctx.buffer(model.faces.astype("i4").tobytes())
-        self.vao = ctx.vertex_array(self.prog, [(ctx.buffer(np.c_[color, uv].astype("f4").tobytes()), "3f 2f",
-                                                 "in_color", "in_uv")], index_buffer=self._ibo)
+        faces = model.faces[draw_order(model.neutral, model.faces)]
+        self._ibo = ctx.buffer(faces.astype("i4").tobytes())
+        self.vao = ctx.vertex_array(self.prog, [
+            (self.positions, "3f 4x", "in_pos"), (self.vertex_normals, "3f 4x", "in_normal"),
+            (ctx.buffer(np.c_[color, uv].astype("f4").tobytes()), "3f 2f", "in_color", "in_uv"),
+        ], index_buffer=self._ibo)
         textured = model.texture is not None and model.uv is not None and model.colors is None
         albedo = ctx.texture(
             model.texture.shape[1::-1], model.texture.shape[2], np.ascontiguousarray(model.texture[::-1]).tobytes()
         ) if textured else ctx.texture((1, 1), 3, bytes([255, 255, 255]))
         albedo.build_mipmaps()
         self.prog["textured"].value = textured
-        self._draw_inputs = [("blended_pos", self._blended_pos), ("blended_nrm", self._blended_nrm),
-                             ("albedo", albedo)]
+        self._draw_inputs = [("albedo", albedo)]
         w, h = intrinsics.width, intrinsics.height
-        self._depth_m = ctx.renderbuffer((w, h), 1, dtype="f4")
-        self.fbo = ctx.framebuffer(color_attachments=[ctx.renderbuffer((w, h), 4), self._depth_m],
+        self.fbo = ctx.framebuffer(color_attachments=[ctx.renderbuffer((w, h), 4)],
                                    depth_attachment=ctx.depth_renderbuffer((w, h)))
-        self._fbo_depth_m = ctx.framebuffer(color_attachments=[self._depth_m])
         self.prog["proj"].value = (intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy)
         self.prog["size"].value = (w, h)
+
+    def _padded(self, values: np.ndarray) -> bytes:
+        """`(n,3)` vertices as the `(rows·TEX_WIDTH, 4)` float32 layout of the blend pass's textures."""
+        padded = np.zeros((self._rows * TEX_WIDTH, 4), dtype=np.float32)
+        padded[: len(values), :3] = values
+        return padded.tobytes()
 
     def _texture(self, data: np.ndarray, components: int, dtype: str = "f4"):
         """Rows of `data` as texels, row-major in a `TEX_WIDTH`-wide texture (nearest sampling)."""
@@ -214,16 +238,13 @@ class Renderer:
                 tex.use(unit)
 
     def blend_vertices(self, weights) -> None:
-        """Blend the model into the position/normal textures (GPU pass, or numpy + upload for "cpu")."""
+        """Blend the model into the vertex buffers (GPU pass and copy, or numpy and upload for "cpu")."""
         w = self.model.weight_vector(weights)
         if self.blend == "cpu":
-            positions = self.model.evaluate(w)
             normals = self.normals + np.tensordot(w, self._normal_deltas, axes=1) if self.model.n_shapes \
                 else self.normals
-            for tex, values in ((self._blended_pos, positions), (self._blended_nrm, normals)):
-                padded = np.zeros((self._rows * TEX_WIDTH, 4), dtype=np.float32)
-                padded[: len(values), :3] = values
-                tex.write(padded.tobytes())
+            self.positions.write(self._padded(self.model.evaluate(w)))
+            self.vertex_normals.write(self._padded(normals))
             return
         if self.model.n_shapes:
             self._blend_prog["weights"].write(w.astype("f4").tobytes())
@@ -231,6 +252,8 @@ class Renderer:
         self.ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)  # the quad must cover every texel
         self._bind(self._blend_prog, self._blend_inputs)
         self._quad.render(moderngl.TRIANGLE_STRIP)
+        self._blend_fbo.read_into(self.positions, components=4, attachment=0, dtype="f4")
+        self._blend_fbo.read_into(self.vertex_normals, components=4, attachment=1, dtype="f4")
 
     def draw(self, weights=None, rotation=np.eye(3), translation=(0, 0, 0.5)) -> None:
         """Render the model blended by `weights` (array or dict; None = neutral) at pose (R, t) model->camera."""
@@ -239,8 +262,8 @@ class Renderer:
         self.prog["trans"].value = tuple(float(x) for x in translation)
         # near/far hug the model (any units, any distance) so the depth buffer keeps its precision
         distance = float((np.asarray(rotation) @ self.centre)[2] + np.asarray(translation, float)[2])
-        self.prog["depth_range"].value = (max(distance - 1.5 * self.radius, 1e-3 * self.radius),
-                                          distance + 1.5 * self.radius)
+        self.depth_range = (max(distance - 1.5 * self.radius, 1e-3 * self.radius), distance + 1.5 * self.radius)
+        self.prog["depth_range"].value = self.depth_range
         self.fbo.use()
         self.ctx.enable(moderngl.DEPTH_TEST)
         # Back faces are culled: they are half the triangles and hidden behind front ones on a closed head.
@@ -248,8 +271,6 @@ class Renderer:
         self.ctx.enable(moderngl.CULL_FACE)
         self.ctx.front_face = "cw"
         self.fbo.clear(*self.background, 1.0, depth=1.0)
-        self._fbo_depth_m.clear(0.0, 0.0, 0.0, 0.0)  # a clear sets every attachment; empty depth must read 0
-        self.fbo.use()
         self._bind(self.prog, self._draw_inputs)
         self.vao.render()
 
@@ -259,6 +280,15 @@ class Renderer:
         return np.frombuffer(self.fbo.read(components=3, attachment=0), dtype=np.uint8).reshape(h, w, 3)
 
     def read_depth(self) -> np.ndarray:
-        """The last frame's depth `(H,W)` float32 in metres along the optical axis; 0 where nothing was drawn."""
+        """The last frame's depth `(H,W)` float32 in metres along the optical axis; 0 where nothing was drawn.
+
+        Read from the depth buffer and undone from the projection rather than written by the shader as a second
+        target: that would double what every fragment writes. The near/far planes hug the model, so 24 bits
+        resolve ~0.1 µm at half a metre.
+        """
         w, h = self.intrinsics.width, self.intrinsics.height
-        return np.frombuffer(self.fbo.read(components=1, attachment=1, dtype="f4"), dtype=np.float32).reshape(h, w)
+        d = np.frombuffer(self.fbo.read(components=1, attachment=-1, dtype="f4"), dtype=np.float32).reshape(h, w)
+        near, far = (np.float32(x) for x in self.depth_range)
+        z = (2 * far * near) / ((far + near) - (2 * d - 1) * (far - near))
+        z[d >= 1] = 0
+        return z

@@ -31,8 +31,11 @@ def test_gpu_blending_equals_cpu_blending(ctx, ict, mixed):
         r = Renderer(ctx, ict, k, blend=blend)
         r.draw(mixed, *pose)
         images.append(r.read_color().astype(int))
-    diff = np.abs(images[0] - images[1])
-    assert diff.max() <= 4
+    diff = np.abs(images[0] - images[1]).max(axis=2)
+    # deltas travel as halves (~10 µm on a 2 cm jaw move), which can move a silhouette edge across a pixel centre;
+    # everywhere else the two agree within a few levels
+    assert (diff > 4).sum() <= 20
+    assert np.percentile(diff, 99.9) <= 2
     # and the expression is really there: the blended face differs from the neutral one
     r.draw(None, *pose)
     assert np.abs(r.read_color().astype(int) - images[1]).max() > 50
@@ -137,5 +140,5 @@ def test_gpu_blend_follows_every_frame(ctx, ict):
         w = np.zeros(ict.n_shapes)
         w[ict.index(name)] = 0.8
         r.draw(w, *pose)
-        blended = np.frombuffer(r._blended_pos.read(), np.float32).reshape(-1, 4)[: ict.n_vertices, :3]
-        assert np.abs(blended - ict.evaluate(w)).max() < 1e-5
+        blended = np.frombuffer(r.positions.read(), np.float32).reshape(-1, 4)[: ict.n_vertices, :3]
+        assert np.abs(blended - ict.evaluate(w)).max() < 2e-5  # halves
