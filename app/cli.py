@@ -99,6 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("recording", type=Path, help="a recording folder (or TUM RGB-D folder)")
     p.add_argument("-o", "--output", type=Path, required=True, help="track.jsonl")
     p.add_argument("--source", type=Path, help="source model (default: the sample ICT-FaceKit)")
+    _calibration_flags(p)
     p.set_defaults(run=cmd_track)
 
     p = verbs.add_parser("demo", help="run the whole product on the sample data (writes demo-output/)")
@@ -133,6 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--osc", nargs="?", const="127.0.0.1:39539", metavar="HOST:PORT",
                        help="stream VMC over OSC/UDP (default 127.0.0.1:39539)")
         p.add_argument("--window", action="store_true", help="show the session in a window")
+        _calibration_flags(p)
         p.set_defaults(run=cmd_session)
     return parser
 
@@ -336,6 +338,21 @@ def cmd_synth(args) -> int:
     return 0
 
 
+def _calibration_flags(p) -> None:
+    p.add_argument("--no-calibrate", dest="calibrate", action="store_false",
+                   help="track with the source model as it is, not fitted to the user's face")
+    p.add_argument("--calibrate-seconds", type=float, default=1.0, metavar="S",
+                   help="seconds of neutral face at the start that calibration learns from (default 1)")
+
+
+def _calibration(args):
+    from tracking.calibration import CalibrationOptions
+
+    if args.calibrate_seconds <= 0:
+        raise InputError(f"--calibrate-seconds {args.calibrate_seconds}: give a positive number of seconds")
+    return CalibrationOptions(seconds=args.calibrate_seconds) if args.calibrate else None
+
+
 def cmd_track(args) -> int:
     from keyshapes.atomic import atomic_path
     from tracking.sources import open_recording
@@ -345,7 +362,7 @@ def cmd_track(args) -> int:
     from .sources import load_source
 
     recording = open_recording(args.recording)
-    tracker = Tracker(load_source(args.source))
+    tracker = Tracker(load_source(args.source), calibration=_calibration(args))
     bar = Progress()
     tracked = 0
     frame_ms = []
@@ -359,6 +376,8 @@ def cmd_track(args) -> int:
     bar.done()
     recording.close()
     print(f"{args.output}: {tracked} of {len(recording)} frames tracked, median {np.median(frame_ms):.1f} ms a frame")
+    if tracker.calibration_s is not None:
+        print(f"calibrated to the face in the first {args.calibrate_seconds:g} s ({tracker.calibration_s:.1f} s)")
     return 0
 
 
@@ -468,7 +487,9 @@ def cmd_session(args) -> int:
         ctx = window.ctx  # one context: the views draw offscreen in the window's own
     needs_pictures = any(not isinstance(o, VmcOutput) for o in outputs)
     views = Views(ctx or headless_context(), source_model, rig, frames.intrinsics) if needs_pictures else None
-    stats = Session(frames, Tracker(source_model), outputs, views, every_frame=every).run()
+    # a live session keeps tracking with the template while the user's model is made; an offline render waits
+    tracker = Tracker(source_model, calibration=_calibration(args), background=not every)
+    stats = Session(frames, tracker, outputs, views, every_frame=every).run()
     summary = stats.summary()
     print(f"done: {stats.line()}")
     bound = max(summary["stages"], key=lambda k: summary["stages"][k]["median_ms"])

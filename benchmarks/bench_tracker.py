@@ -1,5 +1,6 @@
-"""Tracker accuracy and speed on a synthetic sequence with known pose and weights (the ICT template as the
-performer), with true landmarks + 1.5 px noise and with the detector in the loop. Prints the breakdown."""
+"""Tracker accuracy and speed on synthetic sequences with known pose and weights, with true landmarks + 1.5 px
+noise and with the detector in the loop: the ICT template as the performer, then ICT identity 0 (the farthest
+from the template) with calibration off and on, scored after the calibration second. Prints the breakdown."""
 
 
 import numpy as np
@@ -7,7 +8,8 @@ from common import private_cache
 
 private_cache()
 from app.data import ict_dir  # noqa: E402
-from keyshapes.ict import load_ict  # noqa: E402
+from keyshapes.ict import load_ict, with_identity  # noqa: E402
+from tracking.calibration import CalibrationOptions  # noqa: E402
 from tracking.synthetic import Synthetic  # noqa: E402
 from tracking.evaluation import evaluate  # noqa: E402
 from tracking.tracker import Tracker  # noqa: E402
@@ -17,13 +19,16 @@ model = load_ict(ict_dir())
 sequence = list(Synthetic(model, frames=240, seed=5))
 
 
-def run(noise):
-    r = evaluate(Tracker(model, face_region=FACE), model, sequence, FACE, noise)
+def run(noise, performer=model, frames=sequence, calibration=None, skip=0):
+    tracker = Tracker(model, face_region=FACE, calibration=calibration)
+    r = evaluate(tracker, performer, frames, FACE, noise, skip=skip)
     print(f"  tracked {r['tracked']}/{len(sequence)}; weight MAE {r['mae']:.3f} (target 0.05); "
           + ", ".join(f"{n} r={c:.3f}" for n, c in r["corr"].items()) + " (target 0.95)")
     print(f"  rotation {r['rot']:.2f} deg (1.5), translation {1000 * r['trans']:.2f} mm (3), "
           f"vertex RMS {1000 * r['rms']:.2f} mm (1.5)")
     keys = sorted({k for t in r["timings"] for k in t})
+    if tracker.calibration_s is not None:
+        print(f"  calibration (neutral fit + key shapes) {tracker.calibration_s:.1f} s")
     print("  per frame median ms: " + ", ".join(f"{k} {np.median([t[k] for t in r['timings'] if k in t]):.2f}" for k in keys))
 
 
@@ -32,3 +37,10 @@ print("true landmarks + 1.5 px noise:")
 run(1.5)
 print("detector in the loop:")
 run(None)
+
+other = with_identity(model, ict_dir(), 0)
+other_sequence = list(Synthetic(other, frames=240, seed=5))
+for noise, label in ((1.5, "true landmarks + 1.5 px noise"), (None, "detector in the loop")):
+    for calibration in (None, CalibrationOptions()):
+        print(f"performer ICT identity 0, {label}, calibration {'on' if calibration else 'off'} (frames 31-239):")
+        run(noise, other, other_sequence, calibration, skip=31)

@@ -123,3 +123,15 @@ def test_track_verb_writes_one_record_per_frame(tmp_path, capsys):
     assert [l["frame"] for l in lines] == list(range(6))
     assert set(lines[0]) == {"frame", "timestamp_ns", "status", "pose", "weights", "landmarks2d", "timings_ms"}
     assert len(lines[0]["landmarks2d"]) == 68 and len(lines[0]["weights"]) == 57
+
+
+def test_track_verb_calibrates_unless_told_not_to(tmp_path, capsys):
+    from app.cli import main
+
+    assert main(["synth", "-o", str(tmp_path / "s"), "--frames", "5", "--identity", "0"]) == 0
+    assert main(["track", str(tmp_path / "s"), "-o", str(tmp_path / "t.jsonl"), "--calibrate-seconds", "0.1"]) == 0
+    assert "calibrated to the face" in capsys.readouterr().out
+    assert main(["track", str(tmp_path / "s"), "-o", str(tmp_path / "u.jsonl"), "--no-calibrate"]) == 0
+    assert "calibrated" not in capsys.readouterr().out
+    assert main(["track", str(tmp_path / "s"), "-o", str(tmp_path / "v.jsonl"), "--calibrate-seconds", "0"]) == 2
+    assert "--calibrate-seconds" in capsys.readouterr().err and not (tmp_path / "v.jsonl").exists()

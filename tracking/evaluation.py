@@ -13,10 +13,12 @@ def rotation_error_deg(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def evaluate(tracker, model: BlendshapeModel, sequence: list, region: np.ndarray, landmark_noise: float | None = None,
-             seed: int = 0, correlate=("eyeBlink_L", "eyeBlink_R", "jawOpen")) -> dict:
-    """Track `sequence` ((frame, truth) pairs) and compare with the truth: weight MAE, correlation per shape,
-    rotation (degrees), translation (metres), RMS of the fitted `region` vertices (metres, camera space), the
-    timings of each frame. `landmark_noise` (pixels) feeds true landmarks plus noise instead of the detector."""
+             seed: int = 0, skip: int = 0, correlate=("eyeBlink_L", "eyeBlink_R", "jawOpen")) -> dict:
+    """Track `sequence` ((frame, truth) pairs of a performer whose rig is `model`) and compare with the truth:
+    weight MAE, correlation per shape, rotation (degrees), translation (metres), RMS of the fitted `region`
+    vertices (metres, camera space; the fit's vertices are those of the tracker's model at that frame, which may
+    be another identity, or a calibrated one), the timings of each frame. `landmark_noise` (pixels) feeds true
+    landmarks plus noise instead of the detector. Frames before `skip` are tracked but not scored."""
     rng = np.random.default_rng(seed)
     fitted_w, true_w, rot, trans, rms, timings, lost = [], [], [], [], [], [], []
     for frame, truth in sequence:
@@ -28,6 +30,8 @@ def evaluate(tracker, model: BlendshapeModel, sequence: list, region: np.ndarray
             marks = marks + rng.normal(0, landmark_noise, marks.shape)
         rec = tracker.track(frame, marks)
         timings.append(rec["timings_ms"])
+        if frame.index < skip:
+            continue
         if rec["status"] != "tracked":
             lost.append(frame.index)
             continue
@@ -36,7 +40,7 @@ def evaluate(tracker, model: BlendshapeModel, sequence: list, region: np.ndarray
         true_w.append(wt)
         rot.append(rotation_error_deg(rf, r))
         trans.append(np.linalg.norm(tf - t))
-        diff = (model.evaluate(w)[region] @ rf.T + tf) - (model.evaluate(wt)[region] @ r.T + t)
+        diff = (tracker.model.evaluate(w)[region] @ rf.T + tf) - (model.evaluate(wt)[region] @ r.T + t)
         rms.append(np.sqrt((diff**2).sum(axis=1).mean()))
     w, wt = np.array(fitted_w), np.array(true_w)
     return {

@@ -4,11 +4,15 @@ Detect over the whole frame only when the face is lost; otherwise a detection co
 previous face confirms it is still there, and the shape predictor starts from the previous frame's landmarks.
 The fitter warm-starts from the previous frame; One Euro filters smooth weights and pose. A frame with no face
 eases the weights back to neutral. Duplicated frames repeat the last result; frames older than the last one
-are fitted on their own without touching the tracker's state.
+are fitted on their own without touching the tracker's state. With calibration on, the first tracked second
+(a neutral face) is collected, the user's neutral and key shapes are made from it (`calibration.py`), and from
+then on the tracker fits that model: in the same call, or, with `background`, in a thread while tracking goes on
+with the template.
 """
 
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass
 
@@ -17,6 +21,7 @@ import numpy as np
 
 from keyshapes.model import BlendshapeModel
 
+from .calibration import CalibrationOptions, NeutralObservations, calibrated_model, fit_neutral
 from .detector import Dlib68
 from .filters import OneEuro
 from .fitter import FitWeights, Fitter
@@ -37,12 +42,55 @@ class TrackerOptions:
 
 class Tracker:
     def __init__(self, model: BlendshapeModel, detector=None, fit_weights: FitWeights = FitWeights(),
-                 options: TrackerOptions = TrackerOptions(), face_region: np.ndarray | None = None):
-        self.model = model
+                 options: TrackerOptions = TrackerOptions(), face_region: np.ndarray | None = None,
+                 calibration: CalibrationOptions | None = None, background: bool = False):
+        """`calibration` None tracks with `model` as it is; otherwise the user's own model is made from the first
+        `calibration.seconds` of tracked frames (`background`: in a thread, for live sessions)."""
+        self.template = self.model = model
         self.detector = detector
+        self.fit_weights, self.face_region = fit_weights, face_region
         self.fitter = Fitter(model, fit_weights, face_region=face_region)
         self.options = options
+        self.calibration, self.background = calibration, background
+        self.observations = None
+        if calibration is not None:
+            region = np.flatnonzero(model.surface) if face_region is None else face_region
+            self.observations = NeutralObservations(model, region, calibration)
+        self.calibrated = None  # the user's model once made; set from the calibrating thread
+        self.calibration_s = None
+        self._first_ns = None
         self.reset()
+
+    def _calibrate(self, frame: RGBDFrame, fit, uv: np.ndarray, timings: dict) -> None:
+        """Collect neutral frames, then make the user's model (once) and switch the fitter to it."""
+        if self.calibrated is not None and self.model is not self.calibrated:
+            self.model = self.calibrated
+            self.fitter = Fitter(self.model, self.fit_weights, face_region=self.face_region)
+        if self.observations is None or frame.depth is None:
+            return
+        self._first_ns = frame.timestamp_ns if self._first_ns is None else self._first_ns
+        if (frame.timestamp_ns - self._first_ns) * 1e-9 < self.calibration.seconds:
+            marks, ok = self.fitter.lift_landmarks(uv, np.where(np.isfinite(frame.depth), frame.depth, 0),
+                                                   frame.intrinsics)
+            self.observations.add(frame, fit.rotation, fit.translation, fit.weights, marks,
+                                  ok & np.isfinite(uv).all(axis=1))
+            return
+        observations, self.observations = self.observations, None
+        if observations.frames == 0:
+            return
+
+        def make():
+            t = time.perf_counter()
+            self.calibrated = calibrated_model(self.template, fit_neutral(self.template, observations))
+            self.calibration_s = time.perf_counter() - t
+
+        if self.background:
+            threading.Thread(target=make, name="calibration", daemon=True).start()
+        else:
+            make()
+            timings["calibrate"] = 1000 * self.calibration_s
+            self.model = self.calibrated
+            self.fitter = Fitter(self.model, self.fit_weights, face_region=self.face_region)
 
     def reset(self) -> None:
         o = self.options
@@ -107,6 +155,7 @@ class Tracker:
         if stale:
             weights, rotation, translation = fit.weights, fit.rotation, fit.translation
         else:
+            self._calibrate(frame, fit, points[17:], timings)
             self.rotation, self.translation, self.weights = fit.rotation, fit.translation, fit.weights
             self.landmarks68 = points if np.isfinite(points).all() else None
             weights = np.clip(self.f_weights(fit.weights, seconds), 0, 1)

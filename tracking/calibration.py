@@ -1,0 +1,165 @@
+"""Calibration to the user's face: the template's neutral bent onto the user's, and key shapes rebuilt for it.
+
+The template's neutral is not the user's face, and left alone the difference comes out as fake expression. From
+frames of a neutral face (the first second of a session), tracked with the template, each depth pixel on the
+face is carried into the model's frame by that frame's fitted pose, with the fitted expression taken off, and
+so is each landmark, lifted from the depth under it. The user's neutral is then the template's plus a smooth
+displacement field D `(n,3)` over the skin: depth fixes its component along each vertex normal (the mean signed
+distance of the points nearest to the vertex), the landmarks fix it in all three directions at 51 places (depth
+alone cannot see a surface slide along itself: the eye corners of a wider face), and a bending prior (squared
+Laplacian) carries both into what the camera did not see, decaying to no displacement far from it. Inner parts
+(eyes, teeth, sockets) follow their nearest skin vertex. The user's key shapes come from the key-shape
+generator: deformation transfer of the template's expressions onto the user's neutral.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from keyshapes.gradients import vertex_normals
+from keyshapes.model import BlendshapeModel
+from keyshapes.solver import Factorised
+
+from .frames import RGBDFrame
+
+
+@dataclass(frozen=True)
+class CalibrationOptions:
+    seconds: float = 1.0             # neutral frames collected from the start of the session
+    near_m: float = 0.006            # a depth point farther than this from the face is not the face
+    bending: float = 3000.0          # prior strength against curvature of the displacement (per vertex)
+    decay: float = 0.01              # pull toward no displacement where nothing was seen
+    landmark: float = 5.0            # weight of a lifted landmark, in depth points
+    max_points_per_frame: int = 6000
+    rounds: int = 2                  # nearest-vertex assignments re-made on the updated neutral
+
+
+def uniform_laplacian(faces: np.ndarray, n: int) -> sp.csr_matrix:
+    """`(n,n)` graph Laplacian I − D⁻¹A of the mesh edges: (L s)_i = s_i − mean of its neighbours."""
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    a = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+    a = ((a + a.T) > 0).astype(np.float64)
+    degree = np.asarray(a.sum(axis=1)).ravel()
+    return (sp.eye(n) - sp.diags(1.0 / np.maximum(degree, 1)) @ a).tocsr()
+
+
+class NeutralObservations:
+    """Depth points of neutral frames, in the template's model frame with each frame's expression removed."""
+
+    def __init__(self, model: BlendshapeModel, region: np.ndarray, options: CalibrationOptions = CalibrationOptions()):
+        self.model, self.region, self.options = model, np.asarray(region), options
+        self.points: list[np.ndarray] = []
+        self.frames = 0
+        n_marks = len(model.landmarks.face)
+        self.landmark_sum, self.landmark_count = np.zeros((n_marks, 3)), np.zeros(n_marks)
+        self._landmark_deltas = np.stack([model.landmarks.positions(d, model.faces) for d in model.deltas]) \
+            if model.n_shapes else np.zeros((0, n_marks, 3))
+
+    def add(self, frame: RGBDFrame, rotation: np.ndarray, translation: np.ndarray, weights: np.ndarray,
+            landmarks: np.ndarray | None = None, landmarks_ok: np.ndarray | None = None, seed: int = 0) -> None:
+        """One tracked frame: its depth on the face, carried by the fitted pose `x_cam = R x + t`, and the
+        landmarks lifted from it (camera space `(51,3)` and a validity mask)."""
+        rotation = np.asarray(rotation)
+        if landmarks is not None:
+            local = (landmarks - translation) @ rotation
+            moved = np.tensordot(weights, self._landmark_deltas, axes=1)
+            ok = landmarks_ok & (np.linalg.norm(local - moved - self.model.landmark_positions(), axis=1)
+                                 < 3 * self.options.near_m)
+            self.landmark_sum[ok] += (local - moved)[ok]
+            self.landmark_count[ok] += 1
+        depth = np.where(np.isfinite(frame.depth), frame.depth, 0.0)
+        posed = self.model.neutral[self.region] + np.tensordot(weights, self.model.deltas[:, self.region], axes=1)
+        cam = posed @ rotation.T + translation
+        k = frame.intrinsics
+        u = k.fx * cam[:, 0] / cam[:, 2] + k.cx
+        v = k.fy * cam[:, 1] / cam[:, 2] + k.cy
+        h, w = depth.shape
+        u0, u1 = int(max(np.floor(u.min()), 0)), int(min(np.ceil(u.max()) + 1, w))
+        v0, v1 = int(max(np.floor(v.min()), 0)), int(min(np.ceil(v.max()) + 1, h))
+        if u1 <= u0 or v1 <= v0:
+            return
+        vv, uu = np.nonzero(depth[v0:v1, u0:u1] > 0)
+        if not len(uu):
+            return
+        rng = np.random.default_rng(seed + self.frames)
+        pick = rng.choice(len(uu), size=min(len(uu), self.options.max_points_per_frame), replace=False)
+        uu, vv = uu[pick] + u0, vv[pick] + v0
+        z = depth[vv, uu]
+        p = np.stack([(uu - k.cx) / k.fx * z, (vv - k.cy) / k.fy * z, z], axis=1)
+        local = (p - translation) @ rotation  # Rᵀ(p − t), row-wise
+        dist, nearest = cKDTree(posed).query(local)
+        keep = dist < 2 * self.options.near_m
+        # the point was seen on the expression of this frame: take that expression's move off
+        offsets = np.tensordot(weights, self.model.deltas[:, self.region[nearest[keep]]], axes=1)
+        self.points.append(local[keep] - offsets)
+        self.frames += 1
+
+
+def fit_neutral(model: BlendshapeModel, observations: NeutralObservations) -> np.ndarray:
+    """The user's neutral `(n,3)` in the template's frame (metres): the template plus a smooth displacement D.
+
+    Per round, each depth point meets its nearest skin vertex, whose normal n_i and mean signed distance d_i
+    over c_i points it adds to; then D minimises, over the skin (one sparse solve of 3·skin unknowns),
+
+        Σ_i c_i (n_iᵀ D_i − d_i)²  +  λ Σ_l c_l ‖B_l D − (ℓ_l − B_l X)‖²  +  b‖L D‖²  +  ε‖D‖²
+
+    with B the landmarks' barycentric rows, ℓ the mean lifted landmarks, X the template's vertices.
+    """
+    o = observations.options
+    skin = np.flatnonzero(model.surface)
+    neutral = model.neutral.copy()
+    if not observations.points:
+        return neutral
+    points = np.concatenate(observations.points)
+    s = len(skin)
+    local = np.full(model.n_vertices, -1)
+    local[skin] = np.arange(s)
+    skin_faces = local[model.faces[model.surface[model.faces].all(axis=1)]]
+    lap = uniform_laplacian(skin_faces, s)
+    per_frame = max(observations.frames, 1)
+    prior = sp.kron(o.bending * per_frame * (lap.T @ lap) + o.decay * per_frame * sp.eye(s), sp.eye(3))
+    marks = sp.csr_matrix(model.landmarks.matrix(model.faces, model.n_vertices))[:, skin]
+    seen = observations.landmark_count > 0
+    mark_w = sp.diags(o.landmark * observations.landmark_count[seen])
+    b3 = sp.kron(marks[seen], sp.eye(3)).tocsr()
+    mark_target = (observations.landmark_sum[seen] / observations.landmark_count[seen, None]
+                   - model.landmark_positions()[seen])
+    mark_w3 = sp.kron(mark_w, sp.eye(3))
+    landmark_matrix = b3.T @ mark_w3 @ b3
+    landmark_rhs = b3.T @ (mark_w3 @ mark_target.ravel())
+    d = np.zeros((s, 3))
+    for _ in range(o.rounds):
+        current = model.neutral.copy()
+        current[skin] += d
+        normals = vertex_normals(current, model.faces)[skin]
+        dist, nearest = cKDTree(current[skin]).query(points)
+        signed = ((points - current[skin][nearest]) * normals[nearest]).sum(axis=1)
+        ok = (dist < o.near_m) & (np.abs(signed) < o.near_m)
+        count = np.bincount(nearest[ok], minlength=s).astype(np.float64)
+        mean = np.bincount(nearest[ok], weights=signed[ok], minlength=s) / np.maximum(count, 1)
+        target = (normals * d).sum(axis=1) + mean  # the distance is measured from the current neutral
+        blocks = count[:, None, None] * normals[:, :, None] * normals[:, None, :]  # c_i n_i n_iᵀ
+        rows = np.repeat(np.arange(3 * s).reshape(s, 3), 3, axis=1).ravel()
+        cols = np.tile(np.arange(3 * s).reshape(s, 3), (1, 3)).ravel()
+        plane = sp.csr_matrix((blocks.ravel(), (rows, cols)), shape=(3 * s, 3 * s))
+        rhs = ((count * target)[:, None] * normals).ravel() + landmark_rhs
+        d = Factorised((plane + landmark_matrix + prior).tocsc()).solve(rhs).reshape(s, 3)
+    neutral[skin] += d
+    inner = np.setdiff1d(np.arange(model.n_vertices), skin)
+    if len(inner):
+        _, near = cKDTree(model.neutral[skin]).query(model.neutral[inner])
+        neutral[inner] += d[near]
+    return neutral
+
+
+def calibrated_model(template: BlendshapeModel, neutral: np.ndarray) -> BlendshapeModel:
+    """The user's rig: `neutral` with the template's key shapes carried onto it by the key-shape generator."""
+    from keyshapes.pipeline import Options, generate
+
+    user = replace(template, neutral=neutral, deltas=np.zeros((0, template.n_vertices, 3)), names=[])
+    rig, _ = generate(user, template, Options())
+    return rig
