@@ -90,8 +90,9 @@ class Views:
         fit = frame.color // 2
         if record["status"] == "tracked":
             self.fit_renderer.draw(record["weights"], np.asarray(record["pose"]["R"]), record["pose"]["t"])
-            drawn = self.fit_renderer.read_depth() > 0
-            blended = cv2.addWeighted(frame.color, 0.35, self.fit_renderer.read_color(), 0.65, 0.0)
+            drawn_rgb = self.fit_renderer.read_color()
+            drawn = drawn_rgb.any(axis=2)  # lit skin is never black, the background is: no depth read needed
+            blended = cv2.addWeighted(frame.color, 0.35, drawn_rgb, 0.65, 0.0)
             np.copyto(fit, blended, where=drawn[..., None])
         weights = {n: v for n, v in record["weights"].items() if n in self.avatar_names}
         self.avatar_renderer.draw(weights, *self.avatar_pose(record))

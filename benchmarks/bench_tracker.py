@@ -22,7 +22,7 @@ sequence = list(Synthetic(model, frames=240, seed=5))
 def run(noise, performer=model, frames=sequence, calibration=None, skip=0):
     tracker = Tracker(model, face_region=FACE, calibration=calibration)
     r = evaluate(tracker, performer, frames, FACE, noise, skip=skip)
-    print(f"  tracked {r['tracked']}/{len(sequence)}; weight MAE {r['mae']:.3f} (target 0.05); "
+    print(f"  tracked {r['tracked']}/{len(frames) - skip}; weight MAE {r['mae']:.3f} (target 0.05); "
           + ", ".join(f"{n} r={c:.3f}" for n, c in r["corr"].items()) + " (target 0.95)")
     print(f"  rotation {r['rot']:.2f} deg (1.5), translation {1000 * r['trans']:.2f} mm (3), "
           f"vertex RMS {1000 * r['rms']:.2f} mm (1.5)")
