@@ -11,11 +11,12 @@ from __future__ import annotations
 import queue
 import threading
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
+from keyshapes.model import BlendshapeModel
 from render.camera import MODEL_TO_CAMERA, Intrinsics, look_at_model
 from render.sheet import front_rotation
 
@@ -66,9 +67,12 @@ class Views:
         from render.renderer import Renderer
 
         # the fit is drawn as its skin only: the overlay needs the face, not the teeth and eyelashes behind it
-        skin = np.flatnonzero(source_model.surface[source_model.faces].all(axis=1))
-        self.fit_renderer = Renderer(ctx, replace(source_model, faces=source_model.faces[skin]), intrinsics,
-                                     background=(0.0, 0.0, 0.0))
+        # (and only the skin's vertices are blended each frame: 11k of ICT's 27k)
+        skin_faces = source_model.faces[source_model.surface[source_model.faces].all(axis=1)]
+        used, faces = np.unique(skin_faces, return_inverse=True)
+        skin = BlendshapeModel(source_model.neutral[used], faces.reshape(-1, 3), source_model.deltas[:, used],
+                               source_model.names)
+        self.fit_renderer = Renderer(ctx, skin, intrinsics, background=(0.0, 0.0, 0.0))
         k = Intrinsics.from_fov(size, size, 30.0)
         self.avatar_renderer = Renderer(ctx, avatar, k)
         self.front = front_rotation(avatar)
@@ -86,16 +90,21 @@ class Views:
         return r, self.t0 + self.r0 @ self.centre - r @ self.centre
 
     def make(self, frame, record: dict, lines: list) -> dict:
-        camera = annotate(frame.color, record, lines)
-        fit = frame.color // 2
-        if record["status"] == "tracked":
+        tracked = record["status"] == "tracked"
+        # both draws are issued before either is read back, so llvmpipe rasterises the first while the second's
+        # vertices are processed
+        if tracked:
             self.fit_renderer.draw(record["weights"], np.asarray(record["pose"]["R"]), record["pose"]["t"])
-            drawn_rgb = self.fit_renderer.read_color()
-            drawn = drawn_rgb.any(axis=2)  # lit skin is never black, the background is: no depth read needed
-            blended = cv2.addWeighted(frame.color, 0.35, drawn_rgb, 0.65, 0.0)
-            np.copyto(fit, blended, where=drawn[..., None])
         weights = {n: v for n, v in record["weights"].items() if n in self.avatar_names}
         self.avatar_renderer.draw(weights, *self.avatar_pose(record))
+        camera = annotate(frame.color, record, lines)
+        fit = frame.color // 2
+        if tracked:
+            drawn_rgb = self.fit_renderer.read_color()
+            # lit skin is never black, the background is: no depth read needed (and no slow reduce over channels)
+            drawn = (drawn_rgb[..., 0] | drawn_rgb[..., 1] | drawn_rgb[..., 2]) > 0
+            blended = cv2.addWeighted(frame.color, 0.35, drawn_rgb, 0.65, 0.0)
+            np.copyto(fit, blended, where=drawn[..., None])
         avatar = self.avatar_renderer.read_color()
         return {"record": record, "camera": camera, "fit": fit, "avatar": avatar,
                 "side_by_side": side_by_side([camera, fit, avatar], frame.color.shape[0])}
