@@ -17,14 +17,8 @@ from keyshapes.pipeline import generate  # noqa: E402
 from render.context import headless_context  # noqa: E402
 from tracking.recording import Recording  # noqa: E402
 from tracking.synthetic import Synthetic, write_synthetic  # noqa: E402
+from tracking.process import TrackerProcess  # noqa: E402
 from tracking.tracker import Tracker  # noqa: E402
-
-N = 150
-source = load_source()
-rig, _ = generate(demo_avatar(source), source)
-root = Path(tempfile.mkdtemp(prefix="retarget-bench-session-"))
-write_synthetic(root / "rec", Synthetic(source, frames=N, seed=11))
-
 
 class Paced:
     """The recording delivered at 30 fps, as a camera would."""
@@ -42,16 +36,31 @@ class Paced:
         self.rec.close()
 
 
-ctx = headless_context()
-for label, frames, every in (("paced at 30 fps", lambda: Paced(Recording(root / "rec")), False),
-                             ("every frame", lambda: Recording(root / "rec"), True)):
-    src = frames()
-    views = Views(ctx, source, rig, src.intrinsics)
-    stats = Session(src, Tracker(source), [VideoOutput(root / "out.mp4")], views, every_frame=every, report=None).run()
-    s = stats.summary()
-    bound = max(s["stages"], key=lambda k: s["stages"][k]["median_ms"])
-    print(f"{label:16s} out {s['out']}/{s['frames_in']} frames at {s['fps_out']:.1f} fps, dropped {s['dropped']}; "
-          f"latency median {s['latency']['median_ms']:.0f} ms, p95 {s['latency']['p95_ms']:.0f} ms")
-    print(" " * 17 + "stages median/p95 ms: " + ", ".join(f"{k} {v['median_ms']:.1f}/{v['p95_ms']:.1f}"
-                                                           for k, v in s["stages"].items()) + f"; bound by {bound}")
-shutil.rmtree(root)
+def main():
+    N = 150
+    source = load_source()
+    rig, _ = generate(demo_avatar(source), source)
+    root = Path(tempfile.mkdtemp(prefix="retarget-bench-session-"))
+    write_synthetic(root / "rec", Synthetic(source, frames=N, seed=11))
+    ctx = headless_context()
+    runs = [("paced at 30 fps", lambda: Paced(Recording(root / "rec")), False, "process"),
+            ("every frame", lambda: Recording(root / "rec"), True, "process"),
+            ("paced, thread", lambda: Paced(Recording(root / "rec")), False, "thread")]
+    for label, frames, every, where in runs:
+        src = frames()
+        views = Views(ctx, source, rig, src.intrinsics)
+        tracker = TrackerProcess(source) if where == "process" else Tracker(source)
+        stats = Session(src, tracker, [VideoOutput(root / "out.mp4")], views, every_frame=every, report=None).run()
+        if where == "process":
+            tracker.close()
+        s = stats.summary()
+        bound = max(s["stages"], key=lambda k: s["stages"][k]["median_ms"])
+        print(f"{label:16s} out {s['out']}/{s['frames_in']} frames at {s['fps_out']:.1f} fps, dropped {s['dropped']}; "
+              f"latency median {s['latency']['median_ms']:.0f} ms, p95 {s['latency']['p95_ms']:.0f} ms")
+        print(" " * 17 + "stages median/p95 ms: " + ", ".join(f"{k} {v['median_ms']:.1f}/{v['p95_ms']:.1f}"
+                                                               for k, v in s["stages"].items()) + f"; bound by {bound}")
+    shutil.rmtree(root)
+
+
+if __name__ == "__main__":  # the tracker process re-imports this module
+    main()

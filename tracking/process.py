@@ -1,0 +1,74 @@
+"""A tracker in its own process, for sessions that render while they track.
+
+Why a process and not a thread: dlib's detector and shape predictor and moderngl's calls keep Python's global
+lock while they work, so in one process the tracking and the rendering take turns on one core however many
+there are. Here the session's track stage sends each frame down a pipe and waits (without the lock) for the
+record, while the child tracks on the other core. A frame is ~2 MB (640x480 colour + float depth): about a
+millisecond to pickle and send.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+
+from keyshapes.model import BlendshapeModel
+
+from .frames import RGBDFrame
+
+
+def _serve(conn, model, kwargs) -> None:
+    from .tracker import Tracker
+
+    try:
+        tracker = Tracker(model, **kwargs)
+    except Exception as exc:  # the parent raises it
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        return
+    conn.send(("ready", None))
+    while True:
+        message = conn.recv()
+        if message is None:
+            break
+        frame, landmarks = message
+        try:
+            conn.send(("record", tracker.track(frame, landmarks)))
+        except Exception as exc:
+            conn.send(("error", f"{type(exc).__name__}: {exc}"))
+    conn.close()
+
+
+class TrackerProcess:
+    """`Tracker(model, **kwargs)` run in a child process; `track(frame)` returns its record, `close()` ends it."""
+
+    def __init__(self, model: BlendshapeModel, **kwargs):
+        context = multiprocessing.get_context("spawn")  # no fork of a process holding GL contexts and threads
+        self._conn, child = context.Pipe()
+        self._process = context.Process(target=_serve, args=(child, model, kwargs), name="tracker", daemon=True)
+        self._process.start()
+        child.close()
+        self.model = model
+        self._receive()
+
+    def _receive(self):
+        try:
+            kind, payload = self._conn.recv()
+        except EOFError:
+            raise RuntimeError(f"the tracker process ended (exit code {self._process.exitcode})") from None
+        if kind == "error":
+            raise RuntimeError(f"in the tracker process: {payload}")
+        return payload
+
+    def track(self, frame: RGBDFrame, landmarks=None) -> dict:
+        self._conn.send((frame, landmarks))
+        return self._receive()
+
+    def close(self) -> None:
+        if self._process.is_alive():
+            try:
+                self._conn.send(None)
+            except (BrokenPipeError, OSError):
+                pass
+            self._process.join(timeout=5)
+            if self._process.is_alive():
+                self._process.terminate()
+        self._conn.close()
