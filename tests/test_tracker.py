@@ -107,9 +107,10 @@ def test_box_qp_matches_an_active_set_solver():
     rng = np.random.default_rng(0)
     a = rng.normal(size=(80, 20))
     b = rng.normal(size=80)
-    x = box_qp(a.T @ a, a.T @ b, np.zeros(20), iterations=3000)
-    ref = lsq_linear(a, b, bounds=(0, 1)).x
-    np.testing.assert_allclose(x, ref, atol=1e-4)
+    ref = lsq_linear(a, b, bounds=(0, 1), method="bvls").x
+    assert 0 < ((ref > 1e-9) & (ref < 1 - 1e-9)).sum() < 20  # some weights at a bound, some free
+    for start in (np.zeros(20), np.ones(20), rng.uniform(0, 1, 20), ref):
+        np.testing.assert_allclose(box_qp(a.T @ a, a.T @ b, start), ref, atol=1e-8)
 
 
 def test_track_verb_writes_one_record_per_frame(tmp_path, capsys):

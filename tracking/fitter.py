@@ -48,22 +48,39 @@ def skew(v: np.ndarray) -> np.ndarray:
                      np.stack([-v[:, 1], v[:, 0], z], 1)], 1)
 
 
-def box_qp(h: np.ndarray, g: np.ndarray, x0: np.ndarray, iterations: int = 50) -> np.ndarray:
-    """min ½xᵀHx − gᵀx over 0 ≤ x ≤ 1 by accelerated projected gradient (FISTA), warm-started at `x0`.
+def box_qp(h: np.ndarray, g: np.ndarray, x0: np.ndarray, max_steps: int = 50) -> np.ndarray:
+    """min ½xᵀHx − gᵀx over 0 ≤ x ≤ 1 (H symmetric positive definite) by projected Newton (Bertsekas 1982),
+    warm-started at `x0`.
 
-    A 57-variable QP: a few dozen matrix-vector products beat any general solver's set-up cost here. The step
-    is 1/L with L the largest row sum of |H| (Gershgorin), which bounds the largest eigenvalue without a solve.
+    Each step holds the weights that sit on a bound and are pushed against it, takes the Newton step of the
+    others (one small dense solve: 57 unknowns at most) and projects it back into the box, halving it until the
+    cost falls. Once the right weights are held the step is exact, so it ends in a handful of steps where a
+    projected-gradient method needs hundreds at this conditioning.
     """
-    step = 1.0 / np.abs(h).sum(axis=1).max()
-    x = np.clip(x0, 0, 1)
-    y = x.copy()
-    t = 1.0
-    for _ in range(iterations):
-        x_new = y - step * (h @ y - g)
-        np.minimum(np.maximum(x_new, 0.0, out=x_new), 1.0, out=x_new)
-        t_new = 0.5 * (1 + np.sqrt(1 + 4 * t * t))
-        y = x_new + ((t - 1) / t_new) * (x_new - x)
-        x, t = x_new, t_new
+    x = np.clip(np.asarray(x0, dtype=np.float64), 0.0, 1.0)
+
+    def cost(v):
+        return 0.5 * v @ h @ v - g @ v
+
+    f = cost(x)
+    for _ in range(max_steps):
+        grad = h @ x - g
+        held = ((x <= 0.0) & (grad > 0)) | ((x >= 1.0) & (grad < 0))
+        free = ~held
+        if not free.any():
+            break
+        d = np.zeros_like(x)
+        d[free] = -np.linalg.solve(h[np.ix_(free, free)], grad[free])
+        step = 1.0
+        while True:
+            x_new = np.clip(x + step * d, 0.0, 1.0)
+            f_new = cost(x_new)
+            if f_new <= f + 1e-4 * grad @ (x_new - x) or step < 1e-6:
+                break
+            step *= 0.5
+        if np.abs(x_new - x).max() < 1e-12:
+            break
+        x, f = x_new, f_new
     return x
 
 
@@ -148,9 +165,12 @@ class Fitter:
         u = np.clip(np.round(uv[:, 0]).astype(int), 1, wdt - 2)
         v = np.clip(np.round(uv[:, 1]).astype(int), 1, h - 2)
         patch = np.stack([depth[v + dv, u + du] for dv in (-1, 0, 1) for du in (-1, 0, 1)], axis=1)
-        patch = np.where(patch > 0, patch, np.nan)
-        valid = np.isfinite(patch).sum(axis=1) >= 2
-        z = np.where(valid, np.nanmedian(np.where(valid[:, None], patch, 1.0), axis=1), 0.0)
+        count = (patch > 0).sum(axis=1)
+        valid = count >= 2
+        # median of the measured pixels: holes sort first as zeros, so the middle of the rest is at
+        # 9 - count + count // 2 (the upper median; np.nanmedian costs ten times more on 51 rows)
+        ordered = np.sort(np.where(patch > 0, patch, 0.0), axis=1)
+        z = np.where(valid, ordered[np.arange(len(uv)), np.minimum(9 - count + count // 2, 8)], 0.0)
         p = np.stack([(uv[:, 0] - k.cx) / k.fx * z, (uv[:, 1] - k.cy) / k.fy * z, z], axis=1)
         return p, valid
 
