@@ -26,15 +26,15 @@ def run(ict, sequence, landmark_noise=None):
 def test_tracking_with_true_landmarks_and_1_5px_noise(ict, sequence):
     r = run(ict, sequence, landmark_noise=1.5)
     assert r["rot"] <= 1.5 and r["trans"] <= 0.003 and r["rms"] <= 0.0015, r
-    assert r["corr"]["jawOpen"] >= 0.85 and r["mae"] <= 0.08, r
+    assert r["corr"]["jawOpen"] >= 0.9 and r["mae"] <= 0.05, r  # the MAE bound
 
 
 def test_tracking_with_the_detector_in_the_loop(ict, sequence):
     r = run(ict, sequence)
     # dlib's points sit a little off the model's landmark vertices (a bias no noise model covers): the pose
-    # meets the bounds, the shape not yet (measured: 2.5 mm RMS, weight MAE 0.11).
-    assert r["rot"] <= 1.5 and r["trans"] <= 0.003 and r["rms"] <= 0.003, r
-    assert r["corr"]["jawOpen"] >= 0.75 and r["mae"] <= 0.13, r
+    # meets the bounds, the shape not quite (measured on 240 frames: 1.6 mm RMS, weight MAE 0.048)
+    assert r["rot"] <= 1.5 and r["trans"] <= 0.003 and r["rms"] <= 0.0025, r
+    assert r["corr"]["jawOpen"] >= 0.85 and r["mae"] <= 0.08, r
 
 
 def frame_like(frame, **changes):

@@ -25,8 +25,10 @@ class FitWeights:
     landmark_px: float = 2.0       # 2D landmark noise, pixels
     landmark_m: float = 0.003      # 3D landmark noise (depth at a landmark), metres
     plane_m: float = 0.0015        # point-to-plane noise, metres
-    temporal: float = 2.0          # pull of the previous frame's weights (per weight, in units of one residual)
-    sparsity: float = 0.5          # L1 pull toward 0 (per weight)
+    temporal: float = 100.0        # pull of the previous frame's weights (per weight, in units of one residual)
+    temporal_fast: float = 10.0    # the same for the shapes a face moves fast (`fast`)
+    fast: tuple = ("eyeBlink_L", "eyeBlink_R", "jawOpen")  # a blink is over in 150 ms, speech opens the jaw at 4 Hz
+    sparsity: float = 8.0          # L1 pull toward 0 (per weight): a face uses a few shapes at a time
     outlier_m: float = 0.012       # depth associations farther than this are ignored
     samples: int = 300             # face vertices used by the depth term
 
@@ -91,6 +93,7 @@ class Fitter:
                  seed: int = 0):
         self.model, self.w = model, weights
         self.k = model.n_shapes
+        self.temporal = np.where(np.isin(model.names, weights.fast), weights.temporal_fast, weights.temporal)
         marks = model.landmarks
         corners = model.faces[marks.face]  # (51,3)
         self.l0 = np.einsum("ij,ijc->ic", marks.bary, model.neutral[corners])
@@ -261,8 +264,8 @@ class Fitter:
                 blocks_b.append(((q - (self.v0[idx] @ r.T + t)) * n).sum(axis=1) / cfg.plane_m)
             a = np.concatenate(blocks_a)
             b = np.concatenate(blocks_b)
-            h = a.T @ a + cfg.temporal * np.eye(self.k)
-            g = a.T @ b + cfg.temporal * w_prev - 0.5 * cfg.sparsity
+            h = a.T @ a + np.diag(self.temporal)
+            g = a.T @ b + self.temporal * w_prev - 0.5 * cfg.sparsity
             w = box_qp(h, g, w)
         x = self.landmarks3d(w) @ r.T + t
         uvp, _ = self._project(x, k)

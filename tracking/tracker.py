@@ -32,7 +32,7 @@ from .frames import RGBDFrame
 class TrackerOptions:
     """Filter and recovery settings (One Euro: `min_cutoff` Hz at rest, `beta` opening with speed)."""
 
-    weights_min_cutoff: float = 8.0   # speech moves the jaw at ~4 Hz: a lower cut-off flattens it
+    weights_min_cutoff: float = 30.0  # blinks last ~150 ms and speech moves the jaw at ~4 Hz: lower cut-offs flatten them
     weights_beta: float = 5.0
     pose_min_cutoff: float = 10.0
     pose_beta: float = 20.0
