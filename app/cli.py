@@ -449,8 +449,8 @@ def cmd_demo(args) -> int:
 def cmd_session(args) -> int:
     from keyshapes.model_io import load_model
     from render.context import headless_context
+    from tracking.process import TrackerProcess
     from tracking.sources import open_camera, open_recording
-    from tracking.tracker import Tracker
 
     from .outputs import FramesOutput, VideoOutput, VmcOutput
     from .session import Session, Views
@@ -488,8 +488,11 @@ def cmd_session(args) -> int:
     needs_pictures = any(not isinstance(o, VmcOutput) for o in outputs)
     views = Views(ctx or headless_context(), source_model, rig, frames.intrinsics) if needs_pictures else None
     # a live session keeps tracking with the template while the user's model is made; an offline render waits
-    tracker = Tracker(source_model, calibration=_calibration(args), background=not every)
-    stats = Session(frames, tracker, outputs, views, every_frame=every).run()
+    tracker = TrackerProcess(source_model, calibration=_calibration(args), background=not every)
+    try:
+        stats = Session(frames, tracker, outputs, views, every_frame=every).run()
+    finally:
+        tracker.close()
     summary = stats.summary()
     print(f"done: {stats.line()}")
     bound = max(summary["stages"], key=lambda k: summary["stages"][k]["median_ms"])

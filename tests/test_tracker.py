@@ -136,3 +136,20 @@ def test_track_verb_calibrates_unless_told_not_to(tmp_path, capsys):
     assert "calibrated" not in capsys.readouterr().out
     assert main(["track", str(tmp_path / "s"), "-o", str(tmp_path / "v.jsonl"), "--calibrate-seconds", "0"]) == 2
     assert "--calibrate-seconds" in capsys.readouterr().err and not (tmp_path / "v.jsonl").exists()
+
+
+def test_a_tracker_process_gives_the_same_records(ict, sequence):
+    from tracking.process import TrackerProcess
+
+    local, remote = Tracker(ict, face_region=FACE), TrackerProcess(ict, face_region=FACE)
+    try:
+        for frame, _ in sequence[:4]:
+            a, b = local.track(frame), remote.track(frame)
+            assert a["status"] == b["status"] == "tracked"
+            assert a["weights"] == pytest.approx(b["weights"], abs=1e-9)
+            np.testing.assert_allclose(a["pose"]["t"], b["pose"]["t"], atol=1e-12)
+        with pytest.raises(RuntimeError, match="in the tracker process"):
+            remote.track("not a frame")
+    finally:
+        remote.close()
+    assert not remote._process.is_alive()

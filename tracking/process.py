@@ -4,12 +4,14 @@ Why a process and not a thread: dlib's detector and shape predictor and moderngl
 lock while they work, so in one process the tracking and the rendering take turns on one core however many
 there are. Here the session's track stage sends each frame down a pipe and waits (without the lock) for the
 record, while the child tracks on the other core. A frame is ~2 MB (640x480 colour + float depth): about a
-millisecond to pickle and send.
+millisecond to pickle and send. The child's BLAS runs on one thread: its matrices are small (57 weights), and
+OpenBLAS's idle threads spin on the cores the renderer needs.
 """
 
 from __future__ import annotations
 
 import multiprocessing
+import os
 
 from keyshapes.model import BlendshapeModel
 
@@ -44,7 +46,14 @@ class TrackerProcess:
         context = multiprocessing.get_context("spawn")  # no fork of a process holding GL contexts and threads
         self._conn, child = context.Pipe()
         self._process = context.Process(target=_serve, args=(child, model, kwargs), name="tracker", daemon=True)
-        self._process.start()
+        unset = "OPENBLAS_NUM_THREADS" not in os.environ  # a user's setting wins
+        if unset:
+            os.environ["OPENBLAS_NUM_THREADS"] = "1"  # the child reads its environment when it starts
+        try:
+            self._process.start()
+        finally:
+            if unset:
+                del os.environ["OPENBLAS_NUM_THREADS"]
         child.close()
         self.model = model
         self._receive()
