@@ -56,16 +56,15 @@ for blend in ("gpu", "cpu"):
     results[blend] = (fps(r, pose, weights, False), fps(r, pose, weights, True))
     print(f"{blend} blending: render+finish {results[blend][0]:6.1f} fps, render+colour+depth read-back "
           f"{results[blend][1]:6.1f} fps  (median of 3 x {FRAMES} frames)")
-# where a GPU-blended frame goes: the blend pass, the draw, and the draw's per-vertex/per-triangle part alone
-# (the same frame at 64x48, where almost no fragments are shaded): llvmpipe runs that part on one thread
+# where a GPU-blended frame goes: the blend pass alone, and the whole frame at 64x48, where almost no pixels are
+# shaded: what is left is the vertex and triangle work, which llvmpipe runs on one thread
 r = Renderer(ctx, model, k)
 blend_ms = 1e3 / per_second(r, lambda w: (r.blend_vertices(w), ctx.finish()), weights)
-frame_ms = 1e3 / results["gpu"][0]
 small = Intrinsics.from_fov(64, 48, 40)
 tiny = Renderer(ctx, model, small)
 small_pose = look_at_model(model.neutral[model.surface], small)
-geometry_ms = 1e3 / per_second(tiny, lambda w: (tiny.draw(w, *small_pose), ctx.finish()), weights) - blend_ms
-print(f"GPU frame {frame_ms:.1f} ms: blend pass + copy {blend_ms:.1f} ms, draw {frame_ms - blend_ms:.1f} ms "
-      f"(of which vertices and triangles {geometry_ms:.1f} ms, pixels {frame_ms - blend_ms - geometry_ms:.1f} ms)")
+floor_ms = 1e3 / per_second(tiny, lambda w: (tiny.draw(w, *small_pose), ctx.finish()), weights)
+print(f"GPU frame {1e3 / results['gpu'][0]:.1f} ms; blend pass + copy alone {blend_ms:.1f} ms; the same frame at "
+      f"64x48 {floor_ms:.1f} ms (a 200 fps frame is 5 ms)")
 print(f"GPU / CPU blending: {results['gpu'][0] / results['cpu'][0]:.2f}x (render), "
       f"{results['gpu'][1] / results['cpu'][1]:.2f}x (with read-back)")
