@@ -16,7 +16,6 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from keyshapes.model import BlendshapeModel
 from render.camera import MODEL_TO_CAMERA, Intrinsics, look_at_model
 from render.sheet import front_rotation
 
@@ -68,10 +67,7 @@ class Views:
 
         # the fit is drawn as its skin only: the overlay needs the face, not the teeth and eyelashes behind it
         # (and only the skin's vertices are blended each frame: 11k of ICT's 27k)
-        skin_faces = source_model.faces[source_model.surface[source_model.faces].all(axis=1)]
-        used, faces = np.unique(skin_faces, return_inverse=True)
-        skin = BlendshapeModel(source_model.neutral[used], faces.reshape(-1, 3), source_model.deltas[:, used],
-                               source_model.names)
+        skin, _ = source_model.restricted(source_model.surface_faces())
         self.fit_renderer = Renderer(ctx, skin, intrinsics, background=(0.0, 0.0, 0.0))
         k = Intrinsics.from_fov(size, size, 30.0)
         self.avatar_renderer = Renderer(ctx, avatar, k)

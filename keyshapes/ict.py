@@ -67,11 +67,6 @@ def load_ict(folder, cache: bool = True) -> BlendshapeModel:
     return model
 
 
-def skin_faces(model: BlendshapeModel) -> np.ndarray:
-    """Indices of the faces whose three corners are on the matching surface."""
-    return np.flatnonzero(model.surface[model.faces].all(axis=1))
-
-
 def with_identity(model: BlendshapeModel, folder, identity: int) -> BlendshapeModel:
     """The ICT model with the neutral of identity `identity` (identities/identityNNN.obj, same topology) and the
     template's expression deltas: another person making the same expressions."""

@@ -100,6 +100,22 @@ class BlendshapeModel:
             raise InputError("this model has no landmarks; give a landmark file (--landmarks)")
         return self.landmarks.positions(self.neutral if vertices is None else vertices, self.faces)
 
+    def landmark_deltas(self) -> np.ndarray:
+        """How each key shape moves the 51 landmark points, `(k,51,3)`."""
+        if self.landmarks is None:
+            raise InputError("this model has no landmarks; give a landmark file (--landmarks)")
+        return np.einsum("ij,kijc->kic", self.landmarks.bary, self.deltas[:, self.faces[self.landmarks.face]])
+
+    def surface_faces(self) -> np.ndarray:
+        """Indices of the faces whose three corners are all on `surface` (for ICT: the skin's)."""
+        return np.flatnonzero(self.surface[self.faces].all(axis=1))
+
+    def restricted(self, face_index: np.ndarray) -> tuple["BlendshapeModel", np.ndarray]:
+        """The faces `face_index` and the vertices they use (in their order) as a model of their own, with the key
+        shapes but no landmarks or materials; and those vertices' indices here."""
+        used, faces = np.unique(self.faces[face_index], return_inverse=True)
+        return BlendshapeModel(self.neutral[used], faces.reshape(-1, 3), self.deltas[:, used], self.names), used
+
     def with_shapes(self, deltas: np.ndarray, names: list) -> "BlendshapeModel":
         """The same mesh with another set of key shapes."""
         return replace(self, deltas=np.asarray(deltas, dtype=np.float64), names=list(names))

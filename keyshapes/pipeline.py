@@ -100,13 +100,12 @@ class Source:
         if model.landmarks is None or model.n_shapes == 0:
             raise InputError("the source model needs landmarks and key shapes (use the ICT-FaceKit folder)")
         self.model = model
-        skin = np.flatnonzero(model.surface[model.faces].all(axis=1))
-        self.faces = model.faces[skin]
+        self.faces = model.faces[model.surface_faces()]
         self.surface = Surface(model.neutral, self.faces)
         self.length = mean_edge(model.neutral, self.faces)
         self.landmarks = model.landmark_positions()
         self.gradients = deformation_gradients(model.neutral, model.neutral + model.deltas, self.faces)
-        self.landmark_motion = np.stack([model.landmarks.positions(d, model.faces) for d in model.deltas])
+        self.landmark_motion = model.landmark_deltas()
 
 
 def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options: Options | None = None,

@@ -69,13 +69,11 @@ def skin_avatar(model: BlendshapeModel) -> BlendshapeModel:
     and its key shapes (the ground truth of a self-transfer)."""
     from .landmarks import Landmarks
 
-    keep = np.flatnonzero(model.surface[model.faces].all(axis=1))
-    used = np.unique(model.faces[keep])
+    skin, used = model.restricted(model.surface_faces())
     remap = np.full(model.n_vertices, -1)
     remap[used] = np.arange(len(used))
-    faces = remap[model.faces[keep]]
-    marks = Landmarks.from_vertices(remap[model.landmarks.vertex], faces)
-    return BlendshapeModel(model.neutral[used], faces, model.deltas[:, used], model.names, landmarks=marks)
+    skin.landmarks = Landmarks.from_vertices(remap[model.landmarks.vertex], skin.faces)
+    return skin
 
 
 def warped(model: BlendshapeModel, warp: str, **kwargs) -> BlendshapeModel:

@@ -107,7 +107,7 @@ out vec4 out_color;
 void main() {
     vec3 n = normalize(v_normal);
     vec3 view = normalize(-v_pos);
-    if (dot(n, view) < 0.0) n = -n;  // two-sided: open meshes show their inside lit, not black
+    if (dot(n, view) < 0.0) n = -n;  // a normal interpolated across a silhouette can face away: light it anyway
     vec3 base = textured ? texture(albedo, v_uv).rgb : v_color;
     // camera-space lights (OpenCV axes: y down): a key from the upper left, a fill from the right, a rim
     vec3 key = normalize(vec3(-0.5, -0.6, -0.65));
@@ -139,11 +139,24 @@ def sparse_deltas(model: BlendshapeModel, normal_deltas: np.ndarray, tolerance: 
     return spans, entries
 
 
+def texture_rows(n: int) -> int:
+    """Rows of a `TEX_WIDTH`-wide texture that hold `n` texels."""
+    return max(1, -(-n // TEX_WIDTH))
+
+
+def texel_rows(data: np.ndarray, components: int, dtype: str) -> np.ndarray:
+    """`data (n,c)` zero-padded to `(rows·TEX_WIDTH, components)`: the texel layout, one row of `data` a texel."""
+    padded = np.zeros((texture_rows(len(data)) * TEX_WIDTH, components), dtype=dtype)
+    padded[: len(data), : data.shape[1]] = data
+    return padded
+
+
 def draw_order(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """A permutation of `faces` (m,3) along a Morton curve through their centroids.
 
     Neighbouring triangles then share corners within llvmpipe's small vertex cache, so each vertex is shaded
-    about once rather than once per corner: a fifth less time in the draw, the same picture.
+    about once rather than once per corner: the same picture, about a fifth less time in the draw (measured
+    ad hoc on the ICT head).
     """
     centroids = vertices[faces].mean(axis=1)
     low, extent = centroids.min(axis=0), max(float(np.ptp(centroids, axis=0).max()), 1e-12)
@@ -179,9 +192,8 @@ class Renderer:
             return text.replace("%TEX_WIDTH%", str(TEX_WIDTH)).replace("%SHAPES%", str(max(model.n_shapes, 1)))
 
         # blend pass: one fragment per vertex, into textures that are copied into the vertex buffers
-        self._rows = max(1, -(-n // TEX_WIDTH))
         self._blend_fbo = ctx.framebuffer(color_attachments=[
-            ctx.texture((TEX_WIDTH, self._rows), 4, dtype="f4") for _ in range(2)])
+            ctx.texture((TEX_WIDTH, texture_rows(n)), 4, dtype="f4") for _ in range(2)])
         self._blend_prog = ctx.program(vertex_shader=QUAD_SHADER, fragment_shader=source(BLEND_SHADER))
         quad = ctx.buffer(np.array([[-1, -1], [1, -1], [-1, 1], [1, 1]], dtype="f4").tobytes())
         self._quad = ctx.vertex_array(self._blend_prog, [(quad, "2f", "in_xy")])
@@ -216,17 +228,13 @@ class Renderer:
         self.prog["size"].value = (w, h)
 
     def _padded(self, values: np.ndarray) -> bytes:
-        """`(n,3)` vertices as the `(rows·TEX_WIDTH, 4)` float32 layout of the blend pass's textures."""
-        padded = np.zeros((self._rows * TEX_WIDTH, 4), dtype=np.float32)
-        padded[: len(values), :3] = values
-        return padded.tobytes()
+        """`(n,3)` vertices in the `(rows·TEX_WIDTH, 4)` float32 layout of the blend pass's targets."""
+        return texel_rows(values, 4, "f4").tobytes()
 
     def _texture(self, data: np.ndarray, components: int, dtype: str = "f4"):
-        """Rows of `data` as texels, row-major in a `TEX_WIDTH`-wide texture (nearest sampling)."""
-        rows = max(1, -(-len(data) // TEX_WIDTH))
-        padded = np.zeros((rows * TEX_WIDTH, components), dtype=dtype)
-        padded[: len(data), : data.shape[1]] = data
-        tex = self.ctx.texture((TEX_WIDTH, rows), components, padded.tobytes(), dtype=dtype)
+        """Rows of `data` as texels of a `TEX_WIDTH`-wide texture (nearest sampling)."""
+        padded = texel_rows(data, components, dtype)
+        tex = self.ctx.texture((TEX_WIDTH, len(padded) // TEX_WIDTH), components, padded.tobytes(), dtype=dtype)
         tex.filter = (moderngl.NEAREST, moderngl.NEAREST)
         return tex
 

@@ -3,7 +3,7 @@ import json
 import numpy as np
 
 from app.data import ict_dir
-from keyshapes.ict import MULTIPIE68, load_ict, skin_faces
+from keyshapes.ict import MULTIPIE68, load_ict
 
 
 def test_ict_source_loads_in_metres_with_57_shapes_and_51_landmarks(ict):
@@ -23,7 +23,7 @@ def test_ict_landmarks_match_the_kit_and_sit_on_the_skin(ict):
     np.testing.assert_array_equal(ict.landmarks.vertex, MULTIPIE68[17:])
     assert ict.surface[ict.landmarks.vertex].all()
     assert ict.surface.sum() == 11248
-    assert len(skin_faces(ict)) > 20000
+    assert len(ict.surface_faces()) > 20000
 
 
 def test_second_load_comes_from_the_cache_and_is_identical(ict):

@@ -56,8 +56,8 @@ class NeutralObservations:
         self.frames = 0
         n_marks = len(model.landmarks.face)
         self.landmark_sum, self.landmark_count = np.zeros((n_marks, 3)), np.zeros(n_marks)
-        self._landmark_deltas = np.stack([model.landmarks.positions(d, model.faces) for d in model.deltas]) \
-            if model.n_shapes else np.zeros((0, n_marks, 3))
+        self._landmark_deltas = model.landmark_deltas()
+        self._region_neutral, self._region_deltas = model.neutral[self.region], model.deltas[:, self.region]
 
     def add(self, frame: RGBDFrame, rotation: np.ndarray, translation: np.ndarray, weights: np.ndarray,
             landmarks: np.ndarray | None = None, landmarks_ok: np.ndarray | None = None, seed: int = 0) -> None:
@@ -72,7 +72,7 @@ class NeutralObservations:
             self.landmark_sum[ok] += (local - moved)[ok]
             self.landmark_count[ok] += 1
         depth = np.where(np.isfinite(frame.depth), frame.depth, 0.0)
-        posed = self.model.neutral[self.region] + np.tensordot(weights, self.model.deltas[:, self.region], axes=1)
+        posed = self._region_neutral + np.tensordot(weights, self._region_deltas, axes=1)
         cam = posed @ rotation.T + translation
         k = frame.intrinsics
         u = k.fx * cam[:, 0] / cam[:, 2] + k.cx
@@ -94,7 +94,7 @@ class NeutralObservations:
         dist, nearest = cKDTree(posed).query(local)
         keep = dist < 2 * self.options.near_m
         # the point was seen on the expression of this frame: take that expression's move off
-        offsets = np.tensordot(weights, self.model.deltas[:, self.region[nearest[keep]]], axes=1)
+        offsets = np.tensordot(weights, self._region_deltas[:, nearest[keep]], axes=1)
         self.points.append(local[keep] - offsets)
         self.frames += 1
 
@@ -118,8 +118,7 @@ def fit_neutral(model: BlendshapeModel, observations: NeutralObservations) -> np
     s = len(skin)
     local = np.full(model.n_vertices, -1)
     local[skin] = np.arange(s)
-    skin_faces = local[model.faces[model.surface[model.faces].all(axis=1)]]
-    lap = uniform_laplacian(skin_faces, s)
+    lap = uniform_laplacian(local[model.faces[model.surface_faces()]], s)
     per_frame = max(observations.frames, 1)
     prior = sp.kron(o.bending * per_frame * (lap.T @ lap) + o.decay * per_frame * sp.eye(s), sp.eye(3))
     marks = sp.csr_matrix(model.landmarks.matrix(model.faces, model.n_vertices))[:, skin]

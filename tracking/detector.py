@@ -1,8 +1,8 @@
 """Facial landmarks on colour images: dlib's HOG face detector and 68-point shape predictor.
 
-`LandmarkDetector` is the one small interface (`find`, `find_near`, `landmarks`); `Dlib68` implements it. The tracker detects
-only when the face is lost; otherwise it predicts from the previous frame's landmarks, and the shape predictor
-alone costs about a millisecond.
+`LandmarkDetector` is the one small interface (`find`, `find_near`, `landmarks`); `Dlib68` implements it. The tracker runs the
+detector over the whole frame only when the face is lost; otherwise `find_near` confirms the face in the region
+around the previous one, which also gives the predictor the framing it was trained on.
 """
 
 from __future__ import annotations

@@ -94,10 +94,8 @@ class Fitter:
         self.model, self.w = model, weights
         self.k = model.n_shapes
         self.temporal = np.where(np.isin(model.names, weights.fast), weights.temporal_fast, weights.temporal)
-        marks = model.landmarks
-        corners = model.faces[marks.face]  # (51,3)
-        self.l0 = np.einsum("ij,ijc->ic", marks.bary, model.neutral[corners])
-        self.lb = np.einsum("ij,kijc->ick", marks.bary, model.deltas[:, corners])  # (51,3,k)
+        self.l0 = model.landmark_positions()
+        self.lb = np.moveaxis(model.landmark_deltas(), 0, 2)  # (51,3,k)
         region = np.flatnonzero(model.surface) if face_region is None else face_region
         from keyshapes.gradients import vertex_normals
 

@@ -46,10 +46,10 @@ class Tracker:
                  calibration: CalibrationOptions | None = None, background: bool = False):
         """`calibration` None tracks with `model` as it is; otherwise the user's own model is made from the first
         `calibration.seconds` of tracked frames (`background`: in a thread, for live sessions)."""
-        self.template = self.model = model
+        self.template = model
         self.detector = detector
         self.fit_weights, self.face_region = fit_weights, face_region
-        self.fitter = Fitter(model, fit_weights, face_region=face_region)
+        self._use(model)
         self.options = options
         self.calibration, self.background = calibration, background
         self.observations = None
@@ -61,17 +61,19 @@ class Tracker:
         self._first_ns = None
         self.reset()
 
+    def _use(self, model: BlendshapeModel) -> None:
+        self.model = model
+        self.fitter = Fitter(model, self.fit_weights, face_region=self.face_region)
+
     def _calibrate(self, frame: RGBDFrame, fit, uv: np.ndarray, timings: dict) -> None:
         """Collect neutral frames, then make the user's model (once) and switch the fitter to it."""
         if self.calibrated is not None and self.model is not self.calibrated:
-            self.model = self.calibrated
-            self.fitter = Fitter(self.model, self.fit_weights, face_region=self.face_region)
+            self._use(self.calibrated)  # made in the background since the last frame
         if self.observations is None or frame.depth is None:
             return
         self._first_ns = frame.timestamp_ns if self._first_ns is None else self._first_ns
         if (frame.timestamp_ns - self._first_ns) * 1e-9 < self.calibration.seconds:
-            marks, ok = self.fitter.lift_landmarks(uv, np.where(np.isfinite(frame.depth), frame.depth, 0),
-                                                   frame.intrinsics)
+            marks, ok = self.fitter.lift_landmarks(uv, frame.depth, frame.intrinsics)  # NaN depth reads as a hole
             self.observations.add(frame, fit.rotation, fit.translation, fit.weights, marks,
                                   ok & np.isfinite(uv).all(axis=1))
             return
@@ -89,8 +91,7 @@ class Tracker:
         else:
             make()
             timings["calibrate"] = 1000 * self.calibration_s
-            self.model = self.calibrated
-            self.fitter = Fitter(self.model, self.fit_weights, face_region=self.face_region)
+            self._use(self.calibrated)
 
     def reset(self) -> None:
         o = self.options
