@@ -1,5 +1,6 @@
 """The tracker against synthetic sequences with known pose and weights, and its robustness."""
 
+import cv2
 import numpy as np
 import pytest
 
@@ -35,6 +36,49 @@ def test_tracking_with_the_detector_in_the_loop(ict, sequence):
     # meets the issue's bounds, the shape not quite (measured on 240 frames: 1.6 mm RMS, weight MAE 0.048)
     assert r["rot"] <= 1.5 and r["trans"] <= 0.003 and r["rms"] <= 0.0025, r
     assert r["corr"]["jawOpen"] >= 0.85 and r["mae"] <= 0.08, r
+
+
+def test_detects_only_when_lost_and_the_box_keeps_its_size(ict, sequence):
+    """The whole-frame detector runs once, the region check every `confirm_every` frames, and the box the
+    predictor starts from stays the size a fresh detection would give (it must not feed on its own points)."""
+    from tracking.detector import Dlib68
+
+    class Counting(Dlib68):
+        calls = {"find": 0, "find_near": 0}
+        boxes = []
+
+        def find(self, gray):
+            self.calls["find"] += 1
+            return super().find(gray)
+
+        def find_near(self, gray, box):
+            self.calls["find_near"] += 1
+            self.calls["find"] -= 1  # it runs `find` on the region
+            return super().find_near(gray, box)
+
+        def landmarks(self, gray, box):
+            self.boxes.append(box)
+            return super().landmarks(gray, box)
+
+    detector = Counting()
+    tracker = Tracker(ict, face_region=FACE, detector=detector)
+    records = [tracker.track(frame) for frame, _ in sequence]
+    assert all(r["status"] == "tracked" for r in records)
+    assert detector.calls == {"find": 1, "find_near": (len(sequence) - 1) // tracker.options.confirm_every}
+    widths = np.array([b[2] - b[0] for b in detector.boxes])
+    heights = np.array([b[3] - b[1] for b in detector.boxes])
+    fresh = np.array([Dlib68().find(cv2.cvtColor(f.color, cv2.COLOR_RGB2GRAY))[0] for f, _ in sequence[::15]])
+    size = np.median(fresh[:, 2] - fresh[:, 0])
+    assert 0.8 * size < widths.min() and widths.max() < 1.25 * size, (widths.min(), widths.max(), size)
+    assert np.abs(heights / widths - 1).max() < 0.25  # and square, as the detector's are
+
+
+def test_unobserved_shapes_stay_at_zero(ict, sequence):
+    tracker = Tracker(ict, face_region=FACE)
+    records = [tracker.track(frame) for frame, _ in sequence[:10]]
+    for name in tracker.fit_weights.unobserved:
+        assert all(r["weights"][name] == 0.0 for r in records)
+    assert any(r["weights"]["jawOpen"] > 0 for r in records)
 
 
 def frame_like(frame, **changes):

@@ -1,8 +1,9 @@
 """Facial landmarks on colour images: dlib's HOG face detector and 68-point shape predictor.
 
 `LandmarkDetector` is the one small interface (`find`, `find_near`, `landmarks`); `Dlib68` implements it. The tracker runs the
-detector over the whole frame only when the face is lost; otherwise `find_near` confirms the face in the region
-around the previous one, which also gives the predictor the framing it was trained on.
+detector over the whole frame only when the face is lost; while tracking, the predictor starts from a box carried
+with the previous landmarks, and `find_near` (the region around the face only) confirms now and then that the
+face is still there.
 """
 
 from __future__ import annotations
@@ -25,16 +26,26 @@ class LandmarkDetector(Protocol):
         """68 points `(68,2)` in pixels inside `box`."""
 
 
-class Dlib68:
-    """dlib HOG detector + 68-point predictor. Detections scoring under `min_score` are false faces."""
+# Framings of the face box the predictor is run on, as (scale, shift x, shift y) of the box (shifts in box widths).
+# Its answer moves by pixels with the box, and not the same way at every point: the mean over a few framings of
+# the same face is steadier. Ad hoc, on a synthetic sequence: the eye openings it measured correlated with the
+# true ones at 0.75 from one box, 0.81 from these three, 0.85 from five scales and 0.89 from nine framings; each
+# costs one more predictor run (~1.8 ms in the tracker), and three keep detector + fit inside 12 ms.
+FRAMINGS = ((1.0, 0.0, 0.0), (0.9, 0.0, 0.0), (1.1, 0.0, 0.0))
 
-    def __init__(self, min_score: float = 0.0, upsample: int = 0):
+
+class Dlib68:
+    """dlib HOG detector + 68-point predictor. Detections scoring under `min_score` are false faces; the
+    landmarks are the mean of the predictor's over `framings` of the box."""
+
+    def __init__(self, min_score: float = 0.0, upsample: int = 0, framings=FRAMINGS):
         import dlib
 
         self._dlib = dlib
         self._detector = dlib.get_frontal_face_detector()
         self._predictor = dlib.shape_predictor(str(shape_predictor_68()))
         self.min_score, self.upsample = min_score, upsample
+        self.framings = np.asarray(framings, dtype=np.float64).reshape(-1, 3)
 
     def find(self, gray: np.ndarray):
         rects, scores, _ = self._detector.run(np.ascontiguousarray(gray), self.upsample, self.min_score)
@@ -64,7 +75,13 @@ class Dlib68:
         return (a / scale + left, b / scale + top, c / scale + left, d / scale + top), score
 
     def landmarks(self, gray: np.ndarray, box) -> np.ndarray:
-        rect = self._dlib.rectangle(*(int(round(v)) for v in box))
-        shape = self._predictor(np.ascontiguousarray(gray), rect)
-        return np.array([[p.x, p.y] for p in shape.parts()], dtype=np.float64)
+        gray = np.ascontiguousarray(gray)
+        x0, y0, x1, y1 = box
+        centre, half = np.array([x0 + x1, y0 + y1]) / 2, np.array([x1 - x0, y1 - y0]) / 2
+        points = np.zeros((68, 2))
+        for scale, dx, dy in self.framings:
+            c = centre + 2 * half * (dx, dy)
+            rect = self._dlib.rectangle(*(int(round(v)) for v in np.r_[c - scale * half, c + scale * half]))
+            points += [[p.x, p.y] for p in self._predictor(gray, rect).parts()]
+        return points / len(self.framings)
 

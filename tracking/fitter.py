@@ -29,6 +29,11 @@ class FitWeights:
     temporal_fast: float = 10.0    # the same for the shapes a face moves fast (`fast`)
     fast: tuple = ("eyeBlink_L", "eyeBlink_R", "jawOpen")  # a blink is over in 150 ms, speech opens the jaw at 4 Hz
     sparsity: float = 8.0          # L1 pull toward 0 (per weight): a face uses a few shapes at a time
+    # Shapes these measurements cannot see, held at 0: the 68 landmarks have no pupil, so gaze and pupil size
+    # show only through the lids they also move, where fitting them takes the place of a blink or a squint.
+    # A detector that finds the pupils would fit them again.
+    unobserved: tuple = ("PupilDilate_L", "PupilDilate_R", "eyeLookDown_L", "eyeLookDown_R", "eyeLookIn_L",
+                         "eyeLookIn_R", "eyeLookOut_L", "eyeLookOut_R", "eyeLookUp_L", "eyeLookUp_R")
     outlier_m: float = 0.012       # depth associations farther than this are ignored
     samples: int = 300             # face vertices used by the depth term
 
@@ -43,11 +48,17 @@ class Fit:
     iterations: int = 0
 
 
-def skew(v: np.ndarray) -> np.ndarray:
-    """Cross-product matrices `(k,3,3)` of vectors `(k,3)`."""
-    z = np.zeros(len(v))
-    return np.stack([np.stack([z, -v[:, 2], v[:, 1]], 1), np.stack([v[:, 2], z, -v[:, 0]], 1),
-                     np.stack([-v[:, 1], v[:, 0], z], 1)], 1)
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross products `(k,3)` (np.cross does the same with several times the overhead on short arrays)."""
+    a0, a1, a2 = a.T
+    b0, b1, b2 = b.T
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=1)
+
+
+def pose_rows(p: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """Jacobian rows `(k,6)` of `a·X` with respect to the pose increment (δθ, δt) in `R <- exp(δθ) R`,
+    `t <- t + δt`, where X = R x + t and `p` = X − t: d(a·X) = (p × a)·δθ + a·δt."""
+    return np.concatenate([cross(p, a), a], axis=1)
 
 
 def box_qp(h: np.ndarray, g: np.ndarray, x0: np.ndarray, max_steps: int = 50) -> np.ndarray:
@@ -65,14 +76,16 @@ def box_qp(h: np.ndarray, g: np.ndarray, x0: np.ndarray, max_steps: int = 50) ->
         return 0.5 * v @ h @ v - g @ v
 
     f = cost(x)
+    tolerance = 1e-10 * (1.0 + np.abs(g).max())
     for _ in range(max_steps):
         grad = h @ x - g
         held = ((x <= 0.0) & (grad > 0)) | ((x >= 1.0) & (grad < 0))
         free = ~held
-        if not free.any():
-            break
+        f_idx = np.flatnonzero(free)
+        if np.abs(grad[f_idx]).max(initial=0.0) <= tolerance:
+            break  # the optimality conditions hold: the last step was exact (no solve to learn it)
         d = np.zeros_like(x)
-        d[free] = -np.linalg.solve(h[np.ix_(free, free)], grad[free])
+        d[f_idx] = -np.linalg.solve(h[f_idx[:, None], f_idx], grad[f_idx])
         step = 1.0
         while True:
             x_new = np.clip(x + step * d, 0.0, 1.0)
@@ -92,10 +105,12 @@ class Fitter:
     def __init__(self, model: BlendshapeModel, weights: FitWeights = FitWeights(), face_region: np.ndarray | None = None,
                  seed: int = 0):
         self.model, self.w = model, weights
-        self.k = model.n_shapes
-        self.temporal = np.where(np.isin(model.names, weights.fast), weights.temporal_fast, weights.temporal)
+        self.active = np.flatnonzero(~np.isin(model.names, weights.unobserved))  # the shapes fitted
+        self.k = len(self.active)
+        names = np.asarray(model.names)[self.active]
+        self.temporal = np.where(np.isin(names, weights.fast), weights.temporal_fast, weights.temporal)
         self.l0 = model.landmark_positions()
-        self.lb = np.moveaxis(model.landmark_deltas(), 0, 2)  # (51,3,k)
+        self.lb = np.moveaxis(model.landmark_deltas()[self.active], 0, 2)  # (51,3,k)
         region = np.flatnonzero(model.surface) if face_region is None else face_region
         from keyshapes.gradients import vertex_normals
 
@@ -108,15 +123,17 @@ class Fitter:
         rng = np.random.default_rng(seed)
         self.samples = np.sort(rng.choice(front, size=min(weights.samples, len(front)), replace=False, p=p / p.sum()))
         self.v0 = model.neutral[self.samples]
-        self.vb = np.moveaxis(model.deltas[:, self.samples], 0, 2)  # (m,3,k)
+        self.vb = np.moveaxis(model.deltas[self.active][:, self.samples], 0, 2)  # (m,3,k)
         self.n0 = normals[self.samples]
 
     # --- geometry of the current estimate --------------------------------------------------------------
 
     def landmarks3d(self, w: np.ndarray) -> np.ndarray:
+        """Landmarks `(51,3)` under the fitted weights `w (k,)` (the active shapes only)."""
         return self.l0 + self.lb @ w
 
     def points(self, w: np.ndarray) -> np.ndarray:
+        """Sampled points `(m,3)` under the fitted weights `w (k,)`."""
         return self.v0 + self.vb @ w
 
     # --- residual blocks: (residuals r, jacobian wrt camera-space points dX) --------------------------
@@ -145,16 +162,16 @@ class Fitter:
         idx = np.flatnonzero(inside & facing)
         u, v = u[idx], v[idx]
         z = depth[v, u]
-        ok = z > 0
+        ok = z > 0  # holes are 0 or NaN: neither is > 0
         idx, u, v, z = idx[ok], u[ok], v[ok], z[ok]
-
-        def back(uu, vv, zz):
-            return np.stack([(uu - k.cx) / k.fx * zz, (vv - k.cy) / k.fy * zz, zz], axis=1)
-
         zr, zl, zd, zu = depth[v, u + 1], depth[v, u - 1], depth[v + 1, u], depth[v - 1, u]
-        q = back(u, v, z)
-        n = np.cross(back(u + 1, v, zr) - back(u - 1, v, zl), back(u, v + 1, zd) - back(u, v - 1, zu))
-        n /= np.linalg.norm(n, axis=1, keepdims=True) + 1e-12
+        # the four neighbours back-projected, written out: X(u) = (u - cx)/fx, Y(v) = (v - cy)/fy
+        xu, yv = (u - k.cx) / k.fx, (v - k.cy) / k.fy
+        q = np.stack([xu * z, yv * z, z], axis=1)
+        du = np.stack([(xu + 1 / k.fx) * zr - (xu - 1 / k.fx) * zl, yv * (zr - zl), zr - zl], axis=1)
+        dv = np.stack([xu * (zd - zu), (yv + 1 / k.fy) * zd - (yv - 1 / k.fy) * zu, zd - zu], axis=1)
+        n = cross(du, dv)
+        n /= np.sqrt((n * n).sum(axis=1, keepdims=True)) + 1e-12
         n *= -np.sign((n * q).sum(axis=1, keepdims=True))  # toward the camera
         measured = (zr > 0) & (zl > 0) & (zd > 0) & (zu > 0)
         n = np.where(measured[:, None], n, normals_cam[idx])
@@ -201,17 +218,16 @@ class Fitter:
 
     def fit(self, uv: np.ndarray, depth: np.ndarray | None, k: Intrinsics, rotation=None, translation=None,
             previous=None, outer: int = 2, pose_steps: int = 2) -> Fit:
-        """Fit pose and weights to 51 landmarks `uv (51,2)` (dlib 17-67) and a depth map (or None)."""
+        """Fit pose and weights to 51 landmarks `uv (51,2)` (dlib 17-67) and a depth map (or None). `previous`
+        and the result's weights are the model's `(n_shapes,)`; the unobserved shapes come back 0."""
         cfg = self.w
-        w_prev = np.zeros(self.k) if previous is None else np.asarray(previous, dtype=np.float64)
+        w_prev = np.zeros(self.k) if previous is None else np.asarray(previous, dtype=np.float64)[self.active]
         w = w_prev.copy()
         if rotation is None:
             rotation, translation = self.initial_pose(uv, k, w)
         r, t = np.array(rotation, dtype=np.float64), np.array(translation, dtype=np.float64)
-        if depth is not None:
-            depth = np.where(np.isfinite(depth), depth, 0.0).astype(np.float32)
-            if not (depth > 0).any():
-                depth = None
+        if depth is not None and not (depth > 0).any():  # all holes (0 or NaN: every test below is `> 0`)
+            depth = None
         lifted, lifted_ok = (self.lift_landmarks(uv, depth, k) if depth is not None
                              else (np.zeros((len(uv), 3)), np.zeros(len(uv), bool)))
         n_pairs = 0
@@ -230,20 +246,22 @@ class Fitter:
             for _ in range(pose_steps):
                 x = lm @ r.T + t
                 uvp, jp = self._project(x, k)
-                jx = np.concatenate([-skew(x - t), np.broadcast_to(np.eye(3), (len(x), 3, 3))], axis=2)  # dX/dξ
-                rows_j = [(jp @ jx).reshape(-1, 6) / cfg.landmark_px]
+                p = x - t
+                rows_j = [np.stack([pose_rows(p, jp[:, 0]), pose_rows(p, jp[:, 1])], axis=1).reshape(-1, 6)
+                          / cfg.landmark_px]
                 rows_r = [(uvp - uv).ravel() / cfg.landmark_px]
                 use3d = self._near(x, lifted, lifted_ok)
                 if use3d.any():
-                    rows_j.append(jx[use3d].reshape(-1, 6) / cfg.landmark_m)
+                    p3 = np.repeat(p[use3d], 3, axis=0)
+                    rows_j.append(pose_rows(p3, np.tile(np.eye(3), (int(use3d.sum()), 1))) / cfg.landmark_m)
                     rows_r.append((x[use3d] - lifted[use3d]).ravel() / cfg.landmark_m)
                 if len(idx):
                     xs = pts[idx] @ r.T + t
-                    rows_j.append(np.concatenate([np.cross(xs - t, n), n], axis=1) / cfg.plane_m)  # nᵀ dX/dξ
+                    rows_j.append(pose_rows(xs - t, n) / cfg.plane_m)
                     rows_r.append(((xs - q) * n).sum(axis=1) / cfg.plane_m)
                 jac = np.concatenate(rows_j)
                 res = np.concatenate(rows_r)
-                delta = np.linalg.lstsq(jac.T @ jac + 1e-6 * np.eye(6), -jac.T @ res, rcond=None)[0]
+                delta = np.linalg.solve(jac.T @ jac + 1e-6 * np.eye(6), -jac.T @ res)
                 r = cv2.Rodrigues(delta[:3])[0] @ r
                 t = t + delta[3:]
             # -- weights: linear least squares over the bases, bounded to [0, 1]
@@ -267,4 +285,6 @@ class Fitter:
             w = box_qp(h, g, w)
         x = self.landmarks3d(w) @ r.T + t
         uvp, _ = self._project(x, k)
-        return Fit(r, t, w, float(np.sqrt(((uvp - uv) ** 2).sum(axis=1).mean())), n_pairs, outer)
+        weights = np.zeros(self.model.n_shapes)
+        weights[self.active] = w
+        return Fit(r, t, weights, float(np.sqrt(((uvp - uv) ** 2).sum(axis=1).mean())), n_pairs, outer)

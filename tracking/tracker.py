@@ -1,7 +1,8 @@
 """The tracker: frames in, head pose and blendshape weights out, one JSON-ready record per frame.
 
-Detect over the whole frame only when the face is lost; otherwise a detection confined to the region around the
-previous face confirms it is still there, and the shape predictor starts from the previous frame's landmarks.
+Detect over the whole frame only when the face is lost; otherwise the shape predictor starts from the previous
+frame's landmarks, and a detection confined to the region around them confirms now and then that the face is
+still there.
 The fitter warm-starts from the previous frame; One Euro filters smooth weights and pose. A frame with no face
 eases the weights back to neutral. Duplicated frames repeat the last result; frames older than the last one
 are fitted on their own without touching the tracker's state. With calibration on, the first tracked second
@@ -38,6 +39,8 @@ class TrackerOptions:
     pose_beta: float = 20.0
     lost_decay: float = 0.8        # weights multiply by this each frame without a face
     max_residual_px: float = 8.0   # a worse fit means the landmarks drifted: detect again
+    confirm_every: int = 10        # while tracking, confirm the face with the detector every this many frames (0: never)
+    box_memory: int = 30           # the face box is the mean of up to this many detections' places
 
 
 class Tracker:
@@ -97,31 +100,55 @@ class Tracker:
         o = self.options
         self.weights = np.zeros(self.model.n_shapes)
         self.rotation = self.translation = None
-        self.landmarks68 = None
+        self.face2d = None  # the last fit's landmarks in the image, while tracking
+        self.new_box = None  # a detection whose place relative to the fit is still to be learnt
+        self.since_detect = self.detections = 0
         self.box_offset = np.array([-0.1, -0.1, 0.1, 0.1])
         self.last = None
         self.f_weights = OneEuro(o.weights_min_cutoff, o.weights_beta)
         self.f_pose = OneEuro(o.pose_min_cutoff, o.pose_beta)
 
     def _landmarks(self, gray: np.ndarray, timings: dict):
-        """68 points: the detector over the whole frame when the face is lost, else only in the region around
-        the previous face (its box is kept relative to the landmarks' bounds and carried along with them)."""
+        """68 points: the detector over the whole frame when the face is lost; while tracking, the predictor
+        starts from a box carried along with the fitted head, and every `confirm_every` frames a detection
+        around it confirms the face is still there. The box sits where the detections put it, on average,
+        relative to the bounds of the neutral landmarks under the fitted pose. It follows the pose, not the
+        predictor's own points, which would feed back (a box a little too big gives points a little too spread,
+        and a bigger box again) and stretch it with an open mouth; and it is an average because dlib's boxes
+        come in coarse steps of place and size, whose jumps would come out as expression."""
         if self.detector is None:
             self.detector = Dlib68()
         t = time.perf_counter()
-        tracking = self.landmarks68 is not None
-        # when tracking, detect only around where the face was: it confirms the face and gives the predictor
-        # the framing it was trained on
-        found = self.detector.find_near(gray, self._box_from(self.landmarks68)) if tracking else self.detector.find(gray)
+        if self.face2d is None:
+            found = self.detector.find(gray)
+            box = self.new_box = None if found is None else found[0]
+            self.since_detect = self.detections = 0
+        else:
+            box = self._box_from(self.face2d)
+            self.since_detect += 1
+            every = self.options.confirm_every
+            if every and self.since_detect >= every:
+                self.since_detect = 0
+                found = self.detector.find_near(gray, box)
+                box = self.new_box = None if found is None else found[0]
         timings["detect"] = 1000 * (time.perf_counter() - t)
-        if found is None:
+        if box is None:
             return None
         t = time.perf_counter()
-        points = self.detector.landmarks(gray, found[0])
+        points = self.detector.landmarks(gray, box)
         timings["landmarks"] = 1000 * (time.perf_counter() - t)
-        lo, hi = points.min(axis=0), points.max(axis=0)
-        self.box_offset = (np.asarray(found[0], dtype=float) - np.r_[lo, hi]) / np.tile(hi - lo, 2)
         return points
+
+    def _follow(self, fit, intrinsics) -> None:
+        """Carry the face box along with the fitted pose; after a detection, learn where it sits."""
+        self.face2d = intrinsics.project(self.fitter.l0 @ fit.rotation.T + fit.translation)
+        if self.new_box is not None:
+            lo, hi = self.face2d.min(axis=0), self.face2d.max(axis=0)
+            offset = (np.asarray(self.new_box, dtype=float) - np.r_[lo, hi]) / np.tile(hi - lo, 2)
+            n = min(self.detections, self.options.box_memory)
+            self.box_offset = (n * self.box_offset + offset) / (n + 1)
+            self.detections += 1
+            self.new_box = None
 
     def _box_from(self, points: np.ndarray):
         lo, hi = points.min(axis=0), points.max(axis=0)
@@ -158,7 +185,7 @@ class Tracker:
         else:
             self._calibrate(frame, fit, points[17:], timings)
             self.rotation, self.translation, self.weights = fit.rotation, fit.translation, fit.weights
-            self.landmarks68 = points if np.isfinite(points).all() else None
+            self._follow(fit, frame.intrinsics)
             weights = np.clip(self.f_weights(fit.weights, seconds), 0, 1)
             pose = self.f_pose(np.r_[cv2.Rodrigues(fit.rotation)[0].ravel(), fit.translation], seconds)
             rotation, translation = cv2.Rodrigues(pose[:3])[0], pose[3:]
@@ -167,7 +194,7 @@ class Tracker:
 
     def _lost(self, frame, timings, start, stale):
         if not stale:
-            self.landmarks68 = None
+            self.face2d = self.new_box = None
             self.weights = self.weights * self.options.lost_decay
             self.f_weights.reset()
             self.f_pose.reset()
