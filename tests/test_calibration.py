@@ -57,3 +57,23 @@ def test_tracking_a_different_face_is_better_calibrated(ict, performer, sequence
     # measured on 240 frames: vertex RMS 4.2 -> 2.7 mm, weight MAE 0.059 -> 0.039
     assert r_on["rms"] < 0.8 * r_off["rms"], (r_on["rms"], r_off["rms"])
     assert r_on["mae"] < r_off["mae"], (r_on["mae"], r_off["mae"])
+
+
+def test_landmark_offsets_recover_a_detectors_bias(ict, sequence):
+    """A detector that puts each landmark a fixed few millimetres off the model's (in the head's frame, across
+    the image plane) is measured back from the neutral frames, whatever the head's pose in each."""
+    from tracking.calibration import landmark_offsets
+
+    rng = np.random.default_rng(3)
+    bias = rng.normal(0, 0.002, (51, 3))
+    bias[:, 2] = 0  # across the image plane of a face looking at the camera: depth is the neutral fit's
+    observations = NeutralObservations(ict, FACE)
+    for frame, truth in sequence[:30]:
+        r, t = np.array(truth["pose"]["R"]), np.array(truth["pose"]["t"])
+        uv = frame.intrinsics.project((ict.landmark_positions() + bias) @ r.T + t)
+        uv[rng.random(51) < 0.1] = np.nan  # a landmark missing now and then
+        observations.add(frame, r, t, np.zeros(ict.n_shapes), image_landmarks=uv)
+    found = landmark_offsets(ict, observations)
+    # the head turns by up to 30 degrees, so the measured offsets lean a little out of the x-y plane
+    assert np.abs(found[:, :2] - bias[:, :2]).max() < 0.3 * np.abs(bias[:, :2]).max()
+    assert np.linalg.norm(found - bias, axis=1).mean() < 0.2 * np.linalg.norm(bias, axis=1).mean()

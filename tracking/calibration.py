@@ -10,6 +10,11 @@ alone cannot see a surface slide along itself: the eye corners of a wider face),
 Laplacian) carries both into what the camera did not see, decaying to no displacement far from it. Inner parts
 (eyes, teeth, sockets) follow their nearest skin vertex. The user's key shapes come from the key-shape
 generator: deformation transfer of the template's expressions onto the user's neutral.
+
+Last, the detector's own habits: its 68 points are not exactly the model's landmark vertices on this face (dlib
+puts the brows and lids a few millimetres from where the ICT landmark vertices are). Each landmark's offset from
+the calibrated model's, across the image plane, is measured over the same neutral frames and carried by the
+fitter from then on; left in, the fitter would explain it with expression.
 """
 
 from __future__ import annotations
@@ -56,14 +61,20 @@ class NeutralObservations:
         self.frames = 0
         n_marks = len(model.landmarks.face)
         self.landmark_sum, self.landmark_count = np.zeros((n_marks, 3)), np.zeros(n_marks)
+        self.views: list[tuple] = []  # (image landmarks (51,2), R, t, intrinsics) of each frame
         self._landmark_deltas = model.landmark_deltas()
         self._region_neutral, self._region_deltas = model.neutral[self.region], model.deltas[:, self.region]
 
     def add(self, frame: RGBDFrame, rotation: np.ndarray, translation: np.ndarray, weights: np.ndarray,
-            landmarks: np.ndarray | None = None, landmarks_ok: np.ndarray | None = None, seed: int = 0) -> None:
-        """One tracked frame: its depth on the face, carried by the fitted pose `x_cam = R x + t`, and the
-        landmarks lifted from it (camera space `(51,3)` and a validity mask)."""
+            landmarks: np.ndarray | None = None, landmarks_ok: np.ndarray | None = None, seed: int = 0,
+            image_landmarks: np.ndarray | None = None) -> None:
+        """One tracked frame: its depth on the face, carried by the fitted pose `x_cam = R x + t`, the
+        landmarks lifted from it (camera space `(51,3)` and a validity mask) and the detected ones `(51,2)`
+        (pixels, NaN where missing)."""
         rotation = np.asarray(rotation)
+        if image_landmarks is not None:
+            self.views.append((np.asarray(image_landmarks, dtype=np.float64), rotation, np.asarray(translation),
+                               frame.intrinsics))
         if landmarks is not None:
             local = (landmarks - translation) @ rotation
             moved = np.tensordot(weights, self._landmark_deltas, axes=1)
@@ -153,6 +164,22 @@ def fit_neutral(model: BlendshapeModel, observations: NeutralObservations) -> np
         _, near = cKDTree(model.neutral[skin]).query(model.neutral[inner])
         neutral[inner] += d[near]
     return neutral
+
+
+def landmark_offsets(model: BlendshapeModel, observations: NeutralObservations) -> np.ndarray:
+    """Where the detector's landmarks sit on this face relative to `model`'s, `(51,3)` metres in the model's
+    frame: per frame, the detected point is taken to the depth of the model's neutral landmark X = R ℓ + t
+    along its ray, P = z_X K⁻¹(u, v, 1), and the offset is Rᵀ(P − X), across the image plane (depth at the
+    landmarks is left to the neutral fit); the median over the frames, zero for a landmark never seen."""
+    marks = model.landmark_positions()
+    offsets = []
+    for uv, r, t, k in observations.views:
+        x = marks @ r.T + t
+        p = np.stack([(uv[:, 0] - k.cx) / k.fx * x[:, 2], (uv[:, 1] - k.cy) / k.fy * x[:, 2], x[:, 2]], axis=1)
+        offsets.append((p - x) @ r)  # Rᵀ(P − X), row-wise
+    if not offsets:
+        return np.zeros_like(marks)
+    return np.nan_to_num(np.nanmedian(np.array(offsets), axis=0))
 
 
 def calibrated_model(template: BlendshapeModel, neutral: np.ndarray) -> BlendshapeModel:

@@ -103,13 +103,15 @@ class Fitter:
     """State-free fitting against a model: precomputes the landmark and sample-point bases once."""
 
     def __init__(self, model: BlendshapeModel, weights: FitWeights = FitWeights(), face_region: np.ndarray | None = None,
-                 seed: int = 0):
+                 seed: int = 0, landmark_offsets: np.ndarray | None = None):
+        """`landmark_offsets` `(51,3)` (metres, model frame): where the detector's landmarks sit relative to the
+        model's on this face (`calibration.landmark_offsets`); they move with the head, not the expression."""
         self.model, self.w = model, weights
         self.active = np.flatnonzero(~np.isin(model.names, weights.unobserved))  # the shapes fitted
         self.k = len(self.active)
         names = np.asarray(model.names)[self.active]
         self.temporal = np.where(np.isin(names, weights.fast), weights.temporal_fast, weights.temporal)
-        self.l0 = model.landmark_positions()
+        self.l0 = model.landmark_positions() + (0.0 if landmark_offsets is None else landmark_offsets)
         self.lb = np.moveaxis(model.landmark_deltas()[self.active], 0, 2)  # (51,3,k)
         region = np.flatnonzero(model.surface) if face_region is None else face_region
         from keyshapes.gradients import vertex_normals

@@ -22,7 +22,7 @@ import numpy as np
 
 from keyshapes.model import BlendshapeModel
 
-from .calibration import CalibrationOptions, NeutralObservations, calibrated_model, fit_neutral
+from .calibration import CalibrationOptions, NeutralObservations, calibrated_model, fit_neutral, landmark_offsets
 from .detector import Dlib68
 from .filters import OneEuro
 from .fitter import FitWeights, Fitter
@@ -59,26 +59,26 @@ class Tracker:
         if calibration is not None:
             region = np.flatnonzero(model.surface) if face_region is None else face_region
             self.observations = NeutralObservations(model, region, calibration)
-        self.calibrated = None  # the user's model once made; set from the calibrating thread
+        self.calibrated = None  # (the user's model, the detector's landmark offsets) once made; set from the thread
         self.calibration_s = None
         self._first_ns = None
         self.reset()
 
-    def _use(self, model: BlendshapeModel) -> None:
+    def _use(self, model: BlendshapeModel, landmark_offsets: np.ndarray | None = None) -> None:
         self.model = model
-        self.fitter = Fitter(model, self.fit_weights, face_region=self.face_region)
+        self.fitter = Fitter(model, self.fit_weights, face_region=self.face_region, landmark_offsets=landmark_offsets)
 
     def _calibrate(self, frame: RGBDFrame, fit, uv: np.ndarray, timings: dict) -> None:
         """Collect neutral frames, then make the user's model (once) and switch the fitter to it."""
-        if self.calibrated is not None and self.model is not self.calibrated:
-            self._use(self.calibrated)  # made in the background since the last frame
+        if self.calibrated is not None and self.model is not self.calibrated[0]:
+            self._use(*self.calibrated)  # made in the background since the last frame
         if self.observations is None or frame.depth is None:
             return
         self._first_ns = frame.timestamp_ns if self._first_ns is None else self._first_ns
         if (frame.timestamp_ns - self._first_ns) * 1e-9 < self.calibration.seconds:
             marks, ok = self.fitter.lift_landmarks(uv, frame.depth, frame.intrinsics)  # NaN depth reads as a hole
             self.observations.add(frame, fit.rotation, fit.translation, fit.weights, marks,
-                                  ok & np.isfinite(uv).all(axis=1))
+                                  ok & np.isfinite(uv).all(axis=1), image_landmarks=uv)
             return
         observations, self.observations = self.observations, None
         if observations.frames == 0:
@@ -86,7 +86,8 @@ class Tracker:
 
         def make():
             t = time.perf_counter()
-            self.calibrated = calibrated_model(self.template, fit_neutral(self.template, observations))
+            model = calibrated_model(self.template, fit_neutral(self.template, observations))
+            self.calibrated = model, landmark_offsets(model, observations)
             self.calibration_s = time.perf_counter() - t
 
         if self.background:
@@ -94,7 +95,7 @@ class Tracker:
         else:
             make()
             timings["calibrate"] = 1000 * self.calibration_s
-            self._use(self.calibrated)
+            self._use(*self.calibrated)
 
     def reset(self) -> None:
         o = self.options
