@@ -1,10 +1,14 @@
 """Tracker accuracy and speed on synthetic sequences with known pose and weights, with true landmarks + 1.5 px
-noise and with the detector in the loop: the ICT template as the performer, then ICT identity 0 (the farthest
-from the template) with calibration off and on, scored after the calibration second. Prints the breakdown."""
+noise and with the detector in the loop, calibration off and on: the ICT template as the performer, then ICT
+identity 0 (the farthest from the template). Scored after the calibration second. Prints the breakdown (fit on
+one core: OpenBLAS on one thread, as in the app)."""
 
+import os
 
-import numpy as np
-from common import private_cache
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+from common import private_cache  # noqa: E402
 
 private_cache()
 from app.data import ict_dir  # noqa: E402
@@ -29,18 +33,15 @@ def run(noise, performer=model, frames=sequence, calibration=None, skip=0):
     keys = sorted({k for t in r["timings"] for k in t})
     if tracker.calibration_s is not None:
         print(f"  calibration (neutral fit + key shapes) {tracker.calibration_s:.1f} s")
-    print("  per frame median ms: " + ", ".join(f"{k} {np.median([t[k] for t in r['timings'] if k in t]):.2f}" for k in keys))
+    per_frame = [(k, [t[k] for t in r["timings"] if k in t]) for k in keys if k != "calibrate"]
+    print("  per frame ms, median (mean): " + ", ".join(f"{k} {np.median(v):.2f} ({np.mean(v):.2f})" for k, v in per_frame))
 
-
-print(f"synthetic sequence: {len(sequence)} frames 640x480, template = performer")
-print("true landmarks + 1.5 px noise:")
-run(1.5)
-print("detector in the loop:")
-run(None)
 
 other = with_identity(model, ict_dir(), 0)
 other_sequence = list(Synthetic(other, frames=240, seed=5))
-for noise, label in ((1.5, "true landmarks + 1.5 px noise"), (None, "detector in the loop")):
-    for calibration in (None, CalibrationOptions()):
-        print(f"performer ICT identity 0, {label}, calibration {'on' if calibration else 'off'} (frames 31-239):")
-        run(noise, other, other_sequence, calibration, skip=31)
+print(f"synthetic sequences: {len(sequence)} frames 640x480, scored on frames 31-239")
+for name, performer, frames in (("the template", model, sequence), ("ICT identity 0", other, other_sequence)):
+    for noise, label in ((1.5, "true landmarks + 1.5 px noise"), (None, "detector in the loop")):
+        for calibration in (None, CalibrationOptions()):
+            print(f"performer {name}, {label}, calibration {'on' if calibration else 'off'}:")
+            run(noise, performer, frames, calibration, skip=31)

@@ -68,7 +68,7 @@ class Tracker:
         self.model = model
         self.fitter = Fitter(model, self.fit_weights, face_region=self.face_region, landmark_offsets=landmark_offsets)
 
-    def _calibrate(self, frame: RGBDFrame, fit, uv: np.ndarray, timings: dict) -> None:
+    def _calibrate(self, frame: RGBDFrame, fit, uv: np.ndarray) -> None:
         """Collect neutral frames, then make the user's model (once) and switch the fitter to it."""
         if self.calibrated is not None and self.model is not self.calibrated[0]:
             self._use(*self.calibrated)  # made in the background since the last frame
@@ -94,7 +94,6 @@ class Tracker:
             threading.Thread(target=make, name="calibration", daemon=True).start()
         else:
             make()
-            timings["calibrate"] = 1000 * self.calibration_s
             self._use(*self.calibrated)
 
     def reset(self) -> None:
@@ -180,11 +179,16 @@ class Tracker:
         if fit.residual_px > self.options.max_residual_px:
             return self._lost(frame, timings, start, stale)
         seconds = frame.timestamp_ns * 1e-9
+        if not stale:
+            t = time.perf_counter()
+            collecting = self.observations is not None
+            self._calibrate(frame, fit, points[17:])
+            if collecting:  # the neutral frames' collection and, at its end, making the user's model
+                timings["calibrate"] = 1000 * (time.perf_counter() - t)
         t = time.perf_counter()
         if stale:
             weights, rotation, translation = fit.weights, fit.rotation, fit.translation
         else:
-            self._calibrate(frame, fit, points[17:], timings)
             self.rotation, self.translation, self.weights = fit.rotation, fit.translation, fit.weights
             self._follow(fit, frame.intrinsics)
             weights = np.clip(self.f_weights(fit.weights, seconds), 0, 1)
