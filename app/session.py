@@ -85,25 +85,38 @@ class Views:
         r = MODEL_TO_CAMERA @ head @ self.front
         return r, self.t0 + self.r0 @ self.centre - r @ self.centre
 
-    def make(self, frame, record: dict, lines: list) -> dict:
+    def make(self, frame, record: dict, lines: list, wanted=None) -> dict:
+        """The pictures named in `wanted` ("camera", "fit", "avatar", "side_by_side"; None: all) and the record.
+        Only what they need is drawn: an avatar video alone skips the fit's render and the composite."""
+        wanted = {"side_by_side"} if wanted is None else set(wanted)
+        if "side_by_side" in wanted:
+            wanted |= {"camera", "fit", "avatar"}
         tracked = record["status"] == "tracked"
         # both draws are issued before either is read back, so llvmpipe rasterises the first while the second's
         # vertices are processed
-        if tracked:
+        if tracked and "fit" in wanted:
             self.fit_renderer.draw(record["weights"], np.asarray(record["pose"]["R"]), record["pose"]["t"])
-        weights = {n: v for n, v in record["weights"].items() if n in self.avatar_names}
-        self.avatar_renderer.draw(weights, *self.avatar_pose(record))
-        camera = annotate(frame.color, record, lines)
-        fit = frame.color // 2
-        if tracked:
-            drawn_rgb = self.fit_renderer.read_color()
-            # lit skin is never black, the background is: no depth read needed (and no slow reduce over channels)
-            drawn = (drawn_rgb[..., 0] | drawn_rgb[..., 1] | drawn_rgb[..., 2]) > 0
-            blended = cv2.addWeighted(frame.color, 0.35, drawn_rgb, 0.65, 0.0)
-            np.copyto(fit, blended, where=drawn[..., None])
-        avatar = self.avatar_renderer.read_color()
-        return {"record": record, "camera": camera, "fit": fit, "avatar": avatar,
-                "side_by_side": side_by_side([camera, fit, avatar], frame.color.shape[0])}
+        if "avatar" in wanted:
+            weights = {n: v for n, v in record["weights"].items() if n in self.avatar_names}
+            self.avatar_renderer.draw(weights, *self.avatar_pose(record))
+        pictures = {"record": record}
+        if "camera" in wanted:
+            pictures["camera"] = annotate(frame.color, record, lines)
+        if "fit" in wanted:
+            fit = frame.color // 2
+            if tracked:
+                drawn_rgb = self.fit_renderer.read_color()
+                # lit skin is never black, the background is: no depth read needed (and no slow reduce over channels)
+                drawn = (drawn_rgb[..., 0] | drawn_rgb[..., 1] | drawn_rgb[..., 2]) > 0
+                blended = cv2.addWeighted(frame.color, 0.35, drawn_rgb, 0.65, 0.0)
+                np.copyto(fit, blended, where=drawn[..., None])
+            pictures["fit"] = fit
+        if "avatar" in wanted:
+            pictures["avatar"] = self.avatar_renderer.read_color()
+        if "side_by_side" in wanted:
+            pictures["side_by_side"] = side_by_side([pictures[k] for k in ("camera", "fit", "avatar")],
+                                                    frame.color.shape[0])
+        return pictures
 
 
 class Session:
@@ -115,6 +128,8 @@ class Session:
         self.every_frame, self.report, self.report_every_s = every_frame, report, report_every_s
         self.max_frames = max_frames
         self.stats = Stats()
+        # the pictures the outputs show (a network output needs none)
+        self.wanted = {o.picture for o in outputs if getattr(o, "picture", None)}
         self.stop = threading.Event()
         self.errors = []
 
@@ -188,7 +203,8 @@ class Session:
                 frame, record, captured = item
                 t = time.perf_counter()
                 lines = [self.stats.overlay(), record["status"]]
-                pictures = self.views.make(frame, record, lines) if self.views else {"record": record}
+                pictures = (self.views.make(frame, record, lines, self.wanted) if self.views and self.wanted
+                            else {"record": record})
                 self.stats.stages["render"].append(time.perf_counter() - t)
                 t = time.perf_counter()
                 for output in self.outputs:

@@ -43,14 +43,19 @@ def main():
     root = Path(tempfile.mkdtemp(prefix="retarget-bench-session-"))
     write_synthetic(root / "rec", Synthetic(source, frames=N, seed=11))
     ctx = headless_context()
-    runs = [("paced at 30 fps", lambda: Paced(Recording(root / "rec")), False, "process"),
-            ("every frame", lambda: Recording(root / "rec"), True, "process"),
-            ("paced, thread", lambda: Paced(Recording(root / "rec")), False, "thread")]
-    for label, frames, every, where in runs:
+    paced, every = (lambda: Paced(Recording(root / "rec"))), (lambda: Recording(root / "rec"))
+    runs = [("paced at 30 fps", paced, False, "process", "side_by_side"),
+            ("every frame", every, True, "process", "side_by_side"),
+            ("paced, thread", paced, False, "thread", "side_by_side"),
+            ("paced, avatar", paced, False, "process", "avatar"),
+            ("every, avatar", every, True, "process", "avatar")]
+    print("side-by-side MP4 (camera | source-model fit | avatar) or the avatar's MP4 alone")
+    for label, frames, every, where, picture in runs:
         src = frames()
         views = Views(ctx, source, rig, src.intrinsics)
         tracker = TrackerProcess(source) if where == "process" else Tracker(source)
-        stats = Session(src, tracker, [VideoOutput(root / "out.mp4")], views, every_frame=every, report=None).run()
+        output = VideoOutput(root / "out.mp4", picture=picture)
+        stats = Session(src, tracker, [output], views, every_frame=every, report=None).run()
         if where == "process":
             tracker.close()
         s = stats.summary()

@@ -54,7 +54,7 @@ def test_tracking_a_different_face_is_better_calibrated(ict, performer, sequence
     r_on = evaluate(on, performer, sequence, FACE, 1.5, skip=31)
     assert on.model is not ict and on.model.names == ict.names and off.model is ict
     assert not r_on["lost"]
-    # measured on 240 frames: vertex RMS 4.2 -> 2.7 mm, weight MAE 0.059 -> 0.039
+    # measured on 240 frames: vertex RMS 4.2 -> 2.7 mm, weight MAE 0.053 -> 0.032
     assert r_on["rms"] < 0.8 * r_off["rms"], (r_on["rms"], r_off["rms"])
     assert r_on["mae"] < r_off["mae"], (r_on["mae"], r_off["mae"])
 

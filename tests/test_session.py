@@ -58,6 +58,20 @@ def test_replay_every_frame_writes_a_video_and_frames(ict, rig, recording, tmp_p
     assert main(["replay", str(recording), "--rig", str(tmp_path / "rig.glb")]) == 2  # no output named
 
 
+def test_views_draw_only_the_pictures_asked_for(ict, rig, recording):
+    from tracking.recording import Recording
+
+    frame = next(iter(Recording(recording)))
+    record = Tracker(ict).track(frame)
+    views = Views(headless_context(), ict, rig, frame.intrinsics)
+    everything = views.make(frame, record, ["x"])
+    assert set(everything) == {"record", "camera", "fit", "avatar", "side_by_side"}
+    avatar_only = views.make(frame, record, ["x"], wanted={"avatar"})
+    assert set(avatar_only) == {"record", "avatar"}
+    np.testing.assert_array_equal(avatar_only["avatar"], everything["avatar"])
+    assert set(views.make(frame, record, ["x"], wanted={"fit"})) == {"record", "fit"}
+
+
 def test_vmc_packets_reach_a_local_receiver(ict, rig, recording):
     from pythonosc.dispatcher import Dispatcher
     from pythonosc.osc_server import ThreadingOSCUDPServer

@@ -32,8 +32,9 @@ def test_tracking_with_true_landmarks_and_1_5px_noise(ict, sequence):
 
 def test_tracking_with_the_detector_in_the_loop(ict, sequence):
     r = run(ict, sequence)
-    # dlib's points sit a little off the model's landmark vertices (a bias no noise model covers): the pose
-    # meets the bounds, the shape not quite (measured on 240 frames: 1.6 mm RMS, weight MAE 0.048)
+    # dlib's points sit a little off the model's landmark vertices (a bias no noise model covers; calibration
+    # measures it, off here): the pose meets the bounds, the shape not quite (measured on 240 frames:
+    # 1.6 mm RMS, weight MAE 0.048; with calibration 1.4 mm, 0.033)
     assert r["rot"] <= 1.5 and r["trans"] <= 0.003 and r["rms"] <= 0.0025, r
     assert r["corr"]["jawOpen"] >= 0.85 and r["mae"] <= 0.08, r
 
