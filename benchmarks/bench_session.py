@@ -54,6 +54,8 @@ def main():
         src = frames()
         views = Views(ctx, source, rig, src.intrinsics)
         tracker = TrackerProcess(source) if where == "process" else Tracker(source)
+        if where == "thread":
+            tracker.prepare()  # as the process does before it says it is ready
         output = VideoOutput(root / "out.mp4", picture=picture)
         stats = Session(src, tracker, [output], views, every_frame=every, report=None).run()
         if where == "process":

@@ -23,6 +23,7 @@ def _serve(conn, model, kwargs) -> None:
 
     try:
         tracker = Tracker(model, **kwargs)
+        tracker.prepare()
     except Exception as exc:  # the parent raises it
         conn.send(("error", f"{type(exc).__name__}: {exc}"))
         return

@@ -64,6 +64,12 @@ class Tracker:
         self._first_ns = None
         self.reset()
 
+    def prepare(self) -> None:
+        """Load the detector now (most of a second), not on the first frame: a live session would drop the
+        frames that arrive meanwhile."""
+        if self.detector is None:
+            self.detector = Dlib68()
+
     def _use(self, model: BlendshapeModel, landmark_offsets: np.ndarray | None = None) -> None:
         self.model = model
         self.fitter = Fitter(model, self.fit_weights, face_region=self.face_region, landmark_offsets=landmark_offsets)
@@ -116,8 +122,7 @@ class Tracker:
         predictor's own points, which would feed back (a box a little too big gives points a little too spread,
         and a bigger box again) and stretch it with an open mouth; and it is an average because dlib's boxes
         come in coarse steps of place and size, whose jumps would come out as expression."""
-        if self.detector is None:
-            self.detector = Dlib68()
+        self.prepare()
         t = time.perf_counter()
         if self.face2d is None:
             found = self.detector.find(gray)
