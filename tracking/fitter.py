@@ -28,7 +28,8 @@ class FitWeights:
     temporal: float = 100.0        # pull of the previous frame's weights (per weight, in units of one residual)
     temporal_fast: float = 10.0    # the same for the shapes a face moves fast (`fast`)
     fast: tuple = ("eyeBlink_L", "eyeBlink_R", "jawOpen")  # a blink is over in 150 ms, speech opens the jaw at 4 Hz
-    sparsity: float = 8.0          # L1 pull toward 0 (per weight): a face uses a few shapes at a time
+    sparsity: float = 24.0         # L1 pull toward 0 (per weight): a face uses a few shapes at a time, and
+                                   # the landmarks' noise must not come out as a flutter of small weights
     # Shapes these measurements cannot see, held at 0: the 68 landmarks have no pupil, so gaze and pupil size
     # show only through the lids they also move, where fitting them takes the place of a blink or a squint.
     # A detector that finds the pupils would fit them again.
