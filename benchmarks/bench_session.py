@@ -43,12 +43,12 @@ def main():
     root = Path(tempfile.mkdtemp(prefix="retarget-bench-session-"))
     write_synthetic(root / "rec", Synthetic(source, frames=N, seed=11))
     ctx = headless_context()
-    paced, every = (lambda: Paced(Recording(root / "rec"))), (lambda: Recording(root / "rec"))
+    paced, whole = (lambda: Paced(Recording(root / "rec"))), (lambda: Recording(root / "rec"))
     runs = [("paced at 30 fps", paced, False, "process", "side_by_side"),
-            ("every frame", every, True, "process", "side_by_side"),
+            ("every frame", whole, True, "process", "side_by_side"),
             ("paced, thread", paced, False, "thread", "side_by_side"),
             ("paced, avatar", paced, False, "process", "avatar"),
-            ("every, avatar", every, True, "process", "avatar")]
+            ("every, avatar", whole, True, "process", "avatar")]
     print("side-by-side MP4 (camera | source-model fit | avatar) or the avatar's MP4 alone")
     for label, frames, every, where, picture in runs:
         src = frames()

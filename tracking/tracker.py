@@ -1,8 +1,8 @@
 """The tracker: frames in, head pose and blendshape weights out, one JSON-ready record per frame.
 
-Detect over the whole frame only when the face is lost; otherwise the shape predictor starts from the previous
-frame's landmarks, and a detection confined to the region around them confirms now and then that the face is
-still there.
+Detect over the whole frame only when the face is lost; otherwise the shape predictor starts from a face box
+carried along by the last fitted head pose, and a detection confined to the region around it confirms now and
+then that the face is still there.
 The fitter warm-starts from the previous frame; One Euro filters smooth weights and pose. A frame with no face
 eases the weights back to neutral. Duplicated frames repeat the last result; frames older than the last one
 are fitted on their own without touching the tracker's state. With calibration on, the first tracked second
@@ -106,7 +106,7 @@ class Tracker:
         o = self.options
         self.weights = np.zeros(self.model.n_shapes)
         self.rotation = self.translation = None
-        self.face2d = None  # the last fit's landmarks in the image, while tracking
+        self.face2d = None  # the neutral landmarks under the last fitted pose, in the image, while tracking
         self.new_box = None  # a detection whose place relative to the fit is still to be learnt
         self.since_detect = self.detections = 0
         self.box_offset = np.array([-0.1, -0.1, 0.1, 0.1])
