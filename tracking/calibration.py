@@ -53,11 +53,14 @@ def uniform_laplacian(faces: np.ndarray, n: int) -> sp.csr_matrix:
 
 
 class NeutralObservations:
-    """Depth points of neutral frames, in the template's model frame with each frame's expression removed."""
+    """Depth points of neutral frames, in the template's model frame with each frame's expression removed.
+
+    `add` runs on the tracking thread, once a frame, so it only carries the points into the model's frame; the
+    matching to vertices that takes each frame's expression off waits for `points()`, in the calibration."""
 
     def __init__(self, model: BlendshapeModel, region: np.ndarray, options: CalibrationOptions = CalibrationOptions()):
         self.model, self.region, self.options = model, np.asarray(region), options
-        self.points: list[np.ndarray] = []
+        self._seen: list[tuple] = []  # (depth points in the model's frame (p,3), the frame's weights)
         self.frames = 0
         n_marks = len(model.landmarks.face)
         self.landmark_sum, self.landmark_count = np.zeros((n_marks, 3)), np.zeros(n_marks)
@@ -82,32 +85,41 @@ class NeutralObservations:
                                  < 3 * self.options.near_m)
             self.landmark_sum[ok] += (local - moved)[ok]
             self.landmark_count[ok] += 1
-        depth = np.where(np.isfinite(frame.depth), frame.depth, 0.0)
-        posed = self._region_neutral + np.tensordot(weights, self._region_deltas, axes=1)
-        cam = posed @ rotation.T + translation
+        # the face's image: its neutral projected, with a margin for the expression of a neutral frame
+        cam = self._region_neutral @ rotation.T + translation
         k = frame.intrinsics
         u = k.fx * cam[:, 0] / cam[:, 2] + k.cx
         v = k.fy * cam[:, 1] / cam[:, 2] + k.cy
-        h, w = depth.shape
-        u0, u1 = int(max(np.floor(u.min()), 0)), int(min(np.ceil(u.max()) + 1, w))
-        v0, v1 = int(max(np.floor(v.min()), 0)), int(min(np.ceil(v.max()) + 1, h))
+        h, w = frame.depth.shape
+        u0, u1 = int(max(np.floor(u.min()) - 8, 0)), int(min(np.ceil(u.max()) + 9, w))
+        v0, v1 = int(max(np.floor(v.min()) - 8, 0)), int(min(np.ceil(v.max()) + 9, h))
         if u1 <= u0 or v1 <= v0:
             return
-        vv, uu = np.nonzero(depth[v0:v1, u0:u1] > 0)
+        vv, uu = np.nonzero(frame.depth[v0:v1, u0:u1] > 0)  # NaN is not > 0: a hole
         if not len(uu):
             return
         rng = np.random.default_rng(seed + self.frames)
         pick = rng.choice(len(uu), size=min(len(uu), self.options.max_points_per_frame), replace=False)
         uu, vv = uu[pick] + u0, vv[pick] + v0
-        z = depth[vv, uu]
+        z = frame.depth[vv, uu].astype(np.float64)
         p = np.stack([(uu - k.cx) / k.fx * z, (vv - k.cy) / k.fy * z, z], axis=1)
-        local = (p - translation) @ rotation  # Rᵀ(p − t), row-wise
-        dist, nearest = cKDTree(posed).query(local)
-        keep = dist < 2 * self.options.near_m
-        # the point was seen on the expression of this frame: take that expression's move off
-        offsets = np.tensordot(weights, self._region_deltas[:, nearest[keep]], axes=1)
-        self.points.append(local[keep] - offsets)
+        self._seen.append(((p - translation) @ rotation, np.asarray(weights, dtype=np.float64)))  # Rᵀ(p − t)
         self.frames += 1
+
+    def points(self) -> np.ndarray:
+        """All frames' depth points on the face `(p,3)`, model frame, each with its frame's expression taken
+        off: the move of the key shapes at its nearest vertex (of the neutral: a neutral frame's expression is
+        small), and kept only within `2 near_m` of where that vertex was in the frame."""
+        if not self._seen:
+            return np.zeros((0, 3))
+        tree = cKDTree(self._region_neutral)
+        out = []
+        for local, weights in self._seen:
+            _, nearest = tree.query(local)
+            moved = np.tensordot(weights, self._region_deltas[:, nearest], axes=1)
+            keep = np.linalg.norm(local - self._region_neutral[nearest] - moved, axis=1) < 2 * self.options.near_m
+            out.append(local[keep] - moved[keep])
+        return np.concatenate(out)
 
 
 def fit_neutral(model: BlendshapeModel, observations: NeutralObservations) -> np.ndarray:
@@ -123,9 +135,9 @@ def fit_neutral(model: BlendshapeModel, observations: NeutralObservations) -> np
     o = observations.options
     skin = np.flatnonzero(model.surface)
     neutral = model.neutral.copy()
-    if not observations.points:
+    points = observations.points()
+    if not len(points):
         return neutral
-    points = np.concatenate(observations.points)
     s = len(skin)
     local = np.full(model.n_vertices, -1)
     local[skin] = np.arange(s)
