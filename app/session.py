@@ -65,10 +65,9 @@ class Views:
     def __init__(self, ctx, source_model, avatar, intrinsics: Intrinsics, size: int = 480):
         from render.renderer import Renderer
 
-        # the fit is drawn as its skin only: the overlay needs the face, not the teeth and eyelashes behind it
-        # (and only the skin's vertices are blended each frame: 11k of ICT's 27k)
-        skin, _ = source_model.restricted(source_model.surface_faces())
-        self.fit_renderer = Renderer(ctx, skin, intrinsics, background=(0.0, 0.0, 0.0))
+        self.ctx, self.intrinsics = ctx, intrinsics
+        self.source_model = None
+        self.follow(source_model)
         k = Intrinsics.from_fov(size, size, 30.0)
         self.avatar_renderer = Renderer(ctx, avatar, k)
         self.front = front_rotation(avatar)
@@ -76,6 +75,18 @@ class Views:
         self.centre = avatar.neutral.mean(axis=0)
         self.avatar = avatar
         self.avatar_names = set(avatar.names)
+
+    def follow(self, source_model) -> None:
+        """Draw the fit with `source_model` from now on (the tracker's model: the user's once calibrated)."""
+        if source_model is self.source_model:
+            return
+        from render.renderer import Renderer
+
+        # the fit is drawn as its skin only: the overlay needs the face, not the teeth and eyelashes behind it
+        # (and only the skin's vertices are blended each frame: 11k of ICT's 27k)
+        skin, _ = source_model.restricted(source_model.surface_faces())
+        self.fit_renderer = Renderer(self.ctx, skin, self.intrinsics, background=(0.0, 0.0, 0.0))
+        self.source_model = source_model
 
     def avatar_pose(self, record: dict):
         """The avatar turned as the tracked head is turned, about its own centre, framed as at rest."""
@@ -202,6 +213,8 @@ class Session:
                     break
                 frame, record, captured = item
                 t = time.perf_counter()
+                if self.views is not None and getattr(self.tracker, "model", None) is not None:
+                    self.views.follow(self.tracker.model)
                 lines = [self.stats.overlay(), record["status"]]
                 pictures = (self.views.make(frame, record, lines, self.wanted) if self.views and self.wanted
                             else {"record": record})

@@ -170,3 +170,29 @@ def test_demo_writes_a_video_and_a_sheet(tmp_path):
     assert sheet.shape[1] == 8 * 192
     assert any(l.startswith("video:") for l in lines) and any(l.startswith("timings:") for l in lines)
     assert result["stats"]["out"] == 6
+
+
+def test_the_fit_is_drawn_with_the_calibrated_model(ict, rig, recording):
+    """The tracker calibrates in its process; the session's fit view then draws the user's model it sent back."""
+    from tracking.calibration import CalibrationOptions
+    from tracking.process import TrackerProcess
+    from tracking.recording import Recording
+
+    class Fits(Slow):
+        picture = "fit"
+
+        def write(self, item):
+            super().write(item)
+            self.last = item["fit"]
+
+    frames = Recording(recording)
+    views = Views(headless_context(), ict, rig, frames.intrinsics)
+    tracker = TrackerProcess(ict, calibration=CalibrationOptions(seconds=0.1))
+    fits = Fits()
+    try:
+        Session(frames, tracker, [fits], views, every_frame=True, report=None).run()
+    finally:
+        tracker.close()
+    assert tracker.model is not ict and tracker.model.names == ict.names
+    assert not np.allclose(tracker.model.neutral, ict.neutral)
+    assert views.source_model is tracker.model and fits.count == 8 and fits.last.shape == (480, 640, 3)

@@ -28,20 +28,26 @@ def _serve(conn, model, kwargs) -> None:
         conn.send(("error", f"{type(exc).__name__}: {exc}"))
         return
     conn.send(("ready", None))
+    model = tracker.model
     while True:
         message = conn.recv()
         if message is None:
             break
         frame, landmarks = message
         try:
-            conn.send(("record", tracker.track(frame, landmarks)))
+            record = tracker.track(frame, landmarks)
+            if tracker.model is not model:  # calibrated: the parent draws the user's model from now on
+                model = tracker.model
+                conn.send(("model", model))
+            conn.send(("record", record))
         except Exception as exc:
             conn.send(("error", f"{type(exc).__name__}: {exc}"))
     conn.close()
 
 
 class TrackerProcess:
-    """`Tracker(model, **kwargs)` run in a child process; `track(frame)` returns its record, `close()` ends it."""
+    """`Tracker(model, **kwargs)` run in a child process; `track(frame)` returns its record, `close()` ends it.
+    `model` is the one the child tracks with: the template, then the user's once calibrated."""
 
     def __init__(self, model: BlendshapeModel, **kwargs):
         context = multiprocessing.get_context("spawn")  # no fork of a process holding GL contexts and threads
@@ -60,13 +66,16 @@ class TrackerProcess:
         self._receive()
 
     def _receive(self):
-        try:
-            kind, payload = self._conn.recv()
-        except EOFError:
-            raise RuntimeError(f"the tracker process ended (exit code {self._process.exitcode})") from None
-        if kind == "error":
-            raise RuntimeError(f"in the tracker process: {payload}")
-        return payload
+        while True:
+            try:
+                kind, payload = self._conn.recv()
+            except EOFError:
+                raise RuntimeError(f"the tracker process ended (exit code {self._process.exitcode})") from None
+            if kind == "error":
+                raise RuntimeError(f"in the tracker process: {payload}")
+            if kind != "model":
+                return payload
+            self.model = payload
 
     def track(self, frame: RGBDFrame, landmarks=None) -> dict:
         self._conn.send((frame, landmarks))
