@@ -68,9 +68,12 @@ def test_detects_only_when_lost_and_the_box_keeps_its_size(ict, sequence):
     assert detector.calls == {"find": 1, "find_near": (len(sequence) - 1) // tracker.options.confirm_every}
     widths = np.array([b[2] - b[0] for b in detector.boxes])
     heights = np.array([b[3] - b[1] for b in detector.boxes])
+    # dlib's own boxes come in steps of a fifth in size, and the landmarks' bounds narrow as the head turns:
+    # within about a step and a half of a fresh detection on the same frame (a box that fed on the predictor's
+    # own points grew to 1.8 times it in these 90 frames)
     fresh = np.array([Dlib68().find(cv2.cvtColor(f.color, cv2.COLOR_RGB2GRAY))[0] for f, _ in sequence[::15]])
-    size = np.median(fresh[:, 2] - fresh[:, 0])
-    assert 0.8 * size < widths.min() and widths.max() < 1.25 * size, (widths.min(), widths.max(), size)
+    ratio = widths[::15] / (fresh[:, 2] - fresh[:, 0])
+    assert 0.7 < ratio.min() and ratio.max() < 1.4, ratio
     assert np.abs(heights / widths - 1).max() < 0.25  # and square, as the detector's are
 
 
