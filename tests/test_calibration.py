@@ -7,7 +7,6 @@ from keyshapes.gradients import vertex_normals
 from keyshapes.ict import with_identity
 from tracking.calibration import CalibrationOptions, NeutralObservations, fit_neutral
 from tracking.evaluation import evaluate
-from tracking.fitter import Fitter
 from tracking.synthetic import Synthetic
 from tracking.tracker import Tracker
 
@@ -27,14 +26,10 @@ def sequence(performer):
 
 
 def test_the_fitted_neutral_moves_toward_the_users_face(ict, performer, sequence):
-    """With the true poses, the depth and landmarks of the neutral second bend the template onto the performer."""
+    """With the true poses, the depth of the neutral second bends the template onto the performer."""
     observations = NeutralObservations(ict, FACE)
-    fitter = Fitter(ict, face_region=FACE)
     for frame, truth in sequence[:30]:
-        r, t = np.array(truth["pose"]["R"]), np.array(truth["pose"]["t"])
-        uv = frame.intrinsics.project(performer.landmark_positions() @ r.T + t)
-        marks, ok = fitter.lift_landmarks(uv, frame.depth, frame.intrinsics)
-        observations.add(frame, r, t, np.zeros(ict.n_shapes), marks, ok)
+        observations.add(frame, np.array(truth["pose"]["R"]), np.array(truth["pose"]["t"]))
     fitted = fit_neutral(ict, observations)
     before = np.linalg.norm(ict.neutral[FACE] - performer.neutral[FACE], axis=1)
     after = np.linalg.norm(fitted[FACE] - performer.neutral[FACE], axis=1)
@@ -72,7 +67,7 @@ def test_landmark_offsets_recover_a_detectors_bias(ict, sequence):
         r, t = np.array(truth["pose"]["R"]), np.array(truth["pose"]["t"])
         uv = frame.intrinsics.project((ict.landmark_positions() + bias) @ r.T + t)
         uv[rng.random(51) < 0.1] = np.nan  # a landmark missing now and then
-        observations.add(frame, r, t, np.zeros(ict.n_shapes), image_landmarks=uv)
+        observations.add(frame, r, t, image_landmarks=uv)
     found = landmark_offsets(ict, observations)
     # the head turns by up to 30 degrees, so the measured offsets lean a little out of the x-y plane
     assert np.abs(found[:, :2] - bias[:, :2]).max() < 0.3 * np.abs(bias[:, :2]).max()

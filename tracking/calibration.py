@@ -2,19 +2,20 @@
 
 The template's neutral is not the user's face, and left alone the difference comes out as fake expression. From
 frames of a neutral face (the first second of a session), tracked with the template, each depth pixel on the
-face is carried into the model's frame by that frame's fitted pose, with the fitted expression taken off, and
-so is each landmark, lifted from the depth under it. The user's neutral is then the template's plus a smooth
-displacement field D `(n,3)` over the skin: depth fixes its component along each vertex normal (the mean signed
-distance of the points nearest to the vertex), the landmarks fix it in all three directions at 51 places (depth
-alone cannot see a surface slide along itself: the eye corners of a wider face), and a bending prior (squared
-Laplacian) carries both into what the camera did not see, decaying to no displacement far from it. Inner parts
-(eyes, teeth, sockets) follow their nearest skin vertex. The user's key shapes come from the key-shape
-generator: deformation transfer of the template's expressions onto the user's neutral.
+face is carried into the model's frame by that frame's fitted pose. The user's neutral is then the template's
+plus a smooth displacement field D `(n,3)` over the skin: depth fixes its component along each vertex normal
+(the mean signed distance of the points nearest to the vertex), and a bending prior (squared Laplacian) carries
+it into what the camera did not see, decaying to no displacement far from it. Inner parts (eyes, teeth,
+sockets) follow their nearest skin vertex. The user's key shapes come from the key-shape generator: deformation
+transfer of the template's expressions onto the user's neutral.
 
-Last, the detector's own habits: its 68 points are not exactly the model's landmark vertices on this face (dlib
-puts the brows and lids a few millimetres from where the ICT landmark vertices are). Each landmark's offset from
-the calibrated model's, across the image plane, is measured over the same neutral frames and carried by the
-fitter from then on; left in, the fitter would explain it with expression.
+The face is taken as neutral: the expression fitted to those frames with the template is mostly the template's
+mismatch with this face, and taking it off the points would take off the very difference sought. Nor do the
+landmarks bend the neutral: dlib's are a few millimetres from the model's landmark vertices (the brows, the
+lids), and bending the face onto them made it worse. (Both measured on a synthetic performer, ICT identity 0,
+detector in the loop: vertex RMS 3.1 -> 2.8 mm, weight MAE 0.027 -> 0.023.) That offset is the detector's, not
+the face's: each landmark's, across the image plane, is measured over the same frames and carried by the fitter
+from then on; left in, the fitter would explain it with expression.
 """
 
 from __future__ import annotations
@@ -38,7 +39,6 @@ class CalibrationOptions:
     near_m: float = 0.006            # a depth point farther than this from the face is not the face
     bending: float = 3000.0          # prior strength against curvature of the displacement (per vertex)
     decay: float = 0.01              # pull toward no displacement where nothing was seen
-    landmark: float = 5.0            # weight of a lifted landmark, in depth points
     max_points_per_frame: int = 6000
     rounds: int = 2                  # nearest-vertex assignments re-made on the updated neutral
 
@@ -53,39 +53,25 @@ def uniform_laplacian(faces: np.ndarray, n: int) -> sp.csr_matrix:
 
 
 class NeutralObservations:
-    """Depth points of neutral frames, in the template's model frame with each frame's expression removed.
-
-    `add` runs on the tracking thread, once a frame, so it only carries the points into the model's frame; the
-    matching to vertices that takes each frame's expression off waits for `points()`, in the calibration."""
+    """Depth points and detected landmarks of neutral frames, in the template's model frame."""
 
     def __init__(self, model: BlendshapeModel, region: np.ndarray, options: CalibrationOptions = CalibrationOptions()):
         self.model, self.region, self.options = model, np.asarray(region), options
-        self._seen: list[tuple] = []  # (depth points in the model's frame (p,3), the frame's weights)
+        self._seen: list[np.ndarray] = []  # each frame's depth points in the model's frame (p,3)
         self.frames = 0
-        n_marks = len(model.landmarks.face)
-        self.landmark_sum, self.landmark_count = np.zeros((n_marks, 3)), np.zeros(n_marks)
         self.views: list[tuple] = []  # (image landmarks (51,2), R, t, intrinsics) of each frame
-        self._landmark_deltas = model.landmark_deltas()
-        self._region_neutral, self._region_deltas = model.neutral[self.region], model.deltas[:, self.region]
+        self._region_neutral = model.neutral[self.region]
 
-    def add(self, frame: RGBDFrame, rotation: np.ndarray, translation: np.ndarray, weights: np.ndarray,
-            landmarks: np.ndarray | None = None, landmarks_ok: np.ndarray | None = None, seed: int = 0,
-            image_landmarks: np.ndarray | None = None) -> None:
-        """One tracked frame: its depth on the face, carried by the fitted pose `x_cam = R x + t`, the
-        landmarks lifted from it (camera space `(51,3)` and a validity mask) and the detected ones `(51,2)`
-        (pixels, NaN where missing)."""
+    def add(self, frame: RGBDFrame, rotation: np.ndarray, translation: np.ndarray,
+            image_landmarks: np.ndarray | None = None, seed: int = 0) -> None:
+        """One tracked frame: its depth on the face, carried by the fitted pose `x_cam = R x + t`, and the
+        detected landmarks `(51,2)` (pixels, NaN where missing). Cheap (it runs once a frame on the tracking
+        thread): the matching to vertices waits for `points()`, in the calibration."""
         rotation = np.asarray(rotation)
         if image_landmarks is not None:
             self.views.append((np.asarray(image_landmarks, dtype=np.float64), rotation, np.asarray(translation),
                                frame.intrinsics))
-        if landmarks is not None:
-            local = (landmarks - translation) @ rotation
-            moved = np.tensordot(weights, self._landmark_deltas, axes=1)
-            ok = landmarks_ok & (np.linalg.norm(local - moved - self.model.landmark_positions(), axis=1)
-                                 < 3 * self.options.near_m)
-            self.landmark_sum[ok] += (local - moved)[ok]
-            self.landmark_count[ok] += 1
-        # the face's image: its neutral projected, with a margin for the expression of a neutral frame
+        # the face's image: its neutral projected, with a margin
         cam = self._region_neutral @ rotation.T + translation
         k = frame.intrinsics
         u = k.fx * cam[:, 0] / cam[:, 2] + k.cx
@@ -103,23 +89,17 @@ class NeutralObservations:
         uu, vv = uu[pick] + u0, vv[pick] + v0
         z = frame.depth[vv, uu].astype(np.float64)
         p = np.stack([(uu - k.cx) / k.fx * z, (vv - k.cy) / k.fy * z, z], axis=1)
-        self._seen.append(((p - translation) @ rotation, np.asarray(weights, dtype=np.float64)))  # Rᵀ(p − t)
+        self._seen.append((p - translation) @ rotation)  # Rᵀ(p − t), row-wise
         self.frames += 1
 
     def points(self) -> np.ndarray:
-        """All frames' depth points on the face `(p,3)`, model frame, each with its frame's expression taken
-        off: the move of the key shapes at its nearest vertex (of the neutral: a neutral frame's expression is
-        small), and kept only within `2 near_m` of where that vertex was in the frame."""
+        """The frames' depth points on the face `(p,3)`, model frame: those within `2 near_m` of the
+        template's face (the rest is hair, hands, background)."""
         if not self._seen:
             return np.zeros((0, 3))
-        tree = cKDTree(self._region_neutral)
-        out = []
-        for local, weights in self._seen:
-            _, nearest = tree.query(local)
-            moved = np.tensordot(weights, self._region_deltas[:, nearest], axes=1)
-            keep = np.linalg.norm(local - self._region_neutral[nearest] - moved, axis=1) < 2 * self.options.near_m
-            out.append(local[keep] - moved[keep])
-        return np.concatenate(out)
+        points = np.concatenate(self._seen)
+        dist, _ = cKDTree(self._region_neutral).query(points)
+        return points[dist < 2 * self.options.near_m]
 
 
 def fit_neutral(model: BlendshapeModel, observations: NeutralObservations) -> np.ndarray:
@@ -128,9 +108,7 @@ def fit_neutral(model: BlendshapeModel, observations: NeutralObservations) -> np
     Per round, each depth point meets its nearest skin vertex, whose normal n_i and mean signed distance d_i
     over c_i points it adds to; then D minimises, over the skin (one sparse solve of 3·skin unknowns),
 
-        Σ_i c_i (n_iᵀ D_i − d_i)²  +  λ Σ_l c_l ‖B_l D − (ℓ_l − B_l X)‖²  +  b‖L D‖²  +  ε‖D‖²
-
-    with B the landmarks' barycentric rows, ℓ the mean lifted landmarks, X the template's vertices.
+        Σ_i c_i (n_iᵀ D_i − d_i)²  +  b‖L D‖²  +  ε‖D‖²
     """
     o = observations.options
     skin = np.flatnonzero(model.surface)
@@ -144,15 +122,6 @@ def fit_neutral(model: BlendshapeModel, observations: NeutralObservations) -> np
     lap = uniform_laplacian(local[model.faces[model.surface_faces()]], s)
     per_frame = max(observations.frames, 1)
     prior = sp.kron(o.bending * per_frame * (lap.T @ lap) + o.decay * per_frame * sp.eye(s), sp.eye(3))
-    marks = sp.csr_matrix(model.landmarks.matrix(model.faces, model.n_vertices))[:, skin]
-    seen = observations.landmark_count > 0
-    mark_w = sp.diags(o.landmark * observations.landmark_count[seen])
-    b3 = sp.kron(marks[seen], sp.eye(3)).tocsr()
-    mark_target = (observations.landmark_sum[seen] / observations.landmark_count[seen, None]
-                   - model.landmark_positions()[seen])
-    mark_w3 = sp.kron(mark_w, sp.eye(3))
-    landmark_matrix = b3.T @ mark_w3 @ b3
-    landmark_rhs = b3.T @ (mark_w3 @ mark_target.ravel())
     d = np.zeros((s, 3))
     for _ in range(o.rounds):
         current = model.neutral.copy()
@@ -168,8 +137,8 @@ def fit_neutral(model: BlendshapeModel, observations: NeutralObservations) -> np
         rows = np.repeat(np.arange(3 * s).reshape(s, 3), 3, axis=1).ravel()
         cols = np.tile(np.arange(3 * s).reshape(s, 3), (1, 3)).ravel()
         plane = sp.csr_matrix((blocks.ravel(), (rows, cols)), shape=(3 * s, 3 * s))
-        rhs = ((count * target)[:, None] * normals).ravel() + landmark_rhs
-        d = Factorised((plane + landmark_matrix + prior).tocsc()).solve(rhs).reshape(s, 3)
+        rhs = ((count * target)[:, None] * normals).ravel()
+        d = Factorised((plane + prior).tocsc()).solve(rhs).reshape(s, 3)
     neutral[skin] += d
     inner = np.setdiff1d(np.arange(model.n_vertices), skin)
     if len(inner):

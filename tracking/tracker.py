@@ -82,9 +82,7 @@ class Tracker:
             return
         self._first_ns = frame.timestamp_ns if self._first_ns is None else self._first_ns
         if (frame.timestamp_ns - self._first_ns) * 1e-9 < self.calibration.seconds:
-            marks, ok = self.fitter.lift_landmarks(uv, frame.depth, frame.intrinsics)  # NaN depth reads as a hole
-            self.observations.add(frame, fit.rotation, fit.translation, fit.weights, marks,
-                                  ok & np.isfinite(uv).all(axis=1), image_landmarks=uv)
+            self.observations.add(frame, fit.rotation, fit.translation, image_landmarks=uv)
             return
         observations, self.observations = self.observations, None
         if observations.frames == 0:
