@@ -121,7 +121,7 @@ def cast_to_mesh(model: BlendshapeModel, points: np.ndarray, k: Intrinsics, r: n
     cam = model.neutral @ r.T + t
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(cam.astype(np.float32)), o3d.core.Tensor(model.faces.astype(np.uint32)))
-    dirs = np.c_[(points[:, 0] - k.cx) / k.fx, (points[:, 1] - k.cy) / k.fy, np.ones(len(points))]
+    dirs = k.unproject(points[:, 0], points[:, 1], np.ones(len(points)))
     rays = np.c_[np.zeros((len(points), 3)), dirs].astype(np.float32)
     hit = scene.cast_rays(o3d.core.Tensor(rays))
     t_hit = hit["t_hit"].numpy()

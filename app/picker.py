@@ -105,7 +105,7 @@ class Picker:
 
         k = Intrinsics.from_fov(w, h, 30.0)
         rot, t = view_pose(self.avatar, k, self.base, yaw, pitch, zoom)
-        d_cam = np.array([(u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0])
+        d_cam = k.unproject(u, v, 1.0)
         origin = rot.T @ (-t)  # the camera centre in model space
         direction = rot.T @ d_cam
         ray = np.r_[origin, direction / np.linalg.norm(direction)].astype(np.float32)[None]

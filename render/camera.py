@@ -40,6 +40,10 @@ class Intrinsics:
         """Camera-space points `(k,3)` to pixels `(k,2)`."""
         return np.c_[self.fx * points[:, 0] / points[:, 2] + self.cx, self.fy * points[:, 1] / points[:, 2] + self.cy]
 
+    def unproject(self, u: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Pixels `(u, v)` at depths `z` (metres), each `(k,)`, to camera-space points `(k,3)`."""
+        return np.stack([(u - self.cx) / self.fx * z, (v - self.cy) / self.fy * z, z], axis=-1)
+
 
 def model_to_camera(rotation: np.ndarray | None = None, translation=(0.0, 0.0, 0.5)) -> tuple[np.ndarray, np.ndarray]:
     """The pose `(R, t)` with ``x_cam = R x_model + t`` of a model turned by `rotation` (in model space, default

@@ -56,11 +56,15 @@ class NeutralObservations:
     """Depth points and detected landmarks of neutral frames, in the template's model frame."""
 
     def __init__(self, model: BlendshapeModel, region: np.ndarray, options: CalibrationOptions = CalibrationOptions()):
-        self.model, self.region, self.options = model, np.asarray(region), options
+        self.options = options
         self._seen: list[np.ndarray] = []  # each frame's depth points in the model's frame (p,3)
-        self.frames = 0
         self.views: list[tuple] = []  # (image landmarks (51,2), R, t, intrinsics) of each frame
-        self._region_neutral = model.neutral[self.region]
+        self._region_neutral = model.neutral[np.asarray(region)]
+
+    @property
+    def frames(self) -> int:
+        """The frames that gave depth points on the face."""
+        return len(self._seen)
 
     def add(self, frame: RGBDFrame, rotation: np.ndarray, translation: np.ndarray,
             image_landmarks: np.ndarray | None = None, seed: int = 0) -> None:
@@ -72,10 +76,8 @@ class NeutralObservations:
             self.views.append((np.asarray(image_landmarks, dtype=np.float64), rotation, np.asarray(translation),
                                frame.intrinsics))
         # the face's image: its neutral projected, with a margin
-        cam = self._region_neutral @ rotation.T + translation
         k = frame.intrinsics
-        u = k.fx * cam[:, 0] / cam[:, 2] + k.cx
-        v = k.fy * cam[:, 1] / cam[:, 2] + k.cy
+        u, v = k.project(self._region_neutral @ rotation.T + translation).T
         h, w = frame.depth.shape
         u0, u1 = int(max(np.floor(u.min()) - 8, 0)), int(min(np.ceil(u.max()) + 9, w))
         v0, v1 = int(max(np.floor(v.min()) - 8, 0)), int(min(np.ceil(v.max()) + 9, h))
@@ -87,10 +89,8 @@ class NeutralObservations:
         rng = np.random.default_rng(seed + self.frames)
         pick = rng.choice(len(uu), size=min(len(uu), self.options.max_points_per_frame), replace=False)
         uu, vv = uu[pick] + u0, vv[pick] + v0
-        z = frame.depth[vv, uu].astype(np.float64)
-        p = np.stack([(uu - k.cx) / k.fx * z, (vv - k.cy) / k.fy * z, z], axis=1)
+        p = k.unproject(uu, vv, frame.depth[vv, uu].astype(np.float64))
         self._seen.append((p - translation) @ rotation)  # Rᵀ(p − t), row-wise
-        self.frames += 1
 
     def points(self) -> np.ndarray:
         """The frames' depth points on the face `(p,3)`, model frame: those within `2 near_m` of the
@@ -122,6 +122,8 @@ def fit_neutral(model: BlendshapeModel, observations: NeutralObservations) -> np
     lap = uniform_laplacian(local[model.faces[model.surface_faces()]], s)
     per_frame = max(observations.frames, 1)
     prior = sp.kron(o.bending * per_frame * (lap.T @ lap) + o.decay * per_frame * sp.eye(s), sp.eye(3))
+    rows = np.repeat(np.arange(3 * s).reshape(s, 3), 3, axis=1).ravel()  # of each vertex's 3x3 block
+    cols = np.tile(np.arange(3 * s).reshape(s, 3), (1, 3)).ravel()
     d = np.zeros((s, 3))
     for _ in range(o.rounds):
         current = model.neutral.copy()
@@ -134,8 +136,6 @@ def fit_neutral(model: BlendshapeModel, observations: NeutralObservations) -> np
         mean = np.bincount(nearest[ok], weights=signed[ok], minlength=s) / np.maximum(count, 1)
         target = (normals * d).sum(axis=1) + mean  # the distance is measured from the current neutral
         blocks = count[:, None, None] * normals[:, :, None] * normals[:, None, :]  # c_i n_i n_iᵀ
-        rows = np.repeat(np.arange(3 * s).reshape(s, 3), 3, axis=1).ravel()
-        cols = np.tile(np.arange(3 * s).reshape(s, 3), (1, 3)).ravel()
         plane = sp.csr_matrix((blocks.ravel(), (rows, cols)), shape=(3 * s, 3 * s))
         rhs = ((count * target)[:, None] * normals).ravel()
         d = Factorised((plane + prior).tocsc()).solve(rhs).reshape(s, 3)
@@ -156,8 +156,7 @@ def landmark_offsets(model: BlendshapeModel, observations: NeutralObservations) 
     offsets = []
     for uv, r, t, k in observations.views:
         x = marks @ r.T + t
-        p = np.stack([(uv[:, 0] - k.cx) / k.fx * x[:, 2], (uv[:, 1] - k.cy) / k.fy * x[:, 2], x[:, 2]], axis=1)
-        offsets.append((p - x) @ r)  # Rᵀ(P − X), row-wise
+        offsets.append((k.unproject(uv[:, 0], uv[:, 1], x[:, 2]) - x) @ r)  # Rᵀ(P − X), row-wise
     if not offsets:
         return np.zeros_like(marks)
     return np.nan_to_num(np.nanmedian(np.array(offsets), axis=0))

@@ -170,7 +170,7 @@ class Fitter:
         zr, zl, zd, zu = depth[v, u + 1], depth[v, u - 1], depth[v + 1, u], depth[v - 1, u]
         # the four neighbours back-projected, written out: X(u) = (u - cx)/fx, Y(v) = (v - cy)/fy
         xu, yv = (u - k.cx) / k.fx, (v - k.cy) / k.fy
-        q = np.stack([xu * z, yv * z, z], axis=1)
+        q = k.unproject(u, v, z)
         du = np.stack([(xu + 1 / k.fx) * zr - (xu - 1 / k.fx) * zl, yv * (zr - zl), zr - zl], axis=1)
         dv = np.stack([xu * (zd - zu), (yv + 1 / k.fy) * zd - (yv - 1 / k.fy) * zu, zd - zu], axis=1)
         n = cross(du, dv)
@@ -192,8 +192,7 @@ class Fitter:
         # 9 - count + count // 2 (the upper median; np.nanmedian costs ten times more on 51 rows)
         ordered = np.sort(np.where(patch > 0, patch, 0.0), axis=1)
         z = np.where(valid, ordered[np.arange(len(uv)), np.minimum(9 - count + count // 2, 8)], 0.0)
-        p = np.stack([(uv[:, 0] - k.cx) / k.fx * z, (uv[:, 1] - k.cy) / k.fy * z, z], axis=1)
-        return p, valid
+        return k.unproject(uv[:, 0], uv[:, 1], z), valid
 
     def _near(self, x: np.ndarray, lifted: np.ndarray, ok: np.ndarray) -> np.ndarray:
         """The lifted 3D landmarks close enough to the model's to trust (depth at a landmark can hit the
@@ -212,7 +211,7 @@ class Fitter:
         size = np.ptp(obj[:, 0])
         z0 = k.fx * size / max(np.ptp(uv[:, 0]), 1.0)
         centre = uv.mean(axis=0)
-        t0 = np.array([(centre[0] - k.cx) / k.fx * z0, (centre[1] - k.cy) / k.fy * z0, z0]) - r0 @ obj.mean(axis=0)
+        t0 = k.unproject(centre[0], centre[1], z0) - r0 @ obj.mean(axis=0)
         ok, rvec, tvec = cv2.solvePnP(obj, uv, k.matrix(), None, rvec0, t0.reshape(3, 1), useExtrinsicGuess=True,
                                       flags=cv2.SOLVEPNP_ITERATIVE)
         if not ok:

@@ -94,7 +94,7 @@ class DepthNoise:
         # surface normals from the depth map (back-projected neighbours)
         h, w = depth.shape
         u, v = np.meshgrid(np.arange(w), np.arange(h))
-        pts = np.dstack([(u - intrinsics.cx) / intrinsics.fx * z, (v - intrinsics.cy) / intrinsics.fy * z, z])
+        pts = intrinsics.unproject(u, v, z)
         du = np.gradient(pts, axis=1)
         dv = np.gradient(pts, axis=0)
         n = np.cross(du, dv)
