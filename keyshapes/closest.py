@@ -68,6 +68,18 @@ class Surface:
         tri = self.vertices[self.faces[face]]
         return closest_on_triangles(np.asarray(points, dtype=np.float64), tri[:, 0], tri[:, 1], tri[:, 2]), face
 
+    def unoccluded(self, points: np.ndarray, directions: np.ndarray, offset: float = 5e-4) -> np.ndarray:
+        """`(k,)` bool: whether a ray from each point `(k,3)` along every unit direction `(d,3)` leaves without
+        meeting the surface (rays start `offset` metres out, so a point does not hide behind its own faces)."""
+        import open3d as o3d
+
+        points = np.asarray(points, dtype=np.float64)
+        seen = np.ones(len(points), dtype=bool)
+        for d in np.asarray(directions, dtype=np.float64):
+            rays = np.c_[points + offset * d, np.broadcast_to(d, points.shape)].astype(np.float32)
+            seen &= ~np.isfinite(self._scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy())
+        return seen
+
     def closest_valid(self, points: np.ndarray, normals: np.ndarray, max_distance: float = np.inf,
                       candidates: int = 16) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Closest points whose face normal makes less than 90° with `normals`.

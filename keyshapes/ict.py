@@ -38,6 +38,15 @@ PARTS = [
     ("eyelashes_left", 25351, 26034), ("eyelashes_right", 26035, 26718),
 ]
 SKIN_LAST_VERTEX = 11247
+# See-through helper meshes of the eyes (drawn with special shaders in engines): no camera sees them.
+SEE_THROUGH = ("lacrimal_fluid_left", "lacrimal_fluid_right", "eye_blend_left", "eye_blend_right",
+               "eye_occlusion_left", "eye_occlusion_right")
+
+
+def opaque_faces(model: BlendshapeModel) -> np.ndarray:
+    """`(m',3)` the faces of `model` that are not on an ICT see-through part (all of them for other models)."""
+    hidden = [model.part_names.index(name) for name in SEE_THROUGH if name in model.part_names]
+    return model.faces[~np.isin(model.vertex_part[model.faces], hidden).any(axis=1)]
 
 
 def load_ict(folder, cache: bool = True) -> BlendshapeModel:

@@ -22,6 +22,19 @@ def relative_errors(rig, truth, names, min_motion=5e-4):
     return out
 
 
+def test_unoccluded_sees_out_only_where_nothing_is_in_the_way():
+    # a floor at z = 0 and a roof at z = 1 over x < 0
+    floor = np.array([[-2, -2, 0], [2, -2, 0], [2, 2, 0], [-2, 2, 0]], float)
+    roof = floor * [0.5, 1, 0] + [-1, 0, 1]
+    surface = Surface(np.r_[floor, roof], np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]]))
+    points = np.array([[-1, 0, 0], [0.5, 0, 0], [1.5, 0, 0]], float)
+    up = np.array([[0, 0, 1.0]])
+    slant = np.array([[-np.sqrt(0.5), 0, np.sqrt(0.5)]])  # toward the roof
+    assert surface.unoccluded(points, up).tolist() == [False, True, True]
+    assert surface.unoccluded(points, slant).tolist() == [False, False, True]
+    assert surface.unoccluded(points, np.r_[up, slant]).tolist() == [False, False, True]
+
+
 def test_self_transfer_reproduces_the_source_within_1_percent(skin, source):
     rig, report = generate(BlendshapeModel(skin.neutral, skin.faces, landmarks=skin.landmarks), source)
     errors = relative_errors(rig, skin.deltas, skin.names)

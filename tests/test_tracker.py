@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from tracking.evaluation import evaluate, rotation_error_deg
-from tracking.fitter import box_qp
+from tracking.fitter import Fitter, box_qp
 from tracking.frames import RGBDFrame
 from tracking.synthetic import Synthetic
 from tracking.tracker import Tracker
@@ -83,6 +83,23 @@ def test_unobserved_shapes_stay_at_zero(ict, sequence):
     for name in tracker.fit_weights.unobserved:
         assert all(r["weights"][name] == 0.0 for r in records)
     assert any(r["weights"]["jawOpen"] > 0 for r in records)
+
+
+def test_the_depth_term_has_nothing_to_correct_at_the_truth(ict, sequence):
+    """At the true pose and weights each depth sample meets the surface it lies on: none sits where the depth
+    shows something in front of it (the inside of a nostril, a lid behind its lashes), whose pull would move
+    the fit off the truth."""
+    fitter = Fitter(ict, face_region=FACE)
+    residuals = []
+    for frame, truth in sequence[::6]:
+        r, t = np.array(truth["pose"]["R"]), np.array(truth["pose"]["t"])
+        x = fitter.points(ict.weight_vector(truth["weights"])[fitter.active]) @ r.T + t
+        idx, q, n = fitter._depth_pairs(x, fitter.n0 @ r.T, frame.depth, frame.intrinsics)
+        residuals.append(np.abs(((x[idx] - q) * n).sum(axis=1)))
+    residuals = np.concatenate(residuals)
+    # the depth's own noise: 0.6 mm at half a metre and 1 mm steps (when samples hidden behind the skin or
+    # the lashes were drawn, 8 % of them were 3 to 70 mm off, a quarter of those near enough to pull)
+    assert np.percentile(residuals, 99) < 0.003, np.percentile(residuals, [50, 90, 99])
 
 
 def frame_like(frame, **changes):

@@ -13,9 +13,18 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from keyshapes.closest import Surface
+from keyshapes.gradients import vertex_normals
+from keyshapes.ict import opaque_faces
 from keyshapes.model import BlendshapeModel
 
 from .frames import Intrinsics
+
+# Directions toward the camera in the model's frame (+z: the face looks at it), for the head straight, turned
+# 20° either way and tilted 15° up and down: the poses a tracked face mostly holds.
+VIEWS = np.array([[0, 0, 1], [np.sin(np.radians(20)), 0, np.cos(np.radians(20))],
+                  [-np.sin(np.radians(20)), 0, np.cos(np.radians(20))], [0, np.sin(np.radians(15)), np.cos(np.radians(15))],
+                  [0, -np.sin(np.radians(15)), np.cos(np.radians(15))]])
 
 
 @dataclass(frozen=True)
@@ -115,12 +124,14 @@ class Fitter:
         self.l0 = model.landmark_positions() + (0.0 if landmark_offsets is None else landmark_offsets)
         self.lb = np.moveaxis(model.landmark_deltas()[self.active], 0, 2)  # (51,3,k)
         region = np.flatnonzero(model.surface) if face_region is None else face_region
-        from keyshapes.gradients import vertex_normals
-
         normals = vertex_normals(model.neutral, model.faces)
-        # Front-facing face vertices, drawn with probability growing with how far the key shapes move them:
-        # the eyelids and lips carry the expression, the forehead mostly the pose; half the draw is uniform.
+        # Front-facing face vertices that nothing of the model hides from a camera in front of a turning head
+        # (not the insides of the nostrils, lips and ears, nor the lids behind the lashes: the depth there is
+        # of what stands in front, and each such sample pulls the face toward it), drawn with probability
+        # growing with how far the key shapes move them: the eyelids and lips carry the expression, the
+        # forehead mostly the pose; half the draw is uniform.
         front = region[normals[region, 2] > 0.3]
+        front = front[Surface(model.neutral, opaque_faces(model)).unoccluded(model.neutral[front], VIEWS)]
         motion = np.linalg.norm(model.deltas[:, front], axis=2).sum(axis=0)
         p = 0.5 / len(front) + 0.5 * motion / motion.sum()
         rng = np.random.default_rng(seed)

@@ -16,6 +16,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from keyshapes.atomic import atomic_path
+from keyshapes.ict import opaque_faces
 from keyshapes.landmarks import dlib
 from keyshapes.model import BlendshapeModel
 from render.camera import Intrinsics, model_to_camera
@@ -29,14 +30,11 @@ PART_COLORS = {
     "eyelashes_left": (0.10, 0.08, 0.07), "eyelashes_right": (0.10, 0.08, 0.07),
     "eye_socket_left": (0.30, 0.20, 0.18), "eye_socket_right": (0.30, 0.20, 0.18),
 }
-# See-through helper meshes of the ICT eyes (drawn with special shaders in engines): not drawn here.
-HIDDEN_PARTS = ("lacrimal_fluid_left", "lacrimal_fluid_right", "eye_blend_left", "eye_blend_right",
-                "eye_occlusion_left", "eye_occlusion_right")
 IRIS_RANGES = ((22221, 23020), (23791, 24590))  # ICT README: iris vertices of the left and right eyeball
 
 
 def painted(model: BlendshapeModel) -> BlendshapeModel:
-    """The ICT model with vertex colours (skin, lips, brows, eyes, teeth) and its helper meshes hidden."""
+    """The ICT model with vertex colours (skin, lips, brows, eyes, teeth), without its see-through meshes."""
     colors = np.tile(np.float64(SKIN), (model.n_vertices, 1))
     for k, name in enumerate(model.part_names):
         if name in PART_COLORS:
@@ -60,9 +58,7 @@ def painted(model: BlendshapeModel) -> BlendshapeModel:
         d = _distance_to_polyline(model.neutral[:, :2], line[:, :2])
         above = model.neutral[:, 2] > line[:, 2].min() - 0.015
         colors[skin & above & (d < 0.0045)] = BROWS
-    keep = ~np.isin(model.vertex_part[model.faces], [model.part_names.index(h) for h in HIDDEN_PARTS
-                                                     if h in model.part_names]).any(axis=1)
-    return replace(model, faces=model.faces[keep], colors=(255 * colors).astype(np.uint8))
+    return replace(model, faces=opaque_faces(model), colors=(255 * colors).astype(np.uint8))
 
 
 def _distance_to_polyline(points: np.ndarray, line: np.ndarray) -> np.ndarray:
