@@ -25,6 +25,7 @@ from .frames import Intrinsics
 VIEWS = np.array([[0, 0, 1], [np.sin(np.radians(20)), 0, np.cos(np.radians(20))],
                   [-np.sin(np.radians(20)), 0, np.cos(np.radians(20))], [0, np.sin(np.radians(15)), np.cos(np.radians(15))],
                   [0, -np.sin(np.radians(15)), np.cos(np.radians(15))]])
+PATCH = np.mgrid[-1:2, -1:2].reshape(2, 9)  # row and column offsets of a 3x3 patch
 
 
 @dataclass(frozen=True)
@@ -69,6 +70,17 @@ def pose_rows(p: np.ndarray, a: np.ndarray) -> np.ndarray:
     """Jacobian rows `(k,6)` of `a·X` with respect to the pose increment (δθ, δt) in `R <- exp(δθ) R`,
     `t <- t + δt`, where X = R x + t and `p` = X − t: d(a·X) = (p × a)·δθ + a·δt."""
     return np.concatenate([cross(p, a), a], axis=1)
+
+
+def point_rows(p: np.ndarray) -> np.ndarray:
+    """`pose_rows` for the three axes of each point at once: the `(3k,6)` Jacobian of X = R x + t itself,
+    [−[p]×, I] per point."""
+    rows = np.zeros((len(p), 3, 6))
+    rows[:, 0, 1], rows[:, 0, 2] = p[:, 2], -p[:, 1]
+    rows[:, 1, 0], rows[:, 1, 2] = -p[:, 2], p[:, 0]
+    rows[:, 2, 0], rows[:, 2, 1] = p[:, 1], -p[:, 0]
+    rows[:, [0, 1, 2], [3, 4, 5]] = 1.0
+    return rows.reshape(-1, 6)
 
 
 def box_qp(h: np.ndarray, g: np.ndarray, x0: np.ndarray, max_steps: int = 50) -> np.ndarray:
@@ -196,7 +208,7 @@ class Fitter:
         h, wdt = depth.shape
         u = np.clip(np.round(uv[:, 0]).astype(int), 1, wdt - 2)
         v = np.clip(np.round(uv[:, 1]).astype(int), 1, h - 2)
-        patch = np.stack([depth[v + dv, u + du] for dv in (-1, 0, 1) for du in (-1, 0, 1)], axis=1)
+        patch = depth[v[:, None] + PATCH[0], u[:, None] + PATCH[1]]  # (51,9)
         count = (patch > 0).sum(axis=1)
         valid = count >= 2
         # median of the measured pixels: holes sort first as zeros, so the middle of the rest is at
@@ -265,8 +277,7 @@ class Fitter:
                 rows_r = [(uvp - uv).ravel() / cfg.landmark_px]
                 use3d = self._near(x, lifted, lifted_ok)
                 if use3d.any():
-                    p3 = np.repeat(p[use3d], 3, axis=0)
-                    rows_j.append(pose_rows(p3, np.tile(np.eye(3), (int(use3d.sum()), 1))) / cfg.landmark_m)
+                    rows_j.append(point_rows(p[use3d]) / cfg.landmark_m)
                     rows_r.append((x[use3d] - lifted[use3d]).ravel() / cfg.landmark_m)
                 if len(idx):
                     xs = pts[idx] @ r.T + t
