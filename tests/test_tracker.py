@@ -26,17 +26,16 @@ def run(ict, sequence, landmark_noise=None):
 
 def test_tracking_with_true_landmarks_and_1_5px_noise(ict, sequence):
     r = run(ict, sequence, landmark_noise=1.5)
-    assert r["rot"] <= 1.5 and r["trans"] <= 0.003 and r["rms"] <= 0.0015, r
-    assert r["corr"]["jawOpen"] >= 0.9 and r["mae"] <= 0.05, r  # the MAE bound
+    assert r["rot"] <= 1.5 and r["trans"] <= 0.003 and r["rms"] <= 0.0015, r  # the bounds
+    assert r["corr"]["jawOpen"] >= 0.95 and r["mae"] <= 0.05, r  # (two blinks in 90 frames: too few to correlate)
 
 
 def test_tracking_with_the_detector_in_the_loop(ict, sequence):
     r = run(ict, sequence)
-    # dlib's points sit a little off the model's landmark vertices (a bias no noise model covers; calibration
-    # measures it, off here): the pose meets the bounds, the shape not quite (measured on 240 frames:
-    # 1.6 mm RMS, weight MAE 0.048; with calibration 1.4 mm, 0.033)
-    assert r["rot"] <= 1.5 and r["trans"] <= 0.003 and r["rms"] <= 0.0025, r
-    assert r["corr"]["jawOpen"] >= 0.85 and r["mae"] <= 0.08, r
+    assert r["rot"] <= 1.5 and r["trans"] <= 0.003 and r["rms"] <= 0.0015 and r["mae"] <= 0.05, r
+    # dlib's points sit a little off the model's landmark vertices (a bias calibration measures, off here), and
+    # more so as the mouth opens: r(jawOpen) 0.956 over the benchmark's 240 frames, 0.94 over these 90
+    assert r["corr"]["jawOpen"] >= 0.9, r
 
 
 def test_detects_only_when_lost_and_the_box_keeps_its_size(ict, sequence):
