@@ -66,7 +66,7 @@ class Views:
         from render.renderer import Renderer
 
         self.ctx, self.intrinsics = ctx, intrinsics
-        self.source_model = None
+        self.source_model = self.fit_renderer = None
         self.follow(source_model)
         k = Intrinsics.from_fov(size, size, 30.0)
         self.avatar_renderer = Renderer(ctx, avatar, k)
@@ -85,6 +85,8 @@ class Views:
         # the fit is drawn as its skin only: the overlay needs the face, not the teeth and eyelashes behind it
         # (and only the skin's vertices are blended each frame: 11k of ICT's 27k)
         skin, _ = source_model.restricted(source_model.surface_faces())
+        if self.fit_renderer is not None:
+            self.fit_renderer.release()
         self.fit_renderer = Renderer(self.ctx, skin, self.intrinsics, background=(0.0, 0.0, 0.0))
         self.source_model = source_model
 

@@ -192,8 +192,8 @@ class Renderer:
             return text.replace("%TEX_WIDTH%", str(TEX_WIDTH)).replace("%SHAPES%", str(max(model.n_shapes, 1)))
 
         # blend pass: one fragment per vertex, into textures that are copied into the vertex buffers
-        self._blend_fbo = ctx.framebuffer(color_attachments=[
-            ctx.texture((TEX_WIDTH, texture_rows(n)), 4, dtype="f4") for _ in range(2)])
+        targets = [ctx.texture((TEX_WIDTH, texture_rows(n)), 4, dtype="f4") for _ in range(2)]
+        self._blend_fbo = ctx.framebuffer(color_attachments=targets)
         self._blend_prog = ctx.program(vertex_shader=QUAD_SHADER, fragment_shader=source(BLEND_SHADER))
         quad = ctx.buffer(np.array([[-1, -1], [1, -1], [-1, 1], [1, 1]], dtype="f4").tobytes())
         self._quad = ctx.vertex_array(self._blend_prog, [(quad, "2f", "in_xy")])
@@ -210,9 +210,10 @@ class Renderer:
         uv = np.zeros((n, 2)) if model.uv is None else model.uv
         faces = model.faces[draw_order(model.neutral, model.faces)]
         self._ibo = ctx.buffer(faces.astype("i4").tobytes())
+        attributes = ctx.buffer(np.c_[color, uv].astype("f4").tobytes())
         self.vao = ctx.vertex_array(self.prog, [
             (self.positions, "3f 4x", "in_pos"), (self.vertex_normals, "3f 4x", "in_normal"),
-            (ctx.buffer(np.c_[color, uv].astype("f4").tobytes()), "3f 2f", "in_color", "in_uv"),
+            (attributes, "3f 2f", "in_color", "in_uv"),
         ], index_buffer=self._ibo)
         textured = model.texture is not None and model.uv is not None and model.colors is None
         albedo = ctx.texture(
@@ -222,10 +223,21 @@ class Renderer:
         self.prog["textured"].value = textured
         self._draw_inputs = [("albedo", albedo)]
         w, h = intrinsics.width, intrinsics.height
-        self.fbo = ctx.framebuffer(color_attachments=[ctx.renderbuffer((w, h), 4)],
-                                   depth_attachment=ctx.depth_renderbuffer((w, h)))
+        picture, depth = ctx.renderbuffer((w, h), 4), ctx.depth_renderbuffer((w, h))
+        self.fbo = ctx.framebuffer(color_attachments=[picture], depth_attachment=depth)
         self.prog["proj"].value = (intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy)
         self.prog["size"].value = (w, h)
+        self.depth_range = None  # set by each draw
+        # what `release` gives back: the context keeps every object until the context itself goes
+        self._owned = [self._blend_fbo, *targets, self._blend_prog, quad, self._quad,
+                       *(tex for _, tex in self._blend_inputs), self.prog, self.positions, self.vertex_normals,
+                       self._ibo, attributes, self.vao, albedo, self.fbo, picture, depth]
+
+    def release(self) -> None:
+        """Free this renderer's buffers, textures and programs now (a renderer replaced in a long session)."""
+        for obj in self._owned:
+            obj.release()
+        self._owned = []
 
     def _padded(self, values: np.ndarray) -> bytes:
         """`(n,3)` vertices in the `(rows·TEX_WIDTH, 4)` float32 layout of the blend pass's targets."""
@@ -294,6 +306,8 @@ class Renderer:
         target: that would double what every fragment writes. The near/far planes hug the model, so 24 bits
         resolve ~0.1 µm at half a metre.
         """
+        if self.depth_range is None:
+            raise RuntimeError("read_depth() reads the last frame: draw() one first")
         w, h = self.intrinsics.width, self.intrinsics.height
         d = np.frombuffer(self.fbo.read(components=1, attachment=-1, dtype="f4"), dtype=np.float32).reshape(h, w)
         near, far = (np.float32(x) for x in self.depth_range)

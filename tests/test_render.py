@@ -142,3 +142,15 @@ def test_gpu_blend_follows_every_frame(ctx, ict):
         r.draw(w, *pose)
         blended = np.frombuffer(r.positions.read(), np.float32).reshape(-1, 4)[: ict.n_vertices, :3]
         assert np.abs(blended - ict.evaluate(w)).max() < 2e-5  # halves
+
+
+def test_depth_needs_a_frame_and_release_frees_the_renderer(ctx):
+    v = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0.0]]) * 0.05
+    r = Renderer(ctx, BlendshapeModel(v, np.array([[0, 1, 2], [0, 2, 3]])), Intrinsics.from_fov(32, 32, 40))
+    with pytest.raises(RuntimeError, match="draw"):
+        r.read_depth()
+    owned = list(r._owned)
+    released = [type(o.mglo).__name__ == "InvalidObject" for o in owned]  # how moderngl marks a released object
+    assert owned and not any(released)
+    r.release()
+    assert all(type(o.mglo).__name__ == "InvalidObject" for o in owned)
