@@ -1,7 +1,9 @@
 """Tracker accuracy and speed on synthetic sequences with known pose and weights, with true landmarks + 1.5 px
 noise and with the detector in the loop, calibration off and on: the ICT template as the performer, then ICT
 identity 0 (the farthest from the template). Scored after the calibration second. Prints the breakdown (fit on
-one core: OpenBLAS on one thread, as in the app)."""
+one core: OpenBLAS on one thread, as in the app). Then the blink and jaw correlations over several performances
+and noise draws: a 240-frame performance holds three or four blinks, and one draw of the landmark noise moves
+r(eyeBlink) by a few hundredths."""
 
 import os
 
@@ -45,3 +47,28 @@ for name, performer, frames in (("the template", model, sequence), ("ICT identit
         for calibration in (None, CalibrationOptions()):
             print(f"performer {name}, {label}, calibration {'on' if calibration else 'off'}:")
             run(noise, performer, frames, calibration, skip=31)
+
+
+PERFORMANCES = (5, 9, 13, 17)
+DRAWS = 5
+print(f"\ncorrelations with the truth over performances {PERFORMANCES} (the template as performer; true landmarks: "
+      f"{DRAWS} noise draws each, calibration off)")
+summary = {"true": [], "detector off": [], "detector on": []}
+for seed in PERFORMANCES:
+    frames = sequence if seed == 5 else list(Synthetic(model, frames=240, seed=seed))
+    draws = [evaluate(Tracker(model, face_region=FACE), model, frames, FACE, 1.5, seed=d, skip=31)["corr"]
+             for d in range(DRAWS)]
+    summary["true"] += draws
+    line = [f"true landmarks r(blink L/R) {np.mean([c['eyeBlink_L'] for c in draws]):.3f}/"
+            f"{np.mean([c['eyeBlink_R'] for c in draws]):.3f}, r(jaw) {np.mean([c['jawOpen'] for c in draws]):.3f}"]
+    for calibration in (None, CalibrationOptions()):
+        c = evaluate(Tracker(model, face_region=FACE, calibration=calibration), model, frames, FACE, skip=31)["corr"]
+        summary["detector on" if calibration else "detector off"].append(c)
+        line.append(f"detector, calibration {'on' if calibration else 'off'} {c['eyeBlink_L']:.3f}/{c['eyeBlink_R']:.3f}, "
+                    f"{c['jawOpen']:.3f}")
+    print(f"  performance {seed}: " + "; ".join(line))
+for name, corr in summary.items():
+    blink = [c[n] for c in corr for n in ("eyeBlink_L", "eyeBlink_R")]
+    jaw = [c["jawOpen"] for c in corr]
+    print(f"  {name}: r(eyeBlink) mean {np.mean(blink):.3f} (range {min(blink):.3f}-{max(blink):.3f}), "
+          f"r(jawOpen) mean {np.mean(jaw):.3f} (range {min(jaw):.3f}-{max(jaw):.3f}) (target 0.95)")
