@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from keyshapes.closest import Surface
 from keyshapes.gradients import vertex_normals
@@ -22,9 +23,7 @@ from .frames import Intrinsics
 
 # Directions toward the camera in the model's frame (+z: the face looks at it), for the head straight, turned
 # 20° either way and tilted 15° up and down: the poses a tracked face mostly holds.
-VIEWS = np.array([[0, 0, 1], [np.sin(np.radians(20)), 0, np.cos(np.radians(20))],
-                  [-np.sin(np.radians(20)), 0, np.cos(np.radians(20))], [0, np.sin(np.radians(15)), np.cos(np.radians(15))],
-                  [0, -np.sin(np.radians(15)), np.cos(np.radians(15))]])
+VIEWS = Rotation.from_euler("yx", [[0, 0], [20, 0], [-20, 0], [0, 15], [0, -15]], degrees=True).apply([0, 0, 1])
 PATCH = np.mgrid[-1:2, -1:2].reshape(2, 9)  # row and column offsets of a 3x3 patch
 
 
