@@ -56,9 +56,9 @@ def test_detects_only_when_lost_and_the_box_keeps_its_size(ict, sequence):
             self.calls["find"] -= 1  # it runs `find` on the region
             return super().find_near(gray, box)
 
-        def landmarks(self, gray, box):
+        def landmarks_with_spread(self, gray, box):
             self.boxes.append(box)
-            return super().landmarks(gray, box)
+            return super().landmarks_with_spread(gray, box)
 
     detector = Counting()
     tracker = Tracker(ict, face_region=FACE, detector=detector)
@@ -99,6 +99,36 @@ def test_the_depth_term_has_nothing_to_correct_at_the_truth(ict, sequence):
     # the depth's own noise: 0.6 mm at half a metre and 1 mm steps (when samples hidden behind the skin or
     # the lashes were drawn, 8 % of them were 3 to 70 mm off, a quarter of those near enough to pull)
     assert np.percentile(residuals, 99) < 0.003, np.percentile(residuals, [50, 90, 99])
+
+
+def test_a_doubtful_landmark_weighs_less(ict, sequence):
+    """The detector's spread enters the fit as noise: one landmark thrown 12 px off moves the fit less when the
+    detector says it doubts that point by as much."""
+    fitter = Fitter(ict, face_region=FACE)
+    frame, truth = sequence[60]
+    r, t = np.array(truth["pose"]["R"]), np.array(truth["pose"]["t"])
+    w_true = ict.weight_vector(truth["weights"])
+    uv = frame.intrinsics.project(ict.landmark_positions(ict.evaluate(w_true)) @ r.T + t)
+    corner = 48 - 17  # the right mouth corner among the 51
+    clean = fitter.fit(uv, frame.depth, frame.intrinsics, r, t, w_true).weights
+    uv[corner] += (12.0, 0.0)
+    spread = np.zeros(51)
+    spread[corner] = 12.0
+    moved = [np.abs(fitter.fit(uv, frame.depth, frame.intrinsics, r, t, w_true, spread=s).weights - clean).sum()
+             for s in (None, spread)]
+    assert moved[1] < 0.5 * moved[0], moved
+
+
+def test_the_detector_reports_its_spread(sequence):
+    from tracking.detector import Dlib68
+
+    gray = cv2.cvtColor(sequence[40][0].color, cv2.COLOR_RGB2GRAY)
+    three, one = Dlib68(), Dlib68(framings=[(1.0, 0.0, 0.0)])
+    box = three.find(gray)[0]
+    points, spread = three.landmarks_with_spread(gray, box)
+    assert points.shape == (68, 2) and spread.shape == (68,)
+    assert (spread >= 0).all() and 0 < np.median(spread) < 5  # pixels: the framings agree to a few
+    assert np.abs(one.landmarks_with_spread(gray, box)[1]).max() == 0.0
 
 
 def frame_like(frame, **changes):

@@ -1,6 +1,6 @@
 """Facial landmarks on colour images: dlib's HOG face detector and 68-point shape predictor.
 
-`LandmarkDetector` is the one small interface (`find`, `find_near`, `landmarks`); `Dlib68` implements it. The tracker runs the
+`LandmarkDetector` is the one small interface (`find`, `find_near`, `landmarks_with_spread`); `Dlib68` implements it. The tracker runs the
 detector over the whole frame only when the face is lost; while tracking, the predictor starts from a box carried
 by the fitted head pose, and `find_near` (the region around the face only) confirms now and then that the face
 is still there.
@@ -22,13 +22,14 @@ class LandmarkDetector(Protocol):
     def find_near(self, gray: np.ndarray, box) -> tuple[tuple[int, int, int, int], float] | None:
         """Like `find`, but only around a box where the face was (cheap; confirms the face is still there)."""
 
-    def landmarks(self, gray: np.ndarray, box) -> np.ndarray:
-        """68 points `(68,2)` in pixels inside `box`."""
+    def landmarks_with_spread(self, gray: np.ndarray, box) -> tuple[np.ndarray, np.ndarray]:
+        """68 points `(68,2)` in pixels inside `box`, and how sure of each it is: `(68,)` pixels, 0 for sure
+        (the fitter weighs each point by its spread added to the usual noise)."""
 
 
 # Framings of the face box the predictor is run on, as (scale, shift x, shift y) of the box (shifts in box widths).
 # Its answer moves by pixels with the box, and not the same way at every point: the mean over a few framings of
-# the same face is steadier. Ad hoc, on a synthetic sequence: the eye openings it measured correlated with the
+# the same face is steadier, and how far apart they put a point is the predictor's doubt about it there. Ad hoc, on a synthetic sequence: the eye openings it measured correlated with the
 # true ones at 0.75 from one box, 0.81 from these three, 0.85 from five scales and 0.89 from nine framings; each
 # costs one more predictor run (about 2 ms in the tracker), and three keep detector + fit inside 12 ms.
 FRAMINGS = ((1.0, 0.0, 0.0), (0.9, 0.0, 0.0), (1.1, 0.0, 0.0))
@@ -36,7 +37,8 @@ FRAMINGS = ((1.0, 0.0, 0.0), (0.9, 0.0, 0.0), (1.1, 0.0, 0.0))
 
 class Dlib68:
     """dlib HOG detector + 68-point predictor. Detections scoring under `min_score` are false faces; the
-    landmarks are the mean of the predictor's over `framings` of the box."""
+    landmarks are the mean of the predictor's over `framings` of the box, their spread the RMS distance of the
+    framings' answers from it."""
 
     def __init__(self, min_score: float = 0.0, upsample: int = 0, framings=FRAMINGS):
         import dlib
@@ -74,14 +76,19 @@ class Dlib68:
         (a, b, c, d), score = found
         return (a / scale + left, b / scale + top, c / scale + left, d / scale + top), score
 
-    def landmarks(self, gray: np.ndarray, box) -> np.ndarray:
+    def landmarks_with_spread(self, gray: np.ndarray, box) -> tuple[np.ndarray, np.ndarray]:
         gray = np.ascontiguousarray(gray)
         x0, y0, x1, y1 = box
         centre, half = np.array([x0 + x1, y0 + y1]) / 2, np.array([x1 - x0, y1 - y0]) / 2
-        points = np.zeros((68, 2))
-        for scale, dx, dy in self.framings:
+        answers = np.zeros((len(self.framings), 68, 2))
+        for i, (scale, dx, dy) in enumerate(self.framings):
             c = centre + 2 * half * (dx, dy)
             rect = self._dlib.rectangle(*(int(round(v)) for v in np.r_[c - scale * half, c + scale * half]))
-            points += [[p.x, p.y] for p in self._predictor(gray, rect).parts()]
-        return points / len(self.framings)
+            answers[i] = [[p.x, p.y] for p in self._predictor(gray, rect).parts()]
+        points = answers.mean(axis=0)
+        return points, np.sqrt(((answers - points) ** 2).sum(axis=2).mean(axis=0))
+
+    def landmarks(self, gray: np.ndarray, box) -> np.ndarray:
+        """The 68 points `(68,2)` alone."""
+        return self.landmarks_with_spread(gray, box)[0]
 

@@ -241,10 +241,14 @@ class Fitter:
         return cv2.Rodrigues(rvec)[0], tvec.ravel()
 
     def fit(self, uv: np.ndarray, depth: np.ndarray | None, k: Intrinsics, rotation=None, translation=None,
-            previous=None, outer: int = 2, pose_steps: int = 2) -> Fit:
+            previous=None, outer: int = 2, pose_steps: int = 2, spread: np.ndarray | None = None) -> Fit:
         """Fit pose and weights to 51 landmarks `uv (51,2)` (dlib 17-67) and a depth map (or None). `previous`
-        and the result's weights are the model's `(n_shapes,)`; the unobserved shapes come back 0."""
+        and the result's weights are the model's `(n_shapes,)`; the unobserved shapes come back 0. `spread`
+        `(51,)` (pixels): the detector's doubt about each landmark, added to `landmark_px` in quadrature (a
+        point the predictor puts in different places from different framings of the face is worth less)."""
         cfg = self.w
+        spread = np.zeros(len(uv)) if spread is None else np.asarray(spread, dtype=np.float64)
+        px = np.repeat(np.hypot(cfg.landmark_px, spread), 2)  # per coordinate (u0, v0, u1, ...)
         w_prev = np.zeros(self.k) if previous is None else np.asarray(previous, dtype=np.float64)[self.active]
         w = w_prev.copy()
         if rotation is None:
@@ -272,8 +276,8 @@ class Fitter:
                 uvp, jp = self._project(x, k)
                 p = x - t
                 rows_j = [np.stack([pose_rows(p, jp[:, 0]), pose_rows(p, jp[:, 1])], axis=1).reshape(-1, 6)
-                          / cfg.landmark_px]
-                rows_r = [(uvp - uv).ravel() / cfg.landmark_px]
+                          / px[:, None]]
+                rows_r = [(uvp - uv).ravel() / px]
                 use3d = self._near(x, lifted, lifted_ok)
                 if use3d.any():
                     rows_j.append(point_rows(p[use3d]) / cfg.landmark_m)
@@ -291,9 +295,9 @@ class Fitter:
             x = lm @ r.T + t
             uvp, jp = self._project(x, k)
             rb = r @ self.lb  # (51,3,k) camera-space landmark deltas
-            a2 = (jp @ rb).reshape(-1, self.k) / cfg.landmark_px
+            a2 = (jp @ rb).reshape(-1, self.k) / px[:, None]
             blocks_a = [a2]
-            blocks_b = [(uv - uvp).ravel() / cfg.landmark_px + a2 @ w]
+            blocks_b = [(uv - uvp).ravel() / px + a2 @ w]
             use3d = self._near(x, lifted, lifted_ok)
             if use3d.any():
                 blocks_a.append(rb[use3d].reshape(-1, self.k) / cfg.landmark_m)

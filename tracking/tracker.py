@@ -113,7 +113,7 @@ class Tracker:
         self.f_pose = OneEuro(o.pose_min_cutoff, o.pose_beta)
 
     def _landmarks(self, gray: np.ndarray, timings: dict):
-        """68 points: the detector over the whole frame when the face is lost; while tracking, the predictor
+        """68 points and their spread: the detector over the whole frame when the face is lost; while tracking, the predictor
         starts from a box carried along with the fitted head, and every `confirm_every` frames a detection
         around it confirms the face is still there. The box sits where the detections put it, on average,
         relative to the bounds of the neutral landmarks under the fitted pose. It follows the pose, not the
@@ -138,9 +138,9 @@ class Tracker:
         if box is None:
             return None
         t = time.perf_counter()
-        points = self.detector.landmarks(gray, box)
+        found = self.detector.landmarks_with_spread(gray, box)
         timings["landmarks"] = 1000 * (time.perf_counter() - t)
-        return points
+        return found
 
     def _follow(self, fit, intrinsics) -> None:
         """Carry the face box along with the fitted pose; after a detection, learn where it sits."""
@@ -165,20 +165,24 @@ class Tracker:
             return {**self.last, "frame": frame.index, "timings_ms": {"total": 0.0}}
         stale = self.last is not None and frame.timestamp_ns < self.last["timestamp_ns"]
         timings = {}
+        spread = None
         if landmarks is None:
-            points = self._landmarks(cv2.cvtColor(frame.color, cv2.COLOR_RGB2GRAY), timings)
+            found = self._landmarks(cv2.cvtColor(frame.color, cv2.COLOR_RGB2GRAY), timings)
+            if found is None:
+                return self._lost(frame, timings, start, stale)
+            points, spread = found
+            spread = spread[17:]
         else:
             points = np.asarray(landmarks, dtype=np.float64)
             points = np.vstack([np.full((17, 2), np.nan), points]) if len(points) == 51 else points
-        if points is None:
-            return self._lost(frame, timings, start, stale)
         t = time.perf_counter()
         fit = self.fitter.fit(points[17:], frame.depth, frame.intrinsics, self.rotation, self.translation,
-                              self.weights)
+                              self.weights, spread=spread)
         timings["fit"] = 1000 * (time.perf_counter() - t)
         if fit.residual_px > self.options.max_residual_px and self.rotation is not None:
             # the warm start led astray (a sudden turn): fit again from the landmarks alone
-            fit = self.fitter.fit(points[17:], frame.depth, frame.intrinsics, None, None, np.zeros(self.model.n_shapes))
+            fit = self.fitter.fit(points[17:], frame.depth, frame.intrinsics, None, None, np.zeros(self.model.n_shapes),
+                                  spread=spread)
         if fit.residual_px > self.options.max_residual_px:
             return self._lost(frame, timings, start, stale)
         seconds = frame.timestamp_ns * 1e-9
