@@ -1,9 +1,9 @@
 """Facial landmarks on colour images: dlib's HOG face detector and 68-point shape predictor.
 
-`LandmarkDetector` is the one small interface (`find`, `find_near`, `landmarks_with_spread`); `Dlib68` implements it. The tracker runs the
-detector over the whole frame only when the face is lost; while tracking, the predictor starts from a box carried
-by the fitted head pose, and `find_near` (the region around the face only) confirms now and then that the face
-is still there.
+`LandmarkDetector` is the one small interface (`find`, `find_near`, `landmarks_with_spread`); `Dlib68` implements
+it. The tracker runs the detector over the whole frame only when the face is lost; while tracking, the predictor
+starts from a box carried by the fitted head pose, and `find_near` (the region around the face only) confirms now
+and then that the face is still there.
 """
 
 from __future__ import annotations
@@ -29,9 +29,10 @@ class LandmarkDetector(Protocol):
 
 # Framings of the face box the predictor is run on, as (scale, shift x, shift y) of the box (shifts in box widths).
 # Its answer moves by pixels with the box, and not the same way at every point: the mean over a few framings of
-# the same face is steadier, and how far apart they put a point is the predictor's doubt about it there. Ad hoc, on a synthetic sequence: the eye openings it measured correlated with the
-# true ones at 0.75 from one box, 0.81 from these three, 0.85 from five scales and 0.89 from nine framings; each
-# costs one more predictor run (about 2 ms in the tracker), and three keep detector + fit inside 12 ms.
+# the same face is steadier, and how far apart they put a point is the predictor's doubt about it there. Ad hoc,
+# on a synthetic sequence: the eye openings it measured correlated with the true ones at 0.75 from one box, 0.81
+# from these three, 0.85 from five scales and 0.89 from nine framings; each costs one more predictor run (about
+# 2 ms in the tracker), and three keep detector + fit inside 12 ms.
 FRAMINGS = ((1.0, 0.0, 0.0), (0.9, 0.0, 0.0), (1.1, 0.0, 0.0))
 
 
