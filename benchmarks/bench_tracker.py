@@ -37,16 +37,20 @@ def run(noise, performer=model, frames=sequence, calibration=None, skip=0):
         print(f"  calibration (neutral fit + key shapes) {tracker.calibration_s:.1f} s")
     per_frame = [(k, [t[k] for t in r["timings"] if k in t]) for k in keys if k != "calibrate"]
     print("  per frame ms, median (mean): " + ", ".join(f"{k} {np.median(v):.2f} ({np.mean(v):.2f})" for k, v in per_frame))
+    return r
 
 
 other = with_identity(model, ict_dir(), 0)
 other_sequence = list(Synthetic(other, frames=240, seed=5))
 print(f"synthetic sequences: {len(sequence)} frames 640x480, scored on frames 31-239")
+template_runs = {}  # (noise, calibrated) -> result, reused below for performance 5
 for name, performer, frames in (("the template", model, sequence), ("ICT identity 0", other, other_sequence)):
     for noise, label in ((1.5, "true landmarks + 1.5 px noise"), (None, "detector in the loop")):
         for calibration in (None, CalibrationOptions()):
             print(f"performer {name}, {label}, calibration {'on' if calibration else 'off'}:")
-            run(noise, performer, frames, calibration, skip=31)
+            r = run(noise, performer, frames, calibration, skip=31)
+            if performer is model:
+                template_runs[noise, calibration is not None] = r
 
 
 PERFORMANCES = (5, 9, 13, 17)
@@ -55,14 +59,17 @@ print(f"\ncorrelations with the truth over performances {PERFORMANCES} (the temp
       f"{DRAWS} noise draws each, calibration off)")
 summary = {"true": [], "detector off": [], "detector on": []}
 for seed in PERFORMANCES:
-    frames = sequence if seed == 5 else list(Synthetic(model, frames=240, seed=seed))
-    draws = [evaluate(Tracker(model, face_region=FACE), model, frames, FACE, 1.5, seed=d, skip=31)["corr"]
+    first = seed == 5  # the sequence above, whose first draw and detector runs are already scored
+    frames = sequence if first else list(Synthetic(model, frames=240, seed=seed))
+    draws = [template_runs[1.5, False]["corr"] if first and d == 0 else
+             evaluate(Tracker(model, face_region=FACE), model, frames, FACE, 1.5, seed=d, skip=31)["corr"]
              for d in range(DRAWS)]
     summary["true"] += draws
     line = [f"true landmarks r(blink L/R) {np.mean([c['eyeBlink_L'] for c in draws]):.3f}/"
             f"{np.mean([c['eyeBlink_R'] for c in draws]):.3f}, r(jaw) {np.mean([c['jawOpen'] for c in draws]):.3f}"]
     for calibration in (None, CalibrationOptions()):
-        c = evaluate(Tracker(model, face_region=FACE, calibration=calibration), model, frames, FACE, skip=31)["corr"]
+        c = (template_runs[None, calibration is not None]["corr"] if first else
+             evaluate(Tracker(model, face_region=FACE, calibration=calibration), model, frames, FACE, skip=31)["corr"])
         summary["detector on" if calibration else "detector off"].append(c)
         line.append(f"detector, calibration {'on' if calibration else 'off'} {c['eyeBlink_L']:.3f}/{c['eyeBlink_R']:.3f}, "
                     f"{c['jawOpen']:.3f}")

@@ -115,8 +115,8 @@ class Tracker:
     def _landmarks(self, gray: np.ndarray, timings: dict):
         """68 points and their spread: the detector over the whole frame when the face is lost; while
         tracking, the predictor starts from a box carried along with the fitted head, and every `confirm_every`
-        frames a detection around it confirms the face is still there. The box sits where the detections put it, on average,
-        relative to the bounds of the neutral landmarks under the fitted pose. It follows the pose, not the
+        frames a detection around it confirms the face is still there. The box sits where the detections put
+        it, on average, relative to the bounds of the neutral landmarks under the fitted pose. It follows the pose, not the
         predictor's own points, which would feed back (a box a little too big gives points a little too spread,
         and a bigger box again) and stretch it with an open mouth; and it is an average because dlib's boxes
         come in coarse steps of place and size, whose jumps would come out as expression."""
