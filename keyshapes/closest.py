@@ -9,6 +9,18 @@ from scipy.spatial import cKDTree
 from .gradients import face_normals
 
 
+def barycentric(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """Barycentric coordinates `(k,3)` of points `(k,3)` in triangles `(k,3,3)` (least squares, clipped)."""
+    e1, e2, q = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0], p - tri[:, 0]
+    d00, d01, d11 = (e1 * e1).sum(1), (e1 * e2).sum(1), (e2 * e2).sum(1)
+    d20, d21 = (q * e1).sum(1), (q * e2).sum(1)
+    den = d00 * d11 - d01**2
+    v = (d11 * d20 - d01 * d21) / den
+    w = (d00 * d21 - d01 * d20) / den
+    b = np.clip(np.stack([1 - v - w, v, w], axis=1), 0, 1)
+    return b / b.sum(axis=1, keepdims=True)
+
+
 def closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     """Closest points `(k,3)` of points `p` on triangles `(a, b, c)`, row by row (Ericson, RTCD §5.1.5)."""
     ab, ac, ap = b - a, c - a, p - a

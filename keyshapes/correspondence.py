@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 
-from .closest import Surface
+from .closest import Surface, barycentric
 
 
 def correspondences(avatar: Surface, source: Surface, max_distance: float) -> np.ndarray:
@@ -22,3 +23,15 @@ def correspondences(avatar: Surface, source: Surface, max_distance: float) -> np
         np.stack([np.flatnonzero(ok_s), a_face[ok_s]], axis=1),
     ])
     return np.unique(pairs, axis=0)
+
+
+def vertex_samples(registered: np.ndarray, normals: np.ndarray, source: Surface, n_source: int,
+                   max_distance: float) -> tuple[sp.csr_matrix, np.ndarray]:
+    """Each registered avatar vertex's closest valid source point, as a sparse interpolation `(n, n_source)`
+    (``S @ X`` evaluates a source vertex field there) and a mask `(n,)` of vertices with one within
+    `max_distance`; rows of the others are zero."""
+    point, face, ok = source.closest_valid(registered, normals, max_distance)
+    corners = source.faces[face]
+    bary = barycentric(point, source.vertices[corners]) * ok[:, None]
+    rows = np.repeat(np.arange(len(point)), 3)
+    return sp.csr_matrix((bary.ravel(), (rows, corners.ravel())), shape=(len(point), n_source)), ok

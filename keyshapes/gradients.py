@@ -13,6 +13,12 @@ def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 
 
+def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Triangle areas `(m,)`."""
+    e1, e2 = vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]]
+    return 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
+
+
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Area-weighted unit vertex normals `(n,3)`."""
     n = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
@@ -101,3 +107,37 @@ def smoothness_operator(faces: np.ndarray) -> sp.csr_matrix:
         shape=(p, len(faces)),
     )
     return sp.kron(d, sp.identity(3), format="csr")
+
+
+def local_maps(rest: np.ndarray, deformed: np.ndarray, faces: np.ndarray, smoothing: int = 5,
+               limits: tuple = (0.25, 4.0)) -> np.ndarray:
+    """Per face the linear map `(m,3,3)` taking `rest`'s triangle onto `deformed`'s: ``[e1 e2 ν] ⁻¹`` of eq. 5,
+    but with Sumner & Popović's fourth vertex ``ν = n / √|n|`` (n the unnormalised normal), which scales like a
+    length, so a uniformly scaled face gives a uniform scale and not a squashed normal.
+
+    The maps are averaged over adjacent faces `smoothing` times (a registration's tangential slide is noise at
+    the scale of one face) and their singular values clipped to `limits`, with reflections removed: a folded
+    or collapsed face of the registration would otherwise carry a deformation out of all proportion.
+    """
+    def scaled_frames(v):
+        e1, e2 = v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]]
+        n = np.cross(e1, e2)
+        return np.stack([e1, e2, n / np.sqrt(np.linalg.norm(n, axis=1, keepdims=True) + 1e-300)], axis=2)
+
+    a, b = scaled_frames(rest), scaled_frames(deformed)
+    ok = np.abs(np.linalg.det(a)) > 1e-300
+    maps = np.broadcast_to(np.eye(3), (len(faces), 3, 3)).copy()
+    maps[ok] = b[ok] @ np.linalg.inv(a[ok])
+    m = len(faces)
+    if smoothing:
+        pairs = face_adjacency(faces)
+        adj = sp.coo_matrix((np.ones(2 * len(pairs)), (np.r_[pairs[:, 0], pairs[:, 1]], np.r_[pairs[:, 1], pairs[:, 0]])),
+                            shape=(m, m)).tocsr() + sp.identity(m, format="csr")
+        adj = sp.diags(1.0 / np.asarray(adj.sum(axis=1)).ravel()) @ adj
+        flat = maps.reshape(m, 9)
+        for _ in range(smoothing):
+            flat = adj @ flat
+        maps = flat.reshape(m, 3, 3)
+    u, s, vt = np.linalg.svd(maps)
+    u[:, :, 2] *= np.sign(np.linalg.det(u @ vt))[:, None]  # a reflection keeps its size but loses its flip
+    return (u * np.clip(s, *limits)[:, None, :]) @ vt

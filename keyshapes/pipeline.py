@@ -6,22 +6,24 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass, field
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
 from .align import align_to_source
-from .closest import Surface
-from .correspondence import correspondences
+from .closest import Surface, barycentric
+from .correspondence import correspondences, vertex_samples
 from .errors import InputError
-from .gradients import deformation_gradients
-from .landmark_motion import part_frames
+from .gradients import deformation_gradients, face_areas, gradient_operator, local_maps, vertex_normals
+from .landmark_motion import carried_motion, part_maps
 from .landmarks import Landmarks, dlib
 from .model import BlendshapeModel
 from .quality import shape_report
 from .registration import PAPER_SCHEDULE, register
-from .transfer import Transfer, TransferWeights, far_weights
+from .landmarks import PARTS
+from .transfer import PairedTargets, SampledTargets, Transfer, TransferWeights, far_weights
 
 METHODS = ("paper", "sumner")
 
@@ -64,18 +66,6 @@ def face_component(model: BlendshapeModel) -> np.ndarray:
     return np.flatnonzero(label[f[:, 0]] == marks[0])
 
 
-def barycentric(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
-    """Barycentric coordinates `(k,3)` of points `(k,3)` in triangles `(k,3,3)` (least squares, clipped)."""
-    e1, e2, q = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0], p - tri[:, 0]
-    d00, d01, d11 = (e1 * e1).sum(1), (e1 * e2).sum(1), (e2 * e2).sum(1)
-    d20, d21 = (q * e1).sum(1), (q * e2).sum(1)
-    den = d00 * d11 - d01**2
-    v = (d11 * d20 - d01 * d21) / den
-    w = (d00 * d21 - d01 * d20) / den
-    b = np.clip(np.stack([1 - v - w, v, w], axis=1), 0, 1)
-    return b / b.sum(axis=1, keepdims=True)
-
-
 def landmarks_on(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray) -> Landmarks:
     """Surface landmarks at the points `(51,3)` of a mesh (each on its closest face)."""
     q, face = Surface(vertices, faces).closest(points)
@@ -94,7 +84,8 @@ def upsample(vertices, faces, options: Options, length_of_eye: float):
 
 
 class Source:
-    """The source model prepared for transfer: its skin surface, gradients of every key shape, landmark motion."""
+    """The source model prepared for transfer: its skin surface, landmark motion, and (for Sumner's method, on
+    first use) the gradients of every key shape."""
 
     def __init__(self, model: BlendshapeModel):
         if model.landmarks is None or model.n_shapes == 0:
@@ -104,8 +95,13 @@ class Source:
         self.surface = Surface(model.neutral, self.faces)
         self.length = mean_edge(model.neutral, self.faces)
         self.landmarks = model.landmark_positions()
-        self.gradients = deformation_gradients(model.neutral, model.neutral + model.deltas, self.faces)
+        self.area = float(face_areas(model.neutral, self.faces).mean())
         self.landmark_motion = model.landmark_deltas()
+
+    @cached_property
+    def gradients(self) -> np.ndarray:
+        """Deformation gradients `(k, m, 3, 3)` of every key shape on the skin faces (eq. 7)."""
+        return deformation_gradients(self.model.neutral, self.model.neutral + self.model.deltas, self.faces)
 
 
 def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options: Options | None = None,
@@ -162,17 +158,30 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
                           progress=lambda i, n: say("register", i, n))
     lap("register")
 
-    # Step 3: correspondences both ways (eq. 14).
-    pairs = correspondences(Surface(registered, faces), source.surface, options.pair_distance * source.length)
+    # Step 3: correspondences (eq. 14): face pairs both ways for Sumner's method; for the paper's, each vertex's
+    # closest valid source point and each face's map from the registered surface back to the avatar.
+    g, projectors = gradient_operator(vertices, faces)
+    reach = options.pair_distance * source.length
+    if options.method == "sumner":
+        pairs = correspondences(Surface(registered, faces), source.surface, reach)
+        targets = PairedTargets(pairs, len(faces), source.gradients, projectors, options.weights)
+        motion = source.landmark_motion  # unused: Sumner's method has no landmark term
+    else:
+        sample, sampled = vertex_samples(registered, vertex_normals(registered, faces), source.surface,
+                                         source.model.n_vertices, reach)
+        carry = local_maps(registered, vertices, faces)
+        area = face_areas(vertices, faces) / source.area
+        targets = SampledTargets(g, faces, sample, sampled, carry, area, source.model.deltas, options.weights)
+        priors = {part: carry[marks.face[idx]].mean(axis=0) for part, idx in PARTS.items()}
+        motion = carried_motion(part_maps(source.landmarks, aligned_points, priors), source.landmark_motion)
     lap("correspond")
 
     # Step 4: the transfer system, factorised once (eqs. 15-19).
-    transfer = Transfer(vertices, faces, lmat, pairs, len(source.faces), source.length, options.weights,
+    transfer = Transfer(g, faces, lmat, targets, source.length, options.weights,
                         anchor=far_weights(vertices, aligned_points))
     lap("factorise")
-    motion = part_frames(source.landmarks, aligned_points).motion(source.landmark_motion)
     k = source.model.n_shapes
-    solved = transfer.solve(source.gradients, motion, progress=lambda i, n: say("transfer", i, n))
+    solved = transfer.solve(motion, progress=lambda i, n: say("transfer", i, n))
     deltas = np.zeros((k, avatar.n_vertices, 3))
     deltas[:, used] = sim.inverse_vectors(solved[:, :n_original])
     lap("transfer")
@@ -185,8 +194,7 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
         "weights": asdict(options.weights),
         "avatar": {"vertices": avatar.n_vertices, "faces": len(avatar.faces), "face_part_vertices": int(len(used)),
                    "upsample_levels": levels, "scale_to_source": sim.scale},
-        "pairs": int(len(pairs)),
-        "unpaired_faces": int((~transfer.paired).sum()),
+        "unpaired_faces": int((~targets.paired).sum()),
         "factor_nonzeros": transfer.factor.fill,
         "timings_s": timings,
         "per_shape_ms": round(1000 * timings["transfer"] / k, 2),

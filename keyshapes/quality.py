@@ -13,11 +13,6 @@ from .model import BlendshapeModel
 EYELIDS = {"L": [(43, 47), (44, 46)], "R": [(37, 41), (38, 40)]}
 
 
-def eyelid_gap(points: np.ndarray, side: str) -> float:
-    """Mean upper-to-lower eyelid landmark distance of one eye, from the 51 points."""
-    return float(np.mean([np.linalg.norm(points[dlib(u)] - points[dlib(lo)]) for u, lo in EYELIDS[side]]))
-
-
 def mouth_opening(points: np.ndarray) -> float:
     """Inner-lip gap (dlib 62 to 66)."""
     return float(np.linalg.norm(points[dlib(62)] - points[dlib(66)]))

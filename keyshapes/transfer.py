@@ -2,20 +2,28 @@
 
 Unknown: the displacement Δ `(n,3)` of the avatar's vertices for one key shape. Energy (eq. 19 plus ES):
 
-    wd·Ed   Σ_pairs ‖S_s P_t − T_t‖²      the source face's deformation on the avatar face (eq. 15)
-  + wl·El   Σ_i ‖A_k R_k u_i − ũ_i‖²      the landmark motion carried into the avatar's parts (eq. 16)
+    wd·Ed   Σ_f a_f ‖Ŝ_f P_f − T_f‖²      the source's deformation on each avatar face (eq. 15)
+  + wl·El   Σ_i ‖M_k u_i − ũ_i‖²          the landmark motion carried into the avatar's parts (eqs. 16-18)
   + ws·ES   Σ_adj ‖(T_i − Ŝ_i) − (T_j − Ŝ_j)‖²   smoothness of the departure from the transferred gradients (eq. 10)
-  + wi·EI   Σ_unpaired ‖T_i − P_i‖²       faces no correspondence reaches keep their shape (eq. 11)
+  + wi·EI   Σ_unpaired a_f ‖T_f − P_f‖²   faces no correspondence reaches keep their shape (eq. 11)
   + anchor  Σ_far a_v ‖Δ_v‖²              far from every landmark, a weak pull to the neutral
 
-Why ES and EI are measured this way: taken literally, ‖T_i − T_j‖² and ‖T_i − I‖² penalise the right answer
+What Ŝ_f is, is where the two methods differ (`PairedTargets`, `SampledTargets`): Sumner's mean of the paired
+source faces' gradients, or the paper method's, measured under the face and carried into its frame.
+
+Why ES and EI are measured from Ŝ: taken literally, ‖T_i − T_j‖² and ‖T_i − I‖² penalise the right answer
 (the source's own deformation varies from face to face and is not the identity) and shrink every key shape
 toward the neutral, the eyelids-close-a-third failure. Measured from the transferred gradients Ŝ they vanish on
 a faithful transfer, and on faces with no correspondence (Ŝ = identity) they are exactly eqs. 10 and 11.
 
+Why Ed and EI weigh each face by its area a_f (in mean source faces): a sum over faces counts a surface meshed
+three times more coarsely a third as much, while ES, a sum of differences between neighbours, stays the same
+integral at any density; unweighted, coarse avatars came out smoothed (remeshed ICT 1/3: mean error 0.145
+against 0.071 at full resolution).
+
 Gradients do not fix translation: the landmarks do on the face, the anchor far from it, so the back of the head
-does not drift. The matrix depends on the avatar, the pairs and the landmarks only: it is factorised once, and
-every key shape is a back-substitution of three columns.
+does not drift. The matrix depends on the avatar, its face weights and the landmarks only: it is factorised
+once, and every key shape is a back-substitution of three columns.
 """
 
 from __future__ import annotations
@@ -25,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .gradients import gradient_operator, smoothness_operator, to_rows
+from .gradients import face_areas, smoothness_operator, to_rows
 from .solver import Factorised
 
 
@@ -57,22 +65,79 @@ def far_weights(vertices: np.ndarray, landmarks: np.ndarray) -> np.ndarray:
     return np.clip((d / span - 1.0) / 0.5, 0.0, 1.0) ** 2
 
 
-class Transfer:
-    """The factorised system of eq. 19 for one avatar (aligned to the source) and one correspondence list."""
+class PairedTargets:
+    """Sumner & Popović's Ŝ (eq. 15 as written): per avatar face, the mean gradient of the source faces paired
+    with it (eq. 14), the identity where none is. Ed summed over the pairs is count·‖mean − T‖²."""
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray, landmark_matrix: sp.spmatrix, pairs: np.ndarray,
-                 n_source_faces: int, length: float, weights: TransferWeights = TransferWeights(),
-                 anchor: np.ndarray | None = None):
-        n, m = len(vertices), len(faces)
-        self.landmark_matrix = sp.csr_matrix(landmark_matrix)
-        self.g, self.projectors = gradient_operator(vertices, faces)
+    def __init__(self, pairs: np.ndarray, m: int, source_gradients: np.ndarray, projectors: np.ndarray,
+                 weights: "TransferWeights"):
         count = np.bincount(pairs[:, 1], minlength=m).astype(np.float64)
         self.paired = count > 0
-        # Mean source gradient per avatar face, over its pairs: Ed summed over pairs equals count·‖mean − T‖².
-        self.average = sp.csr_matrix(
-            (1.0 / count[pairs[:, 1]], (pairs[:, 1], pairs[:, 0])), shape=(m, n_source_faces)
-        )
-        metric = sp.diags(np.repeat(weights.wd * count + weights.wi * (~self.paired), 3))
+        self.weight = weights.wd * count + weights.wi * (~self.paired)
+        self._average = sp.csr_matrix((1.0 / count[pairs[:, 1]], (pairs[:, 1], pairs[:, 0])),
+                                      shape=(m, source_gradients.shape[1]))
+        self._gradients, self._projectors, self.m = source_gradients, projectors, m
+
+    def __len__(self) -> int:
+        return len(self._gradients)
+
+    def __call__(self, chunk: slice) -> np.ndarray:
+        """Departures ``(Ŝ_t − I) P_t`` `(c, m, 3, 3)` of key shapes `chunk`; zero on unpaired faces."""
+        s = self._gradients[chunk]
+        k = len(s)
+        mean = (self._average @ np.moveaxis(s, 0, 1).reshape(s.shape[1], k * 9)).reshape(self.m, k, 3, 3)
+        mean = mean.transpose(1, 0, 2, 3)
+        mean[:, ~self.paired] = np.eye(3)
+        return (mean - np.eye(3)) @ self._projectors
+
+
+class SampledTargets:
+    """The paper method's Ŝ: the source's deformation under each avatar face, carried into the face's frame.
+
+    *Measured under the face*: the source displacement is sampled at the closest valid source point of each
+    registered avatar vertex (`sample`), and Ŝ_f − P_f is its gradient over the avatar face. A coarse face that
+    covers a crease of the source gets the gradient of the crease's ends, which is what its three vertices can
+    follow, not the mean of its pieces; at equal density the two agree. Remeshed ICT 1/3: mean error 0.125 ->
+    0.055 (full resolution 0.043).
+
+    *Carried into the face's frame*: Ŝ is a deformation of the source's surface, and the avatar's surface is
+    that surface mapped by the registration's inverse, face by face J_f (`local_maps`). The deformation seen on
+    the avatar is J_f Ŝ J_f⁻¹, the dense form of eq. 16's ``R_tᵀ A R_s`` (rotate out of the source's frame,
+    scale, rotate into the avatar's). Copied unrotated (eq. 15 as written) a jaw drops straight down on a muzzle
+    that points forward and a blink closes along the face's axis on an eye that faces sideways (ICT identity 1,
+    long muzzle: mean error 0.51 -> 0.33; muzzle with side eyes 0.66 -> 0.37).
+    Departures are ``J_f (D_f E_f⁺)``: with E_f = J_f E_reg the conjugation's right factor folds into G.
+    """
+
+    def __init__(self, g: sp.csr_matrix, faces: np.ndarray, sample: sp.csr_matrix, sampled: np.ndarray,
+                 carry: np.ndarray, area: np.ndarray, source_deltas: np.ndarray, weights: "TransferWeights"):
+        self.paired = sampled[faces].all(axis=1)
+        self.weight = area * np.where(self.paired, weights.wd, weights.wi)
+        self._g, self._sample, self._carry, self._deltas = g, sample, carry, source_deltas
+        self.m, self.n = len(faces), sample.shape[0]
+
+    def __len__(self) -> int:
+        return len(self._deltas)
+
+    def __call__(self, chunk: slice) -> np.ndarray:
+        d = self._deltas[chunk]
+        k = len(d)
+        moved = self._sample @ np.moveaxis(d, 0, 1).reshape(d.shape[1], 3 * k)  # (n, k·3)
+        rows = (self._g @ moved).reshape(self.m, 3, k, 3)  # [f, c, shape, r] = (D E⁺)[r, c]
+        out = self._carry[None] @ rows.transpose(2, 0, 3, 1)
+        out[:, ~self.paired] = 0.0
+        return out
+
+
+class Transfer:
+    """The factorised system of eq. 19 for one avatar (aligned to the source) and one set of targets."""
+
+    def __init__(self, g: sp.csr_matrix, faces: np.ndarray, landmark_matrix: sp.spmatrix, targets, length: float,
+                 weights: TransferWeights = TransferWeights(), anchor: np.ndarray | None = None):
+        n, m = g.shape[1], len(faces)
+        self.landmark_matrix = sp.csr_matrix(landmark_matrix)
+        self.g, self.targets = g, targets
+        metric = sp.diags(np.repeat(targets.weight, 3))
         if weights.ws > 0:
             d = smoothness_operator(faces)
             metric = metric + weights.ws * (d.T @ d)
@@ -87,32 +152,23 @@ class Transfer:
         self.matrix = k.tocsc()
         self.factor = Factorised(self.matrix)
 
-    def targets(self, source_gradients: np.ndarray) -> np.ndarray:
-        """Departures ``(Ŝ_t − I) P_t`` `(k, m, 3, 3)` of the transferred gradients; zero on unpaired faces."""
-        k = len(source_gradients)
-        flat = np.moveaxis(source_gradients, 0, 1).reshape(source_gradients.shape[1], k * 9)
-        mean = (self.average @ flat).reshape(self.m, k, 3, 3).transpose(1, 0, 2, 3)
-        mean[:, ~self.paired] = np.eye(3)
-        return (mean - np.eye(3)) @ self.projectors
-
-    def rhs(self, source_gradients: np.ndarray, landmark_motion: np.ndarray) -> np.ndarray:
-        """Right-hand sides `(n, 3k)` for key shapes with gradients `(k, ms, 3, 3)` and landmark motion `(k,51,3)`."""
-        k = len(source_gradients)
-        departures = to_rows(self.targets(source_gradients))  # (k, 3m, 3)
-        b = self._rhs_face @ np.moveaxis(departures, 0, 1).reshape(3 * self.m, 3 * k)
+    def rhs(self, chunk: slice, landmark_motion: np.ndarray) -> np.ndarray:
+        """Right-hand sides `(n, 3c)` for the key shapes `chunk`, with landmark motion `(k,51,3)`."""
+        departures = to_rows(self.targets(chunk))  # (c, 3m, 3)
+        c = len(departures)
+        b = self._rhs_face @ np.moveaxis(departures, 0, 1).reshape(3 * self.m, 3 * c)
         if self._pos_wl:
-            b += self._pos_wl * (self.landmark_matrix.T @ np.moveaxis(landmark_motion, 0, 1).reshape(-1, 3 * k))
+            b += self._pos_wl * (self.landmark_matrix.T @ np.moveaxis(landmark_motion[chunk], 0, 1).reshape(-1, 3 * c))
         return b
 
-    def solve(self, source_gradients: np.ndarray, landmark_motion: np.ndarray, batch: int = 8,
-              progress=None) -> np.ndarray:
+    def solve(self, landmark_motion: np.ndarray, batch: int = 8, progress=None) -> np.ndarray:
         """Displacements `(k, n, 3)` of all key shapes: batched back-substitutions of `batch` shapes
         (3·batch columns) at a time, which keeps the right-hand sides in cache; `progress(done, total)`."""
-        k = len(source_gradients)
+        k = len(self.targets)
         out = np.empty((k, self.n, 3))
         for start in range(0, k, batch):
             chunk = slice(start, min(start + batch, k))
-            x = self.factor.solve(self.rhs(source_gradients[chunk], landmark_motion[chunk]))
+            x = self.factor.solve(self.rhs(chunk, landmark_motion))
             out[chunk] = np.moveaxis(x.reshape(self.n, -1, 3), 1, 0)
             if progress:
                 progress(chunk.stop, k)

@@ -61,6 +61,23 @@ def snout(v: np.ndarray, points: np.ndarray, length: float = 0.6) -> np.ndarray:
     return out
 
 
+def side_eyes(v: np.ndarray, points: np.ndarray, angle: float = 55.0) -> np.ndarray:
+    """Turn each eye region outward about a vertical axis through the eye's centre by up to `angle` degrees,
+    fading out over two eye widths, as a horse's or a goat's eyes face the sides. Fold-free below ~75°: the
+    turn's gradient times the distance, ``angle · 2d²/r² e^(-d²/r²)``, peaks at ``0.74 · angle`` (radians)."""
+    out = v.copy()
+    for part, sign in (("eye_left", 1.0), ("eye_right", -1.0)):
+        eye = points[PARTS[part]]
+        centre = eye.mean(axis=0)
+        radius = 2.0 * np.ptp(eye[:, 0])
+        theta = sign * np.radians(angle) * _bump(v, centre, radius)
+        x, z = v[:, 0] - centre[0], v[:, 2] - centre[2]
+        c, s = np.cos(theta), np.sin(theta)
+        out[:, 0] += c * x + s * z - x
+        out[:, 2] += -s * x + c * z - z
+    return out
+
+
 WARPS = {"bigger_eyes": bigger_eyes, "wider_mouth": wider_mouth, "squashed": squashed, "snout": snout}
 
 
@@ -95,8 +112,8 @@ def remeshed(model: BlendshapeModel, fraction: float = 1 / 3) -> tuple[Blendshap
     on its surface, and the model's key shapes interpolated onto its vertices `(k, n', 3)` as ground truth."""
     import open3d as o3d
 
-    from .closest import Surface
-    from .pipeline import barycentric, landmarks_on
+    from .closest import Surface, barycentric
+    from .pipeline import landmarks_on
 
     mesh = o3d.geometry.TriangleMesh(
         o3d.utility.Vector3dVector(model.neutral), o3d.utility.Vector3iVector(model.faces.astype(np.int32))

@@ -188,15 +188,17 @@ def test_bad_landmarks_are_refused_in_one_line(skin, source):
 def test_batched_back_substitution_equals_per_shape_solves(skin, source):
     import scipy.sparse.linalg as spla
 
-    from keyshapes.transfer import Transfer
+    from keyshapes.gradients import gradient_operator
+    from keyshapes.transfer import PairedTargets, Transfer, TransferWeights
 
     pairs = np.stack([np.arange(len(skin.faces))] * 2, axis=1)
     lmat = skin.landmarks.matrix(skin.faces, skin.n_vertices)
-    tr = Transfer(skin.neutral, skin.faces, lmat, pairs, len(source.faces), source.length)
-    idx = [skin.index("jawOpen"), skin.index("eyeBlink_R")]
-    batched = tr.solve(source.gradients[idx], source.landmark_motion[idx])
-    rhs = tr.rhs(source.gradients[idx], source.landmark_motion[idx])
+    g, projectors = gradient_operator(skin.neutral, skin.faces)
+    targets = PairedTargets(pairs, len(skin.faces), source.gradients, projectors, TransferWeights())
+    tr = Transfer(g, skin.faces, lmat, targets, source.length)
+    batched = tr.solve(source.landmark_motion, batch=8)
     k = tr.matrix
-    for j in range(2):
-        single = spla.spsolve(k.tocsc(), rhs[:, 3 * j: 3 * j + 3])
+    for j in (skin.index("jawOpen"), skin.index("eyeBlink_R")):
+        rhs = tr.rhs(slice(j, j + 1), source.landmark_motion)
+        single = spla.spsolve(k.tocsc(), rhs)
         np.testing.assert_allclose(batched[j], single, atol=1e-10)
