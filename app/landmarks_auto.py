@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 from keyshapes.errors import InputError
 from keyshapes.landmarks import Landmarks
 from keyshapes.model import BlendshapeModel
-from keyshapes.pipeline import barycentric
+from keyshapes.closest import barycentric
 from render.camera import Intrinsics, look_at_model
 from render.renderer import Renderer
 

@@ -20,7 +20,7 @@ import numpy as np
 from keyshapes.errors import InputError
 from keyshapes.landmarks import NAMES, N_LANDMARKS, Landmarks, save_landmarks
 from keyshapes.model import BlendshapeModel
-from keyshapes.pipeline import barycentric
+from keyshapes.closest import barycentric
 from render.camera import Intrinsics, look_at_model
 from render.renderer import Renderer
 from render.sheet import front_rotation

@@ -6,9 +6,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-from common import private_cache
+from common import private_cache, machine
 
 private_cache()
+machine()
 from app.data import ict_dir  # noqa: E402
 from keyshapes.ict import load_ict  # noqa: E402
 from tracking.recording import Recording, RecordingWriter  # noqa: E402

@@ -12,7 +12,7 @@ import subprocess
 import sys
 import time
 
-from common import median_time, private_cache
+from common import median_time, private_cache, machine
 
 import numpy as np
 
@@ -54,6 +54,7 @@ def child(avatar_file):
 
 
 def main():
+    machine()
     model = load_ict(ict_dir())
     source = Source(model)
     avatar = make_avatar(model)
@@ -71,37 +72,47 @@ def main():
     for k, v in stages.items():
         print(f"  {k:12s}   {v:6.3f} s")
     print(f"per key shape    {per_shape:6.1f} ms after the factorisation (target <= 50 ms)")
-    print(f"factor non-zeros {runs[0][1]['factor_nonzeros']:,}")
 
     # The published way: assemble and factor the system again for every shape.
-    from keyshapes.registration import register
-    from keyshapes.correspondence import correspondences
-    from keyshapes.closest import Surface
     from keyshapes.align import align_to_source
-    from keyshapes.landmark_motion import part_frames
-    from keyshapes.transfer import Transfer, far_weights as anchor
+    from keyshapes.pipeline import Options, correspond
+    from keyshapes.registration import register
+    from keyshapes.transfer import Transfer, far_weights
 
     pts = avatar.landmark_positions()
     sim = align_to_source(avatar.neutral, pts, model.neutral[model.surface], source.landmarks)
-    v = sim.apply(avatar.neutral)
+    v, aligned = sim.apply(avatar.neutral), sim.apply(pts)
     lmat = avatar.landmarks.matrix(avatar.faces, avatar.n_vertices)
     reg = register(v, avatar.faces, lmat, source.landmarks, source.surface, source.length)
-    t_corr, pairs = median_time(lambda: correspondences(Surface(reg, avatar.faces), source.surface,
-                                                        5 * source.length), 3)
-    motion = part_frames(source.landmarks, sim.apply(pts)).motion(source.landmark_motion)
-    weights = anchor(v, sim.apply(pts))
+    t_corr, (g, targets, motion) = median_time(
+        lambda: correspond(v, avatar.faces, reg, avatar.landmarks.face, aligned, source, Options()), 3)
+    anchor = far_weights(v, aligned)
 
     def resolve(i):
-        tr = Transfer(v, avatar.faces, lmat, pairs, len(source.faces), source.length, anchor=weights)
-        return tr.solve(source.gradients[i:i + 1], motion[i:i + 1])
+        tr = Transfer(g, avatar.faces, lmat, targets, source.length, anchor=anchor)
+        return tr.factor.solve(tr.rhs(slice(i, i + 1), motion))
 
     t_resolve, _ = median_time(lambda: resolve(model.index("jawOpen")), 3)
-    tr = Transfer(v, avatar.faces, lmat, pairs, len(source.faces), source.length, anchor=weights)
-    t_batched, _ = median_time(lambda: tr.solve(source.gradients, motion), 3)
-    print(f"correspondence   {1000 * t_corr:6.1f} ms both ways (median of 3)")
+    tr = Transfer(g, avatar.faces, lmat, targets, source.length, anchor=anchor)
+    t_batched, _ = median_time(lambda: tr.solve(motion), 3)
+    print(f"correspondence   {1000 * t_corr:6.1f} ms: closest valid points, local maps, part maps (median of 3)")
     print(f"re-solve one shape from scratch   {1000 * t_resolve:7.1f} ms  (x57 = {57 * t_resolve:.1f} s)")
     print(f"batched, per shape                {1000 * t_batched / 57:7.1f} ms  "
           f"-> {t_resolve / (t_batched / 57):.0f}x faster per shape")
+    # The solver: CHOLMOD (keyshapes/solver.py) beside SciPy's SuperLU in Cholesky mode, same matrix, 24 columns.
+    import scipy.sparse.linalg as spla
+
+    from keyshapes.solver import Factorised
+
+    rhs = tr.rhs(slice(0, 8), motion)
+    t_fc, chol = median_time(lambda: Factorised(tr.matrix), 3)
+    t_fs, lu = median_time(lambda: spla.splu(tr.matrix, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                                             options={"SymmetricMode": True}), 3)
+    t_sc, x_c = median_time(lambda: chol.solve(rhs), 5)
+    t_ss, x_s = median_time(lambda: lu.solve(rhs), 5)
+    print(f"solver, {tr.n:,} unknowns: CHOLMOD factors in {t_fc:.2f} s, solves 24 columns in {1000 * t_sc:.1f} ms; "
+          f"SuperLU {t_fs:.2f} s, {1000 * t_ss:.1f} ms ({t_ss / t_sc:.1f}x slower solves); "
+          f"largest difference {np.abs(x_c - x_s).max():.1e}")
     from keyshapes.model_io import save_npz
 
     avatar_file = f"{os.environ['RETARGET_CACHE']}/avatar.npz"

@@ -5,10 +5,11 @@ shape-changed avatars: eyelid gap left at eyeBlink (0 = closed) and jawOpen rela
 """
 
 import numpy as np
-from common import private_cache
+from common import private_cache, machine
 from scipy.spatial.transform import Rotation
 
 private_cache()
+machine()
 from app.data import ict_dir  # noqa: E402
 from keyshapes.ict import load_ict  # noqa: E402
 from keyshapes.model import BlendshapeModel  # noqa: E402

@@ -4,9 +4,10 @@ inter-ocular distance, the head turned away from the camera's axes; and the time
 import time
 
 import numpy as np
-from common import private_cache
+from common import private_cache, machine
 
 private_cache()
+machine()
 from app.data import ict_dir  # noqa: E402
 from app.landmarks_auto import find_landmarks  # noqa: E402
 from keyshapes.ict import load_ict  # noqa: E402

@@ -3,9 +3,10 @@
 import shutil
 import time
 
-from common import median_time, private_cache
+from common import median_time, private_cache, machine
 
 cache = private_cache()
+machine()
 from app.data import ict_dir  # noqa: E402
 from keyshapes.ict import load_ict  # noqa: E402
 

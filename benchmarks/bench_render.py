@@ -4,9 +4,10 @@ weight non-zero) at 640x480. GPU blending against uploading CPU-blended vertices
 import time
 
 import numpy as np
-from common import private_cache
+from common import private_cache, machine
 
 private_cache()
+machine()
 from app.data import ict_dir  # noqa: E402
 from keyshapes.ict import load_ict  # noqa: E402
 from render.camera import Intrinsics, look_at_model  # noqa: E402

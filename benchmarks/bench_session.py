@@ -6,9 +6,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from common import private_cache
+from common import private_cache, machine
 
 private_cache()
+machine()
 from app.demo import demo_avatar  # noqa: E402
 from app.outputs import VideoOutput  # noqa: E402
 from app.session import Session, Views  # noqa: E402

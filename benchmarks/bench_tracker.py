@@ -10,9 +10,10 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
-from common import private_cache  # noqa: E402
+from common import private_cache, machine  # noqa: E402
 
 private_cache()
+machine()
 from app.data import ict_dir  # noqa: E402
 from keyshapes.ict import load_ict, with_identity  # noqa: E402
 from tracking.calibration import CalibrationOptions  # noqa: E402

@@ -19,6 +19,40 @@ def private_cache() -> str:
     return path
 
 
+def machine() -> str:
+    """One line that says what ran the figures below: CPU model, cores, GL renderer, and the time of a fixed
+    reference workload (numpy and plain Python, one core), so figures from two machines can be scaled."""
+    import platform
+
+    import numpy as np
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        cpu = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    try:
+        from render.context import headless_context
+
+        ctx = headless_context()
+        gl = ctx.info["GL_RENDERER"]
+        ctx.release()
+    except Exception as exc:  # a machine line never stops a benchmark
+        gl = f"none ({exc.__class__.__name__})"
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal((300, 300))
+
+    def reference():
+        for _ in range(20):
+            np.linalg.solve(a, a)
+        sum(i * i for i in range(300_000))
+
+    ref, _ = median_time(reference, 5)
+    line = f"machine: {cpu}, {os.cpu_count()} cores, GL {gl}; reference workload {1000 * ref:.0f} ms"
+    print(line, flush=True)
+    return line
+
+
 def median_time(fn, repeats=5):
     """Median wall time of `fn()` in seconds, and its last result."""
     times, result = [], None

@@ -31,6 +31,8 @@ def load_mesh(path) -> BlendshapeModel:
         raise InputError(f"{path}: no such file; check the path")
     if path.suffix.lower() not in MESH_SUFFIXES:
         raise InputError(f"{path}: not a mesh file; use one of {', '.join(sorted(MESH_SUFFIXES))}")
+    if path.suffix.lower() == ".obj":
+        check_obj_indices(path)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -40,11 +42,51 @@ def load_mesh(path) -> BlendshapeModel:
     meshes = _meshes_of(loaded)
     if not meshes or sum(len(m.faces) for _, m in meshes) == 0:
         raise InputError(f"{path}: the file holds no triangles; is it an empty or point-cloud file?")
+    for _, mesh in meshes:
+        check_faces(np.asarray(mesh.vertices), np.asarray(mesh.faces), str(path), shape=False)
     model = _merge(meshes)
     if not np.isfinite(model.neutral).all():
         bad = int(np.argmax(~np.isfinite(model.neutral).all(axis=1)))
         raise InputError(f"{path}: vertex {bad} has a NaN or infinite coordinate; fix the mesh")
+    check_faces(model.neutral, model.faces, str(path))
     return model
+
+
+def check_obj_indices(path) -> None:
+    """Refuse an OBJ whose faces name vertex 0 or a vertex past the end (OBJ counts from 1; negative indices
+    count back from the last vertex). trimesh would read 0 as the last vertex and say nothing."""
+    data = Path(path).read_bytes()
+    n = len(_VERTEX_LINE.findall(data))
+    for line_no, line in enumerate(data.splitlines(), start=1):
+        if not line.startswith(b"f ") and not line.startswith(b"f\t"):
+            continue
+        for token in line.split()[1:]:
+            try:
+                i = int(token.split(b"/")[0])
+            except ValueError:
+                raise InputError(f"{path}:{line_no}: face corner {token.decode(errors='replace')!r} is not a vertex "
+                                 "index; fix the file") from None
+            if i == 0 or i > n or i < -n:
+                raise InputError(f"{path}:{line_no}: face uses vertex {i}, but OBJ vertices count from 1 to {n}; "
+                                 "the exporter wrote 0-based or out-of-range indices")
+
+
+def check_faces(vertices: np.ndarray, faces: np.ndarray, where: str, shape: bool = True) -> None:
+    """Refuse faces that name missing vertices and, with `shape`, meshes whose every face has zero area and
+    triangle soups (no two faces share a vertex: nothing can be smooth across them)."""
+    n = len(vertices)
+    if faces.size and (faces.min() < 0 or faces.max() >= n):
+        bad = int(faces.max() if faces.max() >= n else faces.min())
+        raise InputError(f"{where}: a face uses vertex {bad}, but the mesh has vertices 0..{n - 1}; fix the file")
+    if not shape:
+        return
+    report = cleanup_report(vertices, faces)
+    if report["degenerate_faces"] == report["faces"]:
+        raise InputError(f"{where}: every face has zero area (all corners on a line or a point); "
+                         "check the file's units and export")
+    if report["faces"] >= 4 and report["components"] >= 0.9 * report["faces"]:
+        raise InputError(f"{where}: a triangle soup ({report['components']} separate pieces in {report['faces']} "
+                         "faces); merge duplicate vertices (e.g. Blender: Merge by Distance) and export again")
 
 
 def _meshes_of(loaded):

@@ -83,6 +83,27 @@ def upsample(vertices, faces, options: Options, length_of_eye: float):
     return vertices, faces, levels
 
 
+def correspond(vertices: np.ndarray, faces: np.ndarray, registered: np.ndarray, landmark_faces: np.ndarray,
+               landmarks: np.ndarray, source: "Source", options: Options):
+    """Step 3 (eq. 14) and what the transfer needs of it, for the aligned avatar `(n,3)`, its registration
+    `(n,3)` and its landmarks (faces `(51,)`, points `(51,3)`): the gradient operator G, the targets Ŝ, and the
+    landmark motion `(k,51,3)`. Sumner's method pairs faces both ways; the paper's samples each registered
+    vertex's closest valid source point and maps each face from the registered surface back to the avatar."""
+    g, projectors = gradient_operator(vertices, faces)
+    reach = options.pair_distance * source.length
+    if options.method == "sumner":
+        pairs = correspondences(Surface(registered, faces), source.surface, reach)
+        targets = PairedTargets(pairs, len(faces), source.gradients, projectors, options.weights)
+        return g, targets, source.landmark_motion  # Sumner's method has no landmark term: motion is unused
+    sample, sampled = vertex_samples(registered, vertex_normals(registered, faces), source.surface,
+                                     source.model.n_vertices, reach)
+    carry = local_maps(registered, vertices, faces)
+    area = face_areas(vertices, faces) / source.area
+    targets = SampledTargets(g, faces, sample, sampled, carry, area, source.model.deltas, options.weights)
+    priors = {part: carry[landmark_faces[idx]].mean(axis=0) for part, idx in PARTS.items()}
+    return g, targets, carried_motion(part_maps(source.landmarks, landmarks, priors), source.landmark_motion)
+
+
 class Source:
     """The source model prepared for transfer: its skin surface, landmark motion, and (for Sumner's method, on
     first use) the gradients of every key shape."""
@@ -158,22 +179,8 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
                           progress=lambda i, n: say("register", i, n))
     lap("register")
 
-    # Step 3: correspondences (eq. 14): face pairs both ways for Sumner's method; for the paper's, each vertex's
-    # closest valid source point and each face's map from the registered surface back to the avatar.
-    g, projectors = gradient_operator(vertices, faces)
-    reach = options.pair_distance * source.length
-    if options.method == "sumner":
-        pairs = correspondences(Surface(registered, faces), source.surface, reach)
-        targets = PairedTargets(pairs, len(faces), source.gradients, projectors, options.weights)
-        motion = source.landmark_motion  # unused: Sumner's method has no landmark term
-    else:
-        sample, sampled = vertex_samples(registered, vertex_normals(registered, faces), source.surface,
-                                         source.model.n_vertices, reach)
-        carry = local_maps(registered, vertices, faces)
-        area = face_areas(vertices, faces) / source.area
-        targets = SampledTargets(g, faces, sample, sampled, carry, area, source.model.deltas, options.weights)
-        priors = {part: carry[marks.face[idx]].mean(axis=0) for part, idx in PARTS.items()}
-        motion = carried_motion(part_maps(source.landmarks, aligned_points, priors), source.landmark_motion)
+    # Step 3: correspondences (eq. 14).
+    g, targets, motion = correspond(vertices, faces, registered, marks.face, aligned_points, source, options)
     lap("correspond")
 
     # Step 4: the transfer system, factorised once (eqs. 15-19).
@@ -195,7 +202,6 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
         "avatar": {"vertices": avatar.n_vertices, "faces": len(avatar.faces), "face_part_vertices": int(len(used)),
                    "upsample_levels": levels, "scale_to_source": sim.scale},
         "unpaired_faces": int((~targets.paired).sum()),
-        "factor_nonzeros": transfer.factor.fill,
         "timings_s": timings,
         "per_shape_ms": round(1000 * timings["transfer"] / k, 2),
         "shapes": shape_report(rig, source.model),

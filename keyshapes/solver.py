@@ -4,24 +4,27 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
 
 class Factorised:
-    """`K` factorised with SuperLU under a symmetric (minimum-degree on K + Kᵀ) ordering and no pivoting,
-    which for an SPD matrix is a Cholesky factorisation in LU form. `solve` takes `(n,)` or `(n, r)`."""
+    """`K` factorised by CHOLMOD's supernodal Cholesky (through cholespy, which ships it in its wheels).
+
+    Chosen over SciPy's SuperLU in LU form for the back-substitutions, which are most of the key shapes' time:
+    on the 26.9k-unknown transfer matrix both factor in ~0.6 s, and CHOLMOD solves 24 right-hand sides in a third
+    of SuperLU's time (the same answer to 1e-11). `solve` takes `(n,)` or `(n, r)`.
+    """
 
     def __init__(self, k: sp.spmatrix):
-        self.n = k.shape[0]
-        self._lu = spla.splu(
-            sp.csc_matrix(k), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-            options={"SymmetricMode": True},
-        )
+        from cholespy import CholeskySolverD, MatrixType
 
-    @property
-    def fill(self) -> int:
-        """Non-zeros of the factors (memory and solve cost scale with it)."""
-        return int(self._lu.L.nnz + self._lu.U.nnz)
+        k = sp.csr_matrix(k)
+        k.sum_duplicates()
+        self.n = k.shape[0]
+        self._solver = CholeskySolverD(self.n, k.indptr.astype(np.int32), k.indices.astype(np.int32),
+                                       np.ascontiguousarray(k.data, dtype=np.float64), MatrixType.CSR)
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
-        return self._lu.solve(np.asarray(rhs, dtype=np.float64))
+        b = np.ascontiguousarray(rhs, dtype=np.float64)
+        x = np.empty_like(b)
+        self._solver.solve(b, x)
+        return x

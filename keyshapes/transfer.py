@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .gradients import face_areas, smoothness_operator, to_rows
+from .gradients import smoothness_operator, to_rows
 from .solver import Factorised
 
 

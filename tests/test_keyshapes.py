@@ -202,3 +202,33 @@ def test_batched_back_substitution_equals_per_shape_solves(skin, source):
         rhs = tr.rhs(slice(j, j + 1), source.landmark_motion)
         single = spla.spsolve(k.tocsc(), rhs)
         np.testing.assert_allclose(batched[j], single, atol=1e-10)
+
+
+@pytest.fixture(scope="module")
+def truth_results(ict, source):
+    """ICT identity 2 (not the source's neutral), remeshed to 1/3, under three warps, both methods."""
+    from app.data import ict_dir
+    from keyshapes.groundtruth import case, identity_skin, relative_errors
+
+    skin = identity_skin(ict, ict_dir(), 2)
+    out = {}
+    for warp in (None, "cartoon", "muzzle_side_eyes"):
+        c = case(skin, warp, 1 / 3)
+        truth = c.truth_model()
+        for method in ("paper", "sumner"):
+            rig, _ = generate(c.avatar, source, Options(method=method))
+            out[warp, method] = {
+                "mean": relative_errors(rig.deltas, c.truth)[c.movers].mean(),
+                "blink": max(blink_ratio(rig, "eyeBlink_L", "L"), blink_ratio(rig, "eyeBlink_R", "R")),
+                "jaw": jaw_ratio(rig) / jaw_ratio(truth),
+            }
+    return out
+
+
+@pytest.mark.parametrize("warp,bound", [(None, 0.08), ("cartoon", 0.26), ("muzzle_side_eyes", 0.45)])
+def test_paper_method_beats_sumner_against_ground_truth(truth_results, warp, bound):
+    # Measured (identity 2, 1/3): none 0.06 vs 0.09, cartoon 0.23 vs 0.33, muzzle + side eyes 0.40 vs 0.74.
+    paper, sumner = truth_results[warp, "paper"], truth_results[warp, "sumner"]
+    assert paper["mean"] <= 0.9 * sumner["mean"], (paper, sumner)
+    assert paper["mean"] <= bound, paper
+    assert paper["blink"] <= 0.2 and 0.75 <= paper["jaw"] <= 1.33, paper

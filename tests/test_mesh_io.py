@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 import trimesh
-from hypothesis import given, settings, strategies as st
+from hypothesis import assume, given, settings, strategies as st
 from hypothesis.extra.numpy import arrays
 
 from keyshapes import InputError
@@ -37,6 +37,7 @@ def test_readers_keep_vertex_order(tmp_path_factory, vertices, suffix, seed):
     rng = np.random.default_rng(seed)
     n = len(vertices)
     faces = np.array([rng.choice(n, 3, replace=False) for _ in range(2 * n)])
+    assume(cleanup_report(vertices, faces)["degenerate_faces"] < len(faces))  # all-flat meshes are refused
     path = tmp_path_factory.mktemp("mesh") / f"m{suffix}"
     trimesh.Trimesh(vertices, faces, process=False).export(path)
     m = load_mesh(path)
@@ -77,6 +78,14 @@ def test_vertex_colours_are_kept(tmp_path):
     ("v 0 0 0\nv 1 0 0\nv nan 1 0\nf 1 2 3\n", ".obj", "NaN or infinite"),
     ("v 0 0 0\nv 1 0 0\nv inf 1 0\nf 1 2 3\n", ".obj", "NaN or infinite"),
     ("ply\nformat ascii 1.0\nelement vertex 2\nend_header\n0 0\n", ".ply", "cannot read|no triangles"),
+    ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 0 1 2\n", ".obj", "count from 1 to 3"),  # 0-based indices
+    ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n", ".obj", "uses vertex 4"),
+    ("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1/1 2/2 x/3\n", ".obj", "not a vertex index"),
+    ("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
+     "element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n",
+     ".ply", "cannot read|uses vertex 7"),
+    ("v 0 0 0\nv 1 0 0\nv 2 0 0\nv 3 0 0\nf 1 2 3\nf 2 3 4\n", ".obj", "every face has zero area"),
+    ("v 0 0 0\nv 0 1 0\nv 0 0 1\nv 1 0 0\nv 1 1 0\nv 1 0 1\nv 2 0 0\nv 2 1 0\nv 2 0 1\nv 3 0 0\nv 3 1 0\nv 3 0 1\nf 1 2 3\nf 4 5 6\nf 7 8 9\nf 10 11 12\n", ".obj", "triangle soup"),
 ])
 def test_bad_mesh_files_raise_one_clear_error(tmp_path, content, suffix, message):
     p = tmp_path / f"bad{suffix}"

@@ -1,0 +1,79 @@
+"""Key shapes against ground truth the method never saw: ICT identities other than the source's neutral, skin
+only, at full resolution and remeshed to 1/3 of the faces, under five warps (`keyshapes/groundtruth.py`), the
+paper method beside Sumner's. Truth = the warp applied to the identity's own expressions.
+
+Per avatar and method: mean and median relative error over the shapes that move the skin (drift included), the
+mean with each shape's mean translation removed, the eyelid gap left at eyeBlink (0 = shut; the truth's in
+brackets), jawOpen's opening over the truth's, and the five worst shapes. Then the issue's checks.
+"""
+
+import sys
+
+import numpy as np
+from common import machine, private_cache
+
+private_cache()
+machine()
+from app.data import ict_dir  # noqa: E402
+from keyshapes.groundtruth import WARPS, case, identity_skin, relative_errors  # noqa: E402
+from keyshapes.ict import load_ict  # noqa: E402
+from keyshapes.pipeline import Options, Source, generate  # noqa: E402
+from keyshapes.quality import blink_ratio, jaw_ratio  # noqa: E402
+
+IDENTITIES = [int(a) for a in sys.argv[1].split(",")] if len(sys.argv) > 1 else [1, 5]
+TARGETS = {"none": 0.08, "cartoon": 0.20, "muzzle": 0.35}
+
+
+def measure(c, source, method):
+    rig, _ = generate(c.avatar, source, Options(method=method))
+    movers = c.movers
+    e = relative_errors(rig.deltas, c.truth)[movers]
+    centred = relative_errors(rig.deltas, c.truth, centred=True)[movers]
+    names = np.array(c.names)[movers]
+    truth = c.truth_model()
+    return {
+        "mean": e.mean(), "median": np.median(e), "centred": centred.mean(),
+        "blink": (blink_ratio(rig, "eyeBlink_L", "L"), blink_ratio(rig, "eyeBlink_R", "R")),
+        "truth_blink": blink_ratio(truth, "eyeBlink_L", "L"),
+        "jaw": jaw_ratio(rig) / jaw_ratio(truth),
+        "worst": [(names[i], e[i]) for i in np.argsort(e)[::-1][:5]],
+    }
+
+
+def main():
+    model = load_ict(ict_dir())
+    source = Source(model)
+    rows = {}
+    print(f"{'identity':8s} {'avatar':22s} {'method':6s} {'mean':>6s} {'median':>6s} {'centred':>7s} "
+          f"{'blink L/R (truth)':>18s} {'jaw/truth':>9s}  worst five")
+    for identity in IDENTITIES:
+        skin = identity_skin(model, ict_dir(), identity)
+        for warp in [None, *WARPS]:
+            for fraction in (None, 1 / 3):
+                c = case(skin, warp, fraction)
+                for method in ("paper", "sumner"):
+                    r = rows[identity, warp or "none", fraction, method] = measure(c, source, method)
+                    worst = ", ".join(f"{n} {v:.2f}" for n, v in r["worst"])
+                    print(f"{identity:<8d} {c.name:22s} {method:6s} {r['mean']:6.3f} {r['median']:6.3f} "
+                          f"{r['centred']:7.3f} {r['blink'][0]:6.2f}/{r['blink'][1]:5.2f} ({r['truth_blink']:.2f}) "
+                          f"{r['jaw']:9.2f}  {worst}", flush=True)
+    print("\nchecks (paper method):")
+    for (identity, warp, fraction, method), r in rows.items():
+        if method != "paper":
+            continue
+        sumner = rows[identity, warp, fraction, "sumner"]["mean"]
+        notes = [f"{r['mean'] / sumner:.2f}x sumner"]
+        if fraction is not None:
+            full = rows[identity, warp, None, "paper"]["mean"]
+            notes.append(f"remeshing changes the mean by {100 * (r['mean'] - full) / full:+.0f} %")
+        if warp in TARGETS:
+            notes.append(f"target {TARGETS[warp]:.2f} {'met' if r['mean'] <= TARGETS[warp] else 'MISSED'}")
+        blink_ok = max(r["blink"]) <= 0.2
+        jaw_ok = 0.75 <= r["jaw"] <= 1.33
+        notes.append(f"blink {'ok' if blink_ok else 'MISSED'}, jaw {'ok' if jaw_ok else 'MISSED'}")
+        label = f"{warp}{'' if fraction is None else ' 1/3'}"
+        print(f"  identity {identity} {label:22s} mean {r['mean']:.3f}: " + "; ".join(notes))
+
+
+if __name__ == "__main__":
+    main()
