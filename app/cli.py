@@ -60,10 +60,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = verbs.add_parser("sheet", help="a labelled grid of a rig's neutral and key shapes (PNG)")
     p.add_argument("rig", type=Path)
     p.add_argument("-o", "--output", type=Path, required=True)
-    p.add_argument("--compare", type=Path, metavar="OTHER_RIG", help="show another rig beside it, shape by shape")
-    p.add_argument("--titles", nargs=2, default=None, metavar=("A", "B"), help="captions of the two rigs")
+    p.add_argument("--compare", type=Path, nargs="+", metavar="OTHER_RIG",
+                   help="show other rigs of the same avatar beside it, shape by shape")
+    p.add_argument("--titles", nargs="+", default=None, metavar="TITLE", help="captions of the rigs, in order")
     p.add_argument("--shapes", nargs="+", help="only these key shapes")
     p.add_argument("--tile", type=int, default=256, help="tile size in pixels")
+    p.add_argument("--view", default="front", help="front, three-quarter, left, right, or a yaw in degrees")
     p.set_defaults(run=cmd_sheet)
 
     p = verbs.add_parser("render", help="render one frame of a rig (PNG)")
@@ -242,11 +244,13 @@ def cmd_sheet(args) -> int:
     rig = _subset(load_model(args.rig), args.shapes)
     ctx = headless_context()
     if args.compare:
-        other = _subset(load_model(args.compare), args.shapes)
-        titles = args.titles or (args.rig.stem, args.compare.stem)
-        image = compare_sheet(ctx, rig, other, titles, tile=args.tile)
+        rigs = [rig] + [_subset(load_model(p), args.shapes) for p in args.compare]
+        titles = args.titles or [args.rig.stem] + [p.stem for p in args.compare]
+        if len(titles) != len(rigs):
+            raise InputError(f"--titles: {len(titles)} captions for {len(rigs)} rigs; give one per rig")
+        image = compare_sheet(ctx, rigs, titles, tile=args.tile, view=args.view)
     else:
-        image = contact_sheet(ctx, rig, tile=args.tile)
+        image = contact_sheet(ctx, rig, tile=args.tile, view=args.view)
     save_png(args.output, image)
     print(f"{args.output}: {image.shape[1]}x{image.shape[0]}, {rig.n_shapes + 1} tiles")
     return 0

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from keyshapes.errors import InputError
 from keyshapes.landmarks import PARTS, dlib
 from keyshapes.model import BlendshapeModel
 
@@ -30,12 +31,32 @@ def front_rotation(model: BlendshapeModel) -> np.ndarray:
     return np.stack([x, np.cross(forward, x), forward])
 
 
-def shape_tiles(ctx, model: BlendshapeModel, names: list, tile: int = 256, supersample: int = 2) -> list:
-    """One labelled `(tile, tile, 3)` picture per name ("neutral" or a key shape), framed on the neutral."""
+VIEWS = {"front": 0.0, "three-quarter": 40.0, "left": 90.0, "right": -90.0}
+
+
+def view_yaw(view) -> float:
+    """Degrees of turn about the face's up axis for a view name in `VIEWS` or a number (positive: the face
+    turns to its left, showing its left cheek)."""
+    if isinstance(view, (int, float)):
+        return float(view)
+    if view in VIEWS:
+        return VIEWS[view]
+    try:
+        return float(view)
+    except ValueError:
+        raise InputError(f"unknown view {view!r}; use {', '.join(VIEWS)} or a yaw in degrees") from None
+
+
+def shape_tiles(ctx, model: BlendshapeModel, names: list, tile: int = 256, supersample: int = 2,
+                view="front") -> list:
+    """One labelled `(tile, tile, 3)` picture per name ("neutral" or a key shape), framed on the neutral's face
+    and seen from `view` (`view_yaw`)."""
     import cv2
+    from scipy.spatial.transform import Rotation
 
     k = Intrinsics.from_fov(tile * supersample, tile * supersample, 30.0)
-    rot = front_rotation(model)
+    yaw = Rotation.from_euler("y", -view_yaw(view), degrees=True).as_matrix()
+    rot = yaw @ front_rotation(model)
     # frame the face: the landmarks with room for brows, chin and an open jaw; the whole mesh when there are none
     frame = model.neutral if model.landmarks is None else _face_region(model)
     r, t = look_at_model(frame, k, rot, margin=1.05)
@@ -50,31 +71,38 @@ def shape_tiles(ctx, model: BlendshapeModel, names: list, tile: int = 256, super
 
 
 def _face_region(model: BlendshapeModel) -> np.ndarray:
+    """Points to frame: the landmarks spread 2x about their centre (room for brows, chin and an open jaw) and
+    the surface near them, which from the side holds the nose or a muzzle in front of the landmarks' plane."""
     p = model.landmark_positions()
     centre = p.mean(axis=0)
-    return centre + 2.0 * (p - centre)
+    reach = 1.1 * np.linalg.norm(p - centre, axis=1).max()
+    near = model.neutral[np.linalg.norm(model.neutral - centre, axis=1) < reach]
+    return np.r_[centre + 2.0 * (p - centre), near]
 
 
 def grid(tiles: list, columns: int) -> np.ndarray:
     h, w = tiles[0].shape[:2]
     rows = -(-len(tiles) // columns)
-    sheet = np.zeros((rows * h, columns * w, 3), dtype=np.uint8)
+    # cells past the last tile take the tiles' own background, so a short last row does not read as black holes
+    sheet = np.empty((rows * h, columns * w, 3), dtype=np.uint8)
+    sheet[:] = tiles[0][h // 2, 1]
     for i, t in enumerate(tiles):
         sheet[(i // columns) * h: (i // columns + 1) * h, (i % columns) * w: (i % columns + 1) * w] = t
     return sheet
 
 
-def contact_sheet(ctx, model: BlendshapeModel, tile: int = 256, columns: int = 8) -> np.ndarray:
+def contact_sheet(ctx, model: BlendshapeModel, tile: int = 256, columns: int = 8, view="front") -> np.ndarray:
     """The neutral and every key shape of `model`."""
-    return grid(shape_tiles(ctx, model, ["neutral"] + model.names, tile), columns)
+    return grid(shape_tiles(ctx, model, ["neutral"] + model.names, tile, view=view), columns)
 
 
-def compare_sheet(ctx, a: BlendshapeModel, b: BlendshapeModel, titles=("A", "B"), tile: int = 224,
-                  columns: int = 4) -> np.ndarray:
-    """Each shape the two rigs share, `a` beside `b`, each pair under its name."""
-    names = ["neutral"] + [n for n in a.names if n in set(b.names)]
-    left = shape_tiles(ctx, a, names, tile)
-    right = shape_tiles(ctx, b, names, tile)
-    pairs = [np.concatenate([label(l_, titles[0], 0.4, "top"), label(r_, titles[1], 0.4, "top")], axis=1)
-             for l_, r_ in zip(left, right)]
-    return grid(pairs, columns)
+def compare_sheet(ctx, models: list, titles: list, tile: int = 224, columns: int | None = None,
+                  view="front") -> np.ndarray:
+    """Each shape the rigs share, the rigs side by side (paper | sumner | truth, say), under the shape's name;
+    `columns` groups per row (default: as many as keep the sheet about 1800 pixels wide)."""
+    shared = set.intersection(*(set(m.names) for m in models))
+    names = ["neutral"] + [n for n in models[0].names if n in shared]
+    tiles = [shape_tiles(ctx, m, names, tile, view=view) for m in models]
+    groups = [np.concatenate([label(t[i], title, 0.4, "top") for t, title in zip(tiles, titles)], axis=1)
+              for i in range(len(names))]
+    return grid(groups, columns or max(1, 1800 // (tile * len(models))))
