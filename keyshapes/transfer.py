@@ -4,12 +4,19 @@ Unknown: the displacement Δ `(n,3)` of the avatar's vertices for one key shape.
 
     wd·Ed   Σ_f a_f ‖Ŝ_f P_f − T_f‖²      the source's deformation on each avatar face (eq. 15)
   + wl·El   Σ_i ‖M_k u_i − ũ_i‖²          the landmark motion carried into the avatar's parts (eqs. 16-18)
+  + wv·Ev   Σ_v a_v ‖J_v d_v − Δ_v‖²      every vertex as a weak landmark (the paper method only, see below)
   + ws·ES   Σ_adj ‖(T_i − Ŝ_i) − (T_j − Ŝ_j)‖²   smoothness of the departure from the transferred gradients (eq. 10)
   + wi·EI   Σ_unpaired a_f ‖T_f − P_f‖²   faces no correspondence reaches keep their shape (eq. 11)
   + anchor  Σ_far a_v ‖Δ_v‖²              far from every landmark, a weak pull to the neutral
 
 What Ŝ_f is, is where the two methods differ (`PairedTargets`, `SampledTargets`): Sumner's mean of the paired
 source faces' gradients, or the paper method's, measured under the face and carried into its frame.
+
+Ev extends El from the 51 landmarks to every vertex the source reaches, at about 1/2000 of El's weight per
+vertex: each vertex's own source motion d_v (sampled under it) carried into its frame J_v. Gradients fix shape,
+not position; on a coarse mesh a small error in each face's gradient adds up over the path to the nearest
+landmark. Ev ties every vertex weakly to where the source says it goes (ICT identity 1, cartoon at 1/3 of the
+faces: mean error 0.233 -> 0.177, the full-resolution cartoon 0.192 -> 0.164).
 
 Why ES and EI are measured from Ŝ: taken literally, ‖T_i − T_j‖² and ‖T_i − I‖² penalise the right answer
 (the source's own deformation varies from face to face and is not the identity) and shrink every key shape
@@ -45,12 +52,13 @@ class TransferWeights:
     wl: float = 100.0
     ws: float = 10.0
     wi: float = 1.0
+    wv: float = 0.1
     anchor: float = 1.0
 
     @staticmethod
     def sumner() -> "TransferWeights":
         """Sumner & Popović 2004: the deformation term alone (with the same translation fix)."""
-        return TransferWeights(wl=0.0, ws=0.0)
+        return TransferWeights(wl=0.0, ws=0.0, wv=0.0)
 
 
 def far_weights(vertices: np.ndarray, landmarks: np.ndarray) -> np.ndarray:
@@ -77,18 +85,20 @@ class PairedTargets:
         self._average = sp.csr_matrix((1.0 / count[pairs[:, 1]], (pairs[:, 1], pairs[:, 0])),
                                       shape=(m, source_gradients.shape[1]))
         self._gradients, self._projectors, self.m = source_gradients, projectors, m
+        self.vertex_weight = None  # no vertex targets (Ev)
 
     def __len__(self) -> int:
         return len(self._gradients)
 
-    def __call__(self, chunk: slice) -> np.ndarray:
-        """Departures ``(Ŝ_t − I) P_t`` `(c, m, 3, 3)` of key shapes `chunk`; zero on unpaired faces."""
+    def __call__(self, chunk: slice) -> tuple[np.ndarray, None]:
+        """Departures ``(Ŝ_t − I) P_t`` `(c, m, 3, 3)` of key shapes `chunk` (zero on unpaired faces), and no
+        vertex targets."""
         s = self._gradients[chunk]
         k = len(s)
         mean = (self._average @ np.moveaxis(s, 0, 1).reshape(s.shape[1], k * 9)).reshape(self.m, k, 3, 3)
         mean = mean.transpose(1, 0, 2, 3)
         mean[:, ~self.paired] = np.eye(3)
-        return (mean - np.eye(3)) @ self._projectors
+        return (mean - np.eye(3)) @ self._projectors, None
 
 
 class SampledTargets:
@@ -115,18 +125,27 @@ class SampledTargets:
         self.weight = area * np.where(self.paired, weights.wd, weights.wi)
         self._g, self._sample, self._carry, self._deltas = g, sample, carry, source_deltas
         self.m, self.n = len(faces), sample.shape[0]
+        # Ev per vertex: a third of each adjacent face's area, and the area-weighted mean of their maps J_f.
+        share = sp.csr_matrix((np.repeat(area / 3, 3), (faces.ravel(), np.repeat(np.arange(self.m), 3))),
+                              shape=(self.n, self.m))
+        vertex_area = np.asarray(share.sum(axis=1)).ravel()
+        self.vertex_weight = weights.wv * vertex_area * sampled
+        mean = sp.diags(1.0 / np.maximum(vertex_area, 1e-300)) @ share
+        self._vertex_carry = (mean @ carry.reshape(self.m, 9)).reshape(self.n, 3, 3)
 
     def __len__(self) -> int:
         return len(self._deltas)
 
-    def __call__(self, chunk: slice) -> np.ndarray:
+    def __call__(self, chunk: slice) -> tuple[np.ndarray, np.ndarray]:
+        """Departures `(c, m, 3, 3)` of key shapes `chunk` (zero where the source does not reach) and the
+        vertex targets ``J_v d_v`` `(c, n, 3)` of Ev."""
         d = self._deltas[chunk]
         k = len(d)
         moved = self._sample @ np.moveaxis(d, 0, 1).reshape(d.shape[1], 3 * k)  # (n, k·3)
         rows = (self._g @ moved).reshape(self.m, 3, k, 3)  # [f, c, shape, r] = (D E⁺)[r, c]
         out = self._carry[None] @ rows.transpose(2, 0, 3, 1)
         out[:, ~self.paired] = 0.0
-        return out
+        return out, np.einsum("vij,vkj->kvi", self._vertex_carry, moved.reshape(self.n, k, 3))
 
 
 class Transfer:
@@ -147,6 +166,9 @@ class Transfer:
         a = np.zeros(n) if anchor is None else weights.anchor * anchor
         k = self._rhs_face @ self.g + pos * weights.wl * (self.landmark_matrix.T @ self.landmark_matrix)
         k = k + sp.diags(pos * (a + 1e-9))  # the ridge pins parts that nothing else reaches
+        self._pos_wv = None if targets.vertex_weight is None else pos * targets.vertex_weight
+        if self._pos_wv is not None:
+            k = k + sp.diags(self._pos_wv)
         self._pos_wl = pos * weights.wl
         self.n, self.m = n, m
         self.matrix = k.tocsc()
@@ -154,9 +176,12 @@ class Transfer:
 
     def rhs(self, chunk: slice, landmark_motion: np.ndarray) -> np.ndarray:
         """Right-hand sides `(n, 3c)` for the key shapes `chunk`, with landmark motion `(k,51,3)`."""
-        departures = to_rows(self.targets(chunk))  # (c, 3m, 3)
+        departures, positions = self.targets(chunk)
+        departures = to_rows(departures)  # (c, 3m, 3)
         c = len(departures)
         b = self._rhs_face @ np.moveaxis(departures, 0, 1).reshape(3 * self.m, 3 * c)
+        if positions is not None:
+            b += self._pos_wv[:, None] * np.moveaxis(positions, 0, 1).reshape(self.n, 3 * c)
         if self._pos_wl:
             b += self._pos_wl * (self.landmark_matrix.T @ np.moveaxis(landmark_motion[chunk], 0, 1).reshape(-1, 3 * c))
         return b

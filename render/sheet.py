@@ -81,6 +81,8 @@ def _face_region(model: BlendshapeModel) -> np.ndarray:
 
 
 def grid(tiles: list, columns: int) -> np.ndarray:
+    """Tiles row by row, `columns` a row (fewer when there are fewer tiles)."""
+    columns = max(1, min(columns, len(tiles)))
     h, w = tiles[0].shape[:2]
     rows = -(-len(tiles) // columns)
     # cells past the last tile take the tiles' own background, so a short last row does not read as black holes

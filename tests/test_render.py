@@ -115,12 +115,18 @@ def test_sheet_and_render_verbs_write_pictures(tmp_path, capsys, ict):
     save_model(tmp_path / "rig.glb", rig)
     assert main(["sheet", str(tmp_path / "rig.glb"), "-o", str(tmp_path / "sheet.png"), "--tile", "128"]) == 0
     sheet = cv2.imread(str(tmp_path / "sheet.png"))
-    assert sheet.shape == (128, 8 * 128, 3)
+    assert sheet.shape == (128, 4 * 128, 3)  # no empty cells: four tiles, four columns
     tiles = [sheet[:, i * 128:(i + 1) * 128, :].astype(int) for i in range(4)]
     assert all(np.abs(t - tiles[0]).max() > 30 for t in tiles[1:])  # each shape looks different from the neutral
     assert main(["sheet", str(tmp_path / "rig.glb"), "--compare", str(tmp_path / "rig.glb"),
                  "-o", str(tmp_path / "cmp.png"), "--tile", "96"]) == 0
     assert cv2.imread(str(tmp_path / "cmp.png")).shape == (96, 4 * 2 * 96, 3)
+    assert main(["sheet", str(tmp_path / "rig.glb"), "-o", str(tmp_path / "left.png"), "--tile", "128",
+                 "--view", "left"]) == 0
+    left = cv2.imread(str(tmp_path / "left.png")).astype(int)
+    face = np.abs(left[:, :128] - sheet[:, :128]).max(axis=2) > 40
+    assert face.mean() > 0.05  # the profile is another picture than the front
+    assert main(["sheet", str(tmp_path / "rig.glb"), "-o", str(tmp_path / "x.png"), "--view", "up"]) == 2
     (tmp_path / "w.json").write_text('{"jawOpen": 0.5}')
     assert main(["render", str(tmp_path / "rig.glb"), "--weights", str(tmp_path / "w.json"),
                  "-o", str(tmp_path / "one.png")]) == 0
