@@ -18,6 +18,7 @@ from .correspondence import correspondences, vertex_samples
 from .errors import InputError
 from .gradients import deformation_gradients, face_areas, gradient_operator, local_maps, vertex_normals
 from .landmark_motion import carried_motion, part_maps
+from .parts import jaw_motion, part_kinds, part_motion
 from .landmarks import Landmarks, dlib
 from .model import BlendshapeModel
 from .quality import shape_report
@@ -83,6 +84,12 @@ def upsample(vertices, faces, options: Options, length_of_eye: float):
     return vertices, faces, levels
 
 
+def _rotation_of(m: np.ndarray) -> np.ndarray:
+    """The rotation of a linear map's polar decomposition."""
+    u, _, vt = np.linalg.svd(m)
+    return u @ np.diag([1, 1, np.sign(np.linalg.det(u @ vt))]) @ vt
+
+
 def correspond(vertices: np.ndarray, faces: np.ndarray, registered: np.ndarray, landmark_faces: np.ndarray,
                landmarks: np.ndarray, source: "Source", options: Options):
     """Step 3 (eq. 14) and what the transfer needs of it, for the aligned avatar `(n,3)`, its registration
@@ -120,9 +127,39 @@ class Source:
         self.landmark_motion = model.landmark_deltas()
 
     @cached_property
+    def jaw(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The rigid motion of the source's jaw in each key shape (`parts.jaw_motion`)."""
+        return jaw_motion(self.model)
+
+    @cached_property
     def gradients(self) -> np.ndarray:
         """Deformation gradients `(k, m, 3, 3)` of every key shape on the skin faces (eq. 7)."""
         return deformation_gradients(self.model.neutral, self.model.neutral + self.model.deltas, self.faces)
+
+
+def _carried_jaw(source: Source, mouth: np.ndarray, points: np.ndarray):
+    """The source jaw's rigid motion ``x -> R x + t`` carried onto the avatar's mouth, whose part map is `mouth`
+    (`part_maps`): the rotation turned into the avatar's frame, the motion of each point taken from the source
+    point the mouth's map puts there. Exact on the source itself."""
+    if source.jaw is None:
+        return None
+    r, t = source.jaw
+    q = _rotation_of(mouth)
+    c_s, c_a = source.landmarks[PARTS["mouth"]].mean(axis=0), points[PARTS["mouth"]].mean(axis=0)
+    turned = q @ r @ q.T
+    # x' = Q R Qᵀ (x − c_a) + c_a + M (R c_s + t − c_s)
+    shift = c_a + (c_s @ np.transpose(r, (0, 2, 1)) + t - c_s) @ mouth.T
+    return turned, shift - c_a @ np.transpose(turned, (0, 2, 1))
+
+
+def _part_report(avatar: BlendshapeModel, kind: np.ndarray) -> dict:
+    """Vertices of each kind per named part, e.g. ``{"teeth": {"jaw": 2200, "still": 2212}}``."""
+    out = {}
+    for k, name in enumerate(avatar.part_names):
+        kinds, counts = np.unique(kind[avatar.vertex_part == k].astype(str), return_counts=True)
+        if len(kinds):
+            out[name] = {str(a): int(b) for a, b in zip(kinds, counts)}
+    return out
 
 
 def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options: Options | None = None,
@@ -150,7 +187,7 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
     avatar.check_finite("avatar")
     avatar.landmarks.validate(avatar.n_vertices, len(avatar.faces), "avatar landmarks")
 
-    # The face's part only: other parts (eyeballs, a hat) carry no landmarks and stay as they are.
+    # The face's part only: other parts (eyeballs, teeth, a hat) carry no landmarks; they move by kind below.
     comp_faces = face_component(avatar)
     used = np.unique(avatar.faces[comp_faces])
     remap = np.full(avatar.n_vertices, -1)
@@ -189,9 +226,22 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
     lap("factorise")
     k = source.model.n_shapes
     solved = transfer.solve(motion, progress=lambda i, n: say("transfer", i, n))
-    deltas = np.zeros((k, avatar.n_vertices, 3))
-    deltas[:, used] = sim.inverse_vectors(solved[:, :n_original])
     lap("transfer")
+
+    # The other parts: eyeballs turn, the lower teeth follow the chin, what touches the skin follows it.
+    everything = sim.apply(avatar.neutral)
+    skin = np.zeros(avatar.n_vertices, dtype=bool)
+    skin[used] = True
+    kind = part_kinds(everything, avatar.faces, skin, aligned_points, avatar.part_names, avatar.vertex_part)
+    aligned = np.zeros((k, avatar.n_vertices, 3))
+    aligned[:, used] = solved[:, :n_original]
+    if not skin.all():
+        maps = part_maps(source.landmarks, aligned_points, {part: np.eye(3) for part in PARTS})
+        eyes = {side: _rotation_of(maps[f"eye_{side}"]).T for side in ("left", "right")}
+        aligned = part_motion(everything, avatar.faces, kind, aligned, source.model.names, aligned_points, eyes,
+                              _carried_jaw(source, maps["mouth"], aligned_points))
+    deltas = sim.inverse_vectors(aligned)
+    lap("parts")
     if not np.isfinite(deltas).all():
         raise InputError("the transfer produced non-finite vertices; check the avatar mesh (retarget info)")
 
@@ -202,6 +252,7 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
         "avatar": {"vertices": avatar.n_vertices, "faces": len(avatar.faces), "face_part_vertices": int(len(used)),
                    "upsample_levels": levels, "scale_to_source": sim.scale},
         "unpaired_faces": int((~targets.paired).sum()),
+        "parts": _part_report(avatar, kind),
         "timings_s": timings,
         "per_shape_ms": round(1000 * timings["transfer"] / k, 2),
         "shapes": shape_report(rig, source.model),

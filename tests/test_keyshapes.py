@@ -232,3 +232,67 @@ def test_paper_method_beats_sumner_against_ground_truth(truth_results, warp, bou
     assert paper["mean"] <= 0.9 * sumner["mean"], (paper, sumner)
     assert paper["mean"] <= bound, paper
     assert paper["blink"] <= 0.2 and 0.75 <= paper["jaw"] <= 1.33, paper
+
+
+@pytest.fixture(scope="module")
+def whole_head(ict, source):
+    """The whole ICT head as an avatar (skin, eyeballs, teeth, gums and tongue, lashes...), its own shapes the truth."""
+    avatar = BlendshapeModel(ict.neutral, ict.faces, landmarks=ict.landmarks, part_names=ict.part_names,
+                             vertex_part=ict.vertex_part)
+    return generate(avatar, source)
+
+
+def _part(ict, name):
+    return ict.vertex_part == ict.part_names.index(name)
+
+
+def test_lower_teeth_follow_the_jaw_rigidly(ict, whole_head):
+    rig, report = whole_head
+    teeth = _part(ict, "teeth")
+    assert report["parts"]["teeth"] == {"jaw": 2204, "still": 2208}  # ICT's 16 lower and 16 upper teeth
+    for name, bound in (("jawOpen", 0.1), ("jawLeft", 0.15)):
+        i = ict.index(name)
+        truth = ict.deltas[i, teeth]
+        assert np.linalg.norm(rig.deltas[i, teeth] - truth) / np.linalg.norm(truth) < bound, name
+    # the upper teeth stay with the skull, and no teeth move in a blink
+    upper = teeth & (np.linalg.norm(ict.deltas[ict.index("jawOpen")], axis=1) < 1e-4)
+    assert np.abs(rig.deltas[:, upper]).max() < 1e-9
+    assert np.abs(rig.deltas[ict.index("eyeBlink_L"), teeth]).max() < 1e-4
+
+
+def test_eyeballs_turn_rigidly_for_the_look_shapes_only(ict, whole_head):
+    from scipy.spatial.transform import Rotation
+
+    from keyshapes.parts import EYE_LOOK_DEGREES
+
+    rig, _ = whole_head
+    left, right = _part(ict, "eyeball_left"), _part(ict, "eyeball_right")
+    rest = ict.neutral[left]
+    for name, axis in (("eyeLookUp_L", 1), ("eyeLookOut_L", 0)):
+        moved = rest + rig.deltas[ict.index(name), left]
+        centred = lambda x: x - x.mean(axis=0)  # noqa: E731
+        turn, rssd = Rotation.align_vectors(centred(moved), centred(rest))
+        assert rssd < 1e-6 * len(rest)  # rigid
+        assert np.degrees(turn.magnitude()) == pytest.approx(EYE_LOOK_DEGREES[name[7:-2]], abs=0.5)
+        front = rest[:, 2] > np.quantile(rest[:, 2], 0.9)  # the iris: up, and out (+x, the subject's left)
+        assert rig.deltas[ict.index(name), left][front][:, axis].mean() > 2e-3
+        assert np.abs(rig.deltas[ict.index(name), right]).max() == 0
+    for name in ("jawOpen", "eyeBlink_L", "mouthSmile_L"):
+        assert np.abs(rig.deltas[ict.index(name)][left | right]).max() == 0
+
+
+def test_parts_that_touch_the_skin_do_not_tear(ict, whole_head):
+    from keyshapes.closest import Surface
+
+    rig, report = whole_head
+    assert report["parts"]["eyelashes_left"] == {"follow": 684}
+    lashes = np.flatnonzero(_part(ict, "eyelashes_left"))
+    skin = ict.faces[ict.surface_faces()]
+    for name in ("eyeBlink_L", "eyeWide_L", "browInnerUp_L"):
+        shape = ict.neutral + rig.deltas[ict.index(name)]
+        before = np.linalg.norm(Surface(ict.neutral, skin).closest(ict.neutral[lashes])[0] - ict.neutral[lashes], axis=1)
+        after = np.linalg.norm(Surface(shape, skin).closest(shape[lashes])[0] - shape[lashes], axis=1)
+        root = before < np.quantile(before, 0.2)  # the lashes' roots, on the lid
+        # left behind, the roots would be the lid's travel away (10 mm in a blink); following, they stay on it
+        change = np.abs(after - before)[root]
+        assert np.median(change) < 5e-5 and change.max() < 1e-3, (name, np.median(change), change.max())
