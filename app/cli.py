@@ -405,6 +405,8 @@ def cmd_landmarks(args) -> int:
     low = int((found.confidence < 0.3).sum())
     print(f"{args.output}: 51 landmarks (detector score {found.score:.2f}, mean confidence "
           f"{found.confidence.mean():.2f}{f', {low} below 0.3: check them' if low else ''})")
+    for line in found.warnings:
+        print(f"  warning: {line}".replace("AVATAR", str(args.avatar)).replace("FILE", str(args.output)))
     return 0
 
 

@@ -15,7 +15,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from keyshapes.errors import InputError
-from keyshapes.landmarks import Landmarks
+from keyshapes.landmarks import NAMES, Landmarks, dlib
 from keyshapes.model import BlendshapeModel
 from keyshapes.closest import barycentric
 from render.camera import Intrinsics, look_at_model
@@ -29,6 +29,7 @@ class AutoLandmarks:
     score: float             # the detector's score of the chosen view
     rotation: np.ndarray     # model rotation of the chosen view (face toward +z, up +y)
     image: np.ndarray        # the chosen view with the 68 points drawn
+    warnings: list           # one line per contour point that sits off its contour (contour_warnings)
 
 
 def candidate_rotations(step_deg: float = 45.0) -> np.ndarray:
@@ -46,6 +47,13 @@ def candidate_rotations(step_deg: float = 45.0) -> np.ndarray:
     return np.array(out)
 
 
+# Each opening's two corners and the contour points between them that a ray can pass through (scheme indices).
+OPENINGS = [
+    (np.array([dlib(36), dlib(39)]), np.array([dlib(i) for i in (37, 38, 40, 41)])),
+    (np.array([dlib(42), dlib(45)]), np.array([dlib(i) for i in (43, 44, 46, 47)])),
+    (np.array([dlib(60), dlib(64)]), np.array([dlib(i) for i in (61, 62, 63, 65, 66, 67)])),
+]
+SLIT_DEPTH = 0.25  # an opening's widths behind its corners: deeper than any lid or lip curves back
 MIN_SCORE = 0.5  # HOG scores of statues and clay heads run 1-2; animal heads give false faces under 0.5
 
 
@@ -91,13 +99,13 @@ def find_landmarks(ctx, avatar: BlendshapeModel, detector=None, size: int = 640)
     marks, confidence = cast_to_mesh(centred, points, k, r, t, found[1])
     for p in detector.landmarks(gray, found[0]):
         cv2.circle(image, (int(p[0]), int(p[1])), 2, (60, 230, 90), -1, cv2.LINE_AA)
-    return AutoLandmarks(marks, confidence, float(found[1]), best_rot, image)
+    warnings = contour_warnings(marks.positions(centred.neutral, centred.faces))
+    return AutoLandmarks(marks, confidence, float(found[1]), best_rot, image, warnings)
 
 
 def separate(points: np.ndarray, min_px: float = 1.0) -> np.ndarray:
     """On a closed mouth the detector puts upper and lower inner-lip points on the same pixel; a landmark needs
     its own point, so coincident upper/lower pairs are moved apart vertically (upper up, lower down)."""
-    from keyshapes.landmarks import dlib
 
     out = points.copy()
     for upper, lower in ((61, 67), (62, 66), (63, 65)):
@@ -106,6 +114,31 @@ def separate(points: np.ndarray, min_px: float = 1.0) -> np.ndarray:
         if gap < min_px:
             mid = 0.5 * (out[a, 1] + out[b, 1])
             out[a, 1], out[b, 1] = mid - 0.5 * min_px, mid + 0.5 * min_px
+    return out
+
+
+# Closed contours (dlib numbering, in order) and the pair of corners that gives each its size.
+CONTOURS = [(range(36, 42), (36, 39)), (range(42, 48), (42, 45)), (range(48, 60), (48, 54)), (range(60, 68), (60, 64))]
+OFF_CURVE = 0.3  # a contour point farther than this many contour widths from its neighbours' midpoint is suspect
+
+
+def contour_warnings(points: np.ndarray) -> list:
+    """One line for each eye or lip contour point of the 51 `(51,3)` that sits far from the curve through its two
+    neighbours (its distance from their midpoint, in widths of its contour): a point cast through a slit onto
+    what lies behind it, or a detector's slip. Corners are left out: they stand out of their neighbours' line
+    on every face."""
+    out = []
+    for loop, (a, b) in CONTOURS:
+        idx = [dlib(i) for i in loop]
+        width = np.linalg.norm(points[dlib(a)] - points[dlib(b)])
+        for j, i in enumerate(idx):
+            if i in (dlib(a), dlib(b)):
+                continue
+            mid = 0.5 * (points[idx[j - 1]] + points[idx[(j + 1) % len(idx)]])
+            off = np.linalg.norm(points[i] - mid) / width
+            if off > OFF_CURVE:
+                out.append(f"landmark {NAMES[i]} sits {off:.2f} contour widths off its neighbours' curve; "
+                           "check it with 'retarget landmarks pick AVATAR --from FILE'")
     return out
 
 
@@ -133,9 +166,23 @@ def cast_to_mesh(model: BlendshapeModel, points: np.ndarray, k: Intrinsics, r: n
     if front.sum() < 10:
         raise InputError("the detected landmarks do not fall on the avatar; place them with 'retarget landmarks pick'")
     # A ray through an opening (an open mouth, an eye hole) misses or meets the inside of the head: take the
-    # surface point nearest to where the ray passes at the depth of the other landmarks.
-    p = dirs * np.where(front, t_hit, np.median(t_hit[front]))[:, None]
+    # surface point nearest to where the ray passes at the depth of the other landmarks. A lid or inner-lip
+    # point whose ray goes through the slit and on to the socket or the mouth behind it is one too: its hit
+    # lies deeper than the corners of its own opening, and its point belongs on the margin of the slit, the
+    # surface nearest to where the ray crosses the corners' depth.
+    depth = np.where(front, t_hit, np.median(t_hit[front]))
     gap = ~front
+    for corners, rim in OPENINGS:
+        ok = front[corners]
+        if not ok.any():
+            continue
+        ref = t_hit[corners][ok].mean()
+        width = np.linalg.norm(dirs[corners[0]] * t_hit[corners[0]] - dirs[corners[1]] * t_hit[corners[1]]) \
+            if ok.all() else np.inf
+        through = front[rim] & (t_hit[rim] > ref + SLIT_DEPTH * width)
+        depth[rim[through]] = ref
+        gap[rim[through]] = True
+    p = dirs * depth[:, None]
     if gap.any():
         near = scene.compute_closest_points(o3d.core.Tensor(p[gap].astype(np.float32)))
         p[gap] = near["points"].numpy()

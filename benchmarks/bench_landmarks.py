@@ -29,3 +29,19 @@ for name, turn in (("facing +z", np.eye(3)), ("facing +x", np.array([[0, 0, 1], 
     err = np.linalg.norm(got - true, axis=1) / np.linalg.norm(true[dlib(36)] - true[dlib(45)])
     print(f"ICT head {name:18s} error / inter-ocular: median {np.median(err):.3f}, mean {err.mean():.3f}, "
           f"worst {err.max():.3f}; detector score {found.score:.2f}; {seconds:.1f} s")
+
+# Other faces than ICT's generic one (ICT identities), with eye sockets but no eyeballs: the lid points' rays
+# pass through the slit; how far from the lid margin they land, in eye widths.
+from keyshapes.ict import with_identity  # noqa: E402
+
+model = load_ict(ict_dir())
+lids = [dlib(i) for i in (37, 38, 40, 41, 43, 44, 46, 47)]
+for identity in (0, 1, 3, 9):
+    person = with_identity(model, ict_dir(), identity)
+    keep = [person.part_names.index(p) for p in ("face", "head_and_neck", "eye_socket_left", "eye_socket_right")]
+    head, _ = person.restricted(np.flatnonzero(np.isin(person.vertex_part[person.faces], keep).all(axis=1)))
+    found = find_landmarks(ctx, BlendshapeModel(head.neutral, head.faces))
+    got, true = found.landmarks.positions(head.neutral, head.faces), person.landmark_positions()
+    err = np.linalg.norm(got[lids] - true[lids], axis=1) / np.linalg.norm(true[dlib(36)] - true[dlib(39)])
+    print(f"identity {identity}, empty sockets: lid points off the lid by median {np.median(err):.2f}, worst "
+          f"{err.max():.2f} eye widths; {len(found.warnings)} contour warnings")

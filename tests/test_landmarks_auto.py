@@ -75,3 +75,29 @@ def test_landmarks_verb(tmp_path, capsys):
     assert len(load_landmarks(tmp_path / "l.json", avatar.faces, avatar.n_vertices).face) == 51
     assert main(["landmarks", "auto", str(avatar_path("goathead")), "-o", str(tmp_path / "g.json")]) == 2
     assert "landmarks pick" in capsys.readouterr().err and not (tmp_path / "g.json").exists()
+
+
+def test_lid_points_stay_on_the_lids_of_empty_sockets(ctx, ict):
+    """Another face than ICT's generic one, with eye sockets but no eyeballs: the rays of the lid points pass
+    through the slit; they belong on the lid margin, not on the socket a centimetre behind."""
+    from app.data import ict_dir
+    from app.landmarks_auto import contour_warnings
+    from keyshapes.ict import with_identity
+
+    person = with_identity(ict, ict_dir(), 1)
+    keep = [person.part_names.index(p) for p in ("face", "head_and_neck", "eye_socket_left", "eye_socket_right")]
+    head, _ = person.restricted(np.flatnonzero(np.isin(person.vertex_part[person.faces], keep).all(axis=1)))
+    found = find_landmarks(ctx, BlendshapeModel(head.neutral, head.faces))
+    got = found.landmarks.positions(head.neutral, head.faces)
+    true = person.landmark_positions()
+    lids = [dlib(i) for i in (37, 38, 40, 41, 43, 44, 46, 47)]
+    err = np.linalg.norm(got[lids] - true[lids], axis=1) / np.linalg.norm(true[dlib(36)] - true[dlib(39)])
+    # measured: 0.02-0.12 eye widths (cast through the slit, before: 0.86-1.14)
+    assert err.max() < 0.25, err.round(2)
+    assert found.warnings == []
+    # a lid point pushed back into the socket is reported, by name
+    moved = true.copy()
+    moved[dlib(38)] += 0.5 * np.linalg.norm(true[dlib(36)] - true[dlib(39)]) * np.array([0, 0, -1.0])
+    lines = contour_warnings(moved)
+    assert any("dlib 38)" in line for line in lines)
+    assert all(any(f"dlib {i})" in line for i in (37, 38, 39)) for line in lines)  # it and its neighbours only
