@@ -1,5 +1,9 @@
 """Rigs as GLB: one mesh, one primitive, key shapes as morph targets named in ``mesh.extras.targetNames``
-(the convention Blender and three.js read). Landmarks ride along in ``mesh.extras.retarget_landmarks``.
+(the convention Blender and three.js read). Landmarks ride along in ``mesh.extras.retarget_landmarks``; a
+texture is embedded as PNG, the base colour of the primitive's material.
+
+glTF's texture coordinates start at the image's top-left (v down); the model's follow OpenGL (v up, as
+trimesh reads OBJ and PLY), so v is flipped on the way out and back.
 
 Positions and deltas are float32, as glTF requires, so a rig round-trips bit-for-bit within float32.
 """
@@ -44,7 +48,7 @@ def save_glb(path, model: BlendshapeModel) -> None:
 
     attributes = g.Attributes(POSITION=add(model.neutral.astype(np.float32), _ARRAY_BUFFER, "VEC3", True))
     if model.uv is not None:
-        attributes.TEXCOORD_0 = add(model.uv.astype(np.float32), _ARRAY_BUFFER, "VEC2")
+        attributes.TEXCOORD_0 = add((model.uv * [1, -1] + [0, 1]).astype(np.float32), _ARRAY_BUFFER, "VEC2")
     indices = add(model.faces.astype(np.uint32).ravel(), _ELEMENT_ARRAY_BUFFER, "SCALAR")
     targets = [
         g.Attributes(POSITION=add(d.astype(np.float32), _ARRAY_BUFFER, "VEC3", True)) for d in model.deltas
@@ -52,8 +56,23 @@ def save_glb(path, model: BlendshapeModel) -> None:
     extras = {"targetNames": list(model.names)}
     if model.landmarks is not None:
         extras["retarget_landmarks"] = model.landmarks.to_json()
+    materials, images, textures = [], [], []
+    if model.texture is not None and model.uv is not None:
+        import cv2
+
+        channels = model.texture.shape[2] if model.texture.ndim == 3 else 1
+        bgr = cv2.cvtColor(model.texture, cv2.COLOR_RGBA2BGRA if channels == 4 else cv2.COLOR_RGB2BGR)
+        png = cv2.imencode(".png", bgr)[1].tobytes()
+        offset = sum(len(b) for b in blobs)
+        blobs.append(png + b"\0" * (-len(png) % 4))
+        views.append(g.BufferView(buffer=0, byteOffset=offset, byteLength=len(png)))
+        images.append(g.Image(bufferView=len(views) - 1, mimeType="image/png"))
+        textures.append(g.Texture(source=0))
+        materials.append(g.Material(pbrMetallicRoughness=g.PbrMetallicRoughness(
+            baseColorTexture=g.TextureInfo(index=0), metallicFactor=0.0, roughnessFactor=0.8)))
     mesh = g.Mesh(
-        primitives=[g.Primitive(attributes=attributes, indices=indices, targets=targets or None)],
+        primitives=[g.Primitive(attributes=attributes, indices=indices, targets=targets or None,
+                                material=0 if materials else None)],
         weights=[0.0] * model.n_shapes or None,
         extras=extras,
     )
@@ -61,6 +80,7 @@ def save_glb(path, model: BlendshapeModel) -> None:
     gltf = g.GLTF2(
         scene=0, scenes=[g.Scene(nodes=[0])], nodes=[g.Node(mesh=0, name="avatar")], meshes=[mesh],
         buffers=[g.Buffer(byteLength=len(binary))], bufferViews=views, accessors=accessors,
+        materials=materials, images=images, textures=textures,
         asset=g.Asset(generator="rgbd-retarget", version="2.0"),
     )
     gltf.set_binary_blob(binary)
@@ -98,11 +118,34 @@ def load_glb(path) -> BlendshapeModel:
         if targets else np.zeros((0, len(neutral), 3))
     extras = mesh.extras or {}
     names = list(extras.get("targetNames") or [f"shape{i}" for i in range(len(deltas))])
-    uv = read(prim.attributes.TEXCOORD_0).astype(np.float64) if prim.attributes.TEXCOORD_0 is not None else None
+    uv = read(prim.attributes.TEXCOORD_0).astype(np.float64) * [1, -1] + [0, 1] \
+        if prim.attributes.TEXCOORD_0 is not None else None
+    texture = _base_color(gltf, prim, blob)
     landmarks = None
     if "retarget_landmarks" in extras:
         import json
 
         landmarks = parse_landmarks(json.dumps(extras["retarget_landmarks"]), faces, str(path))
-    return BlendshapeModel(neutral, faces, deltas.astype(np.float64), names, landmarks=landmarks, uv=uv)
+    return BlendshapeModel(neutral, faces, deltas.astype(np.float64), names, landmarks=landmarks, uv=uv,
+                           texture=texture)
+
+
+def _base_color(gltf, prim, blob) -> np.ndarray | None:
+    """The primitive's embedded base-colour image as RGB(A) `(h, w, c)` uint8, or None."""
+    import cv2
+
+    try:
+        tex = gltf.materials[prim.material].pbrMetallicRoughness.baseColorTexture
+        image = gltf.images[gltf.textures[tex.index].source]
+        view = gltf.bufferViews[image.bufferView]
+    except (TypeError, AttributeError, IndexError):
+        return None
+    start = view.byteOffset or 0
+    data = np.frombuffer(blob, dtype=np.uint8, count=view.byteLength, offset=start)
+    decoded = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    if decoded is None:
+        return None
+    if decoded.ndim == 2:
+        return cv2.cvtColor(decoded, cv2.COLOR_GRAY2RGB)
+    return cv2.cvtColor(decoded, cv2.COLOR_BGRA2RGBA if decoded.shape[2] == 4 else cv2.COLOR_BGR2RGB)
 

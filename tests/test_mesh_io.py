@@ -125,3 +125,40 @@ def test_folder_needs_a_neutral(tmp_path):
     with pytest.raises(InputError, match="--neutral"):
         load_obj_folder(tmp_path)
     assert load_obj_folder(tmp_path, neutral="a.obj").n_shapes == 0
+
+
+def test_several_textures_become_one_atlas_and_ride_in_the_rig(tmp_path):
+    """A scene of two objects, each with its own material and image: one texture, UVs that sample the same
+    colours, and a rig GLB that carries both (glTF's v-down coordinates on the way out and back)."""
+    from PIL import Image
+
+    from keyshapes.model_io import load_model, save_model
+
+    red, blue = np.zeros((32, 64, 3), np.uint8), np.zeros((16, 16, 3), np.uint8)
+    red[:, :32], red[:, 32:] = (255, 0, 0), (255, 255, 0)  # left half red, right half yellow (RGB)
+    blue[:] = (0, 0, 255)
+    scene = trimesh.Scene()
+    for name, image, shift, uv in (("one", red, 0, [[0.1, 0.5], [0.9, 0.5], [0.9, 0.9], [0.1, 0.9]]),
+                                   ("two", blue, 2, [[0.5, 0.5]] * 4)):
+        quad = trimesh.Trimesh([[0, 0, shift], [1, 0, shift], [1, 1, shift], [0, 1, shift]], [[0, 1, 2], [0, 2, 3]],
+                               process=False)
+        quad.visual = trimesh.visual.TextureVisuals(uv=np.array(uv), image=Image.fromarray(image))
+        scene.add_geometry(quad, geom_name=name, node_name=name)
+    scene.export(tmp_path / "m.glb")
+    m = load_mesh(tmp_path / "m.glb")
+    assert m.texture is not None and m.uv is not None and len(m.part_names) == 2
+
+    def colour(model, vertex):
+        h, w = model.texture.shape[:2]
+        u, v = model.uv[vertex]
+        return tuple(int(c) for c in model.texture[int((1 - v) * h - 0.5), int(u * w - 0.5), :3])
+
+    one = np.flatnonzero(m.vertex_part == m.part_names.index("one"))
+    two = np.flatnonzero(m.vertex_part == m.part_names.index("two"))
+    assert colour(m, one[0]) == (255, 0, 0) and colour(m, one[1]) == (255, 255, 0)
+    assert colour(m, two[0]) == (0, 0, 255)
+    save_model(tmp_path / "r.glb", m)
+    back = load_model(tmp_path / "r.glb")
+    np.testing.assert_array_equal(back.texture[..., :3], m.texture[..., :3])
+    np.testing.assert_allclose(back.uv, m.uv, atol=1e-6)
+    assert colour(back, two[0]) == (0, 0, 255)
