@@ -5,9 +5,12 @@ paper method beside Sumner's. Truth = the warp applied to the identity's own exp
 Per avatar and method: mean and median relative error over the shapes that move the skin (drift included), the
 mean with each shape's mean translation removed, the eyelid gap left at eyeBlink (0 = shut; the truth's in
 brackets), jawOpen's opening over the truth's, and the five worst shapes. Then the issue's checks.
+
+`--sheets DIR` also writes paper | sumner | truth sheets of the first identity's cartoon, muzzle and muzzle with
+side-facing eyes (three-quarter view) there: the README's pictures.
 """
 
-import sys
+import argparse
 
 import numpy as np
 from common import machine, private_cache
@@ -20,12 +23,19 @@ from keyshapes.ict import load_ict  # noqa: E402
 from keyshapes.pipeline import Options, Source, generate  # noqa: E402
 from keyshapes.quality import blink_ratio, jaw_ratio  # noqa: E402
 
-IDENTITIES = [int(a) for a in sys.argv[1].split(",")] if len(sys.argv) > 1 else [1, 5]
+parser = argparse.ArgumentParser()
+parser.add_argument("identities", nargs="?", default="1,5", help="ICT identities, comma-separated")
+parser.add_argument("--sheets", metavar="DIR", help="write paper | sumner | truth sheets here")
+ARGS = parser.parse_args()
+IDENTITIES = [int(a) for a in ARGS.identities.split(",")]
+SHEETS = ARGS.sheets
+SHEET_SHAPES = ["eyeBlink_L", "jawOpen", "mouthFunnel", "mouthSmile_L", "browInnerUp_L", "eyeSquint_L"]
 TARGETS = {"none": 0.08, "cartoon": 0.20, "muzzle": 0.35}
 
 
-def measure(c, source, method):
+def measure(c, source, method, rigs):
     rig, _ = generate(c.avatar, source, Options(method=method))
+    rigs[method] = rig
     movers = c.movers
     e = relative_errors(rig.deltas, c.truth)[movers]
     centred = relative_errors(rig.deltas, c.truth, centred=True)[movers]
@@ -40,6 +50,17 @@ def measure(c, source, method):
     }
 
 
+def sheet(path, rigs):
+    from render.context import headless_context
+    from render.images import save_png
+    from render.sheet import compare_sheet
+
+    picked = [r.with_shapes(r.deltas[[r.index(n) for n in SHEET_SHAPES]], SHEET_SHAPES) for r in rigs]
+    save_png(path, compare_sheet(headless_context(), picked, ["paper", "sumner", "truth"], tile=200, columns=2,
+                                 view="three-quarter"))
+    print(f"wrote {path}")
+
+
 def main():
     model = load_ict(ict_dir())
     source = Source(model)
@@ -51,12 +72,17 @@ def main():
         for warp in [None, *WARPS]:
             for fraction in (None, 1 / 3):
                 c = case(skin, warp, fraction)
+                rigs = {}
                 for method in ("paper", "sumner"):
-                    r = rows[identity, warp or "none", fraction, method] = measure(c, source, method)
+                    r = rows[identity, warp or "none", fraction, method] = measure(c, source, method, rigs)
                     worst = ", ".join(f"{n} {v:.2f}" for n, v in r["worst"])
                     print(f"{identity:<8d} {c.name:22s} {method:6s} {r['mean']:6.3f} {r['median']:6.3f} "
                           f"{r['centred']:7.3f} {r['blink'][0]:6.2f}/{r['blink'][1]:5.2f} ({r['truth_blink']:.2f}) "
                           f"{r['jaw']:9.2f}  {worst}", flush=True)
+                if SHEETS and identity == IDENTITIES[0] and fraction is None and warp in ("cartoon", "muzzle",
+                                                                                             "muzzle_side_eyes"):
+                    sheet(f"{SHEETS}/truth-{warp.replace('_', '-')}.png", [rigs["paper"], rigs["sumner"],
+                                                                           c.truth_model()])
     print("\nchecks (paper method):")
     for (identity, warp, fraction, method), r in rows.items():
         if method != "paper":

@@ -3,6 +3,8 @@ of the query's normal, found on the surface (open3d), never snapped to a vertex.
 
 from __future__ import annotations
 
+from functools import cached_property
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -69,6 +71,22 @@ class Surface:
             o3d.core.Tensor(self.vertices.astype(np.float32)), o3d.core.Tensor(self.faces.astype(np.uint32))
         )
         self._tree = cKDTree(self.centroids)
+
+    @cached_property
+    def graph(self):
+        """The surface's edges as a sparse symmetric `(n, n)` matrix of their lengths (for path distances)."""
+        import scipy.sparse as sp
+
+        f = self.faces
+        e = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
+        w = np.linalg.norm(self.vertices[e[:, 0]] - self.vertices[e[:, 1]], axis=1)
+        n = len(self.vertices)
+        g = sp.coo_matrix((w, (e[:, 0], e[:, 1])), shape=(n, n))
+        return (g + g.T).tocsr()
+
+    @cached_property
+    def mean_edge(self) -> float:
+        return float(self.graph.data.mean())
 
     def closest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Nearest surface points `(k,3)` and their face indices `(k,)`, regardless of normals."""

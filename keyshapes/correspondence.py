@@ -26,12 +26,30 @@ def correspondences(avatar: Surface, source: Surface, max_distance: float) -> np
 
 
 def vertex_samples(registered: np.ndarray, normals: np.ndarray, source: Surface, n_source: int,
-                   max_distance: float) -> tuple[sp.csr_matrix, np.ndarray]:
+                   max_distance: float):
     """Each registered avatar vertex's closest valid source point, as a sparse interpolation `(n, n_source)`
-    (``S @ X`` evaluates a source vertex field there) and a mask `(n,)` of vertices with one within
-    `max_distance`; rows of the others are zero."""
+    (``S @ X`` evaluates a source vertex field there), a mask `(n,)` of vertices with one within
+    `max_distance` (rows of the others are zero), and `apart(a, b)`: for avatar vertex pairs `(p,)`, `(p,)`,
+    whether their two samples lie farther apart along the source's surface than three times their distance
+    in space plus two source edges (the two lips of a closed mouth touch in space and meet only at the
+    corners on the skin)."""
     point, face, ok = source.closest_valid(registered, normals, max_distance)
     corners = source.faces[face]
     bary = barycentric(point, source.vertices[corners]) * ok[:, None]
     rows = np.repeat(np.arange(len(point)), 3)
-    return sp.csr_matrix((bary.ravel(), (rows, corners.ravel())), shape=(len(point), n_source)), ok
+
+    def apart(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        from scipy.sparse.csgraph import dijkstra
+
+        graph, edge = source.graph, source.mean_edge
+        reach = 3 * np.linalg.norm(point[a] - point[b], axis=1) + 2 * edge
+        out = np.zeros(len(a), dtype=bool)
+        starts, where = np.unique(corners[a, 0], return_inverse=True)
+        for i in range(0, len(starts), 256):  # rows of distances: bounded work, bounded memory
+            block = slice(i, i + 256)
+            dist = dijkstra(graph, indices=starts[block], limit=float(reach.max()) + edge)
+            pick = np.flatnonzero((where >= i) & (where < i + 256))
+            out[pick] = dist[where[pick] - i, corners[b[pick], 0]] > reach[pick]
+        return out & ok[a] & ok[b]
+
+    return sp.csr_matrix((bary.ravel(), (rows, corners.ravel())), shape=(len(point), n_source)), ok, apart

@@ -102,11 +102,16 @@ def correspond(vertices: np.ndarray, faces: np.ndarray, registered: np.ndarray, 
         pairs = correspondences(Surface(registered, faces), source.surface, reach)
         targets = PairedTargets(pairs, len(faces), source.gradients, projectors, options.weights)
         return g, targets, source.landmark_motion  # Sumner's method has no landmark term: motion is unused
-    sample, sampled = vertex_samples(registered, vertex_normals(registered, faces), source.surface,
-                                     source.model.n_vertices, reach)
+    sample, sampled, apart = vertex_samples(registered, vertex_normals(registered, faces), source.surface,
+                                            source.model.n_vertices, reach)
     carry = local_maps(registered, vertices, faces)
     area = face_areas(vertices, faces) / source.area
-    targets = SampledTargets(g, faces, sample, sampled, carry, area, source.model.deltas, options.weights)
+    def fallback():
+        pairs = correspondences(Surface(registered, faces), source.surface, reach)
+        return PairedTargets(pairs, len(faces), source.gradients, projectors, options.weights)
+
+    targets = SampledTargets(g, faces, sample, sampled, carry, area, source.model.deltas, options.weights,
+                             registered, apart, fallback)
     priors = {part: carry[landmark_faces[idx]].mean(axis=0) for part, idx in PARTS.items()}
     return g, targets, carried_motion(part_maps(source.landmarks, landmarks, priors), source.landmark_motion)
 
@@ -252,6 +257,7 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
         "avatar": {"vertices": avatar.n_vertices, "faces": len(avatar.faces), "face_part_vertices": int(len(used)),
                    "upsample_levels": levels, "scale_to_source": sim.scale},
         "unpaired_faces": int((~targets.paired).sum()),
+        "faces_across_a_jump": int(getattr(targets, "jumps", np.zeros(0)).sum()),
         "parts": _part_report(avatar, kind),
         "timings_s": timings,
         "per_shape_ms": round(1000 * timings["transfer"] / k, 2),

@@ -12,11 +12,12 @@ Unknown: the displacement Δ `(n,3)` of the avatar's vertices for one key shape.
 What Ŝ_f is, is where the two methods differ (`PairedTargets`, `SampledTargets`): Sumner's mean of the paired
 source faces' gradients, or the paper method's, measured under the face and carried into its frame.
 
-Ev extends El from the 51 landmarks to every vertex the source reaches, at about 1/2000 of El's weight per
+Ev extends El from the 51 landmarks to every vertex the source reaches, at about 1/10,000 of El's weight per
 vertex: each vertex's own source motion d_v (sampled under it) carried into its frame J_v. Gradients fix shape,
 not position; on a coarse mesh a small error in each face's gradient adds up over the path to the nearest
 landmark. Ev ties every vertex weakly to where the source says it goes (ICT identity 1, cartoon at 1/3 of the
-faces: mean error 0.233 -> 0.177, the full-resolution cartoon 0.192 -> 0.164).
+faces: mean error 0.233 -> 0.188, at full resolution 0.192 -> 0.171). Five times heavier it gained another
+0.01 and folded the statues' stretched lips (Demosthenes' jawOpen: 84 flipped triangles against 31).
 
 Why ES and EI are measured from Ŝ: taken literally, ‖T_i − T_j‖² and ‖T_i − I‖² penalise the right answer
 (the source's own deformation varies from face to face and is not the identity) and shrink every key shape
@@ -52,7 +53,7 @@ class TransferWeights:
     wl: float = 100.0
     ws: float = 10.0
     wi: float = 1.0
-    wv: float = 0.1
+    wv: float = 0.02
     anchor: float = 1.0
 
     @staticmethod
@@ -71,6 +72,9 @@ def far_weights(vertices: np.ndarray, landmarks: np.ndarray) -> np.ndarray:
     span = np.linalg.norm(np.ptp(landmarks, axis=0))
     d, _ = cKDTree(landmarks).query(vertices)
     return np.clip((d / span - 1.0) / 0.5, 0.0, 1.0) ** 2
+
+
+JUMP = 5.0  # a source motion that changes by more than five edge lengths across one edge is a tear, not a stretch
 
 
 class PairedTargets:
@@ -117,21 +121,52 @@ class SampledTargets:
     that points forward and a blink closes along the face's axis on an eye that faces sideways (ICT identity 1,
     long muzzle: mean error 0.51 -> 0.33; muzzle with side eyes 0.66 -> 0.37).
     Departures are ``J_f (D_f E_f⁺)``: with E_f = J_f E_reg the conjugation's right factor folds into G.
+
+    *Where the sampling jumps*: a face whose corners land on two sides of an opening of the source (a statue's
+    fused lips, whose registered vertices fall on ICT's upper and lower lip) sees the opening as a tear, and its
+    sampled gradient as a stretch of ten or twenty times that folds the surface (Nefertiti's jawOpen: spikes
+    under the lip, 33 flipped triangles). Faces with an edge across which some source shape's sampled motion
+    jumps by more than `JUMP` edge lengths take Sumner's mean gradient instead (`fallback()`, built only then),
+    and their vertices drop out of Ev.
     """
 
     def __init__(self, g: sp.csr_matrix, faces: np.ndarray, sample: sp.csr_matrix, sampled: np.ndarray,
-                 carry: np.ndarray, area: np.ndarray, source_deltas: np.ndarray, weights: "TransferWeights"):
-        self.paired = sampled[faces].all(axis=1)
-        self.weight = area * np.where(self.paired, weights.wd, weights.wi)
+                 carry: np.ndarray, area: np.ndarray, source_deltas: np.ndarray, weights: "TransferWeights",
+                 registered: np.ndarray, apart, fallback=None):
         self._g, self._sample, self._carry, self._deltas = g, sample, carry, source_deltas
         self.m, self.n = len(faces), sample.shape[0]
+        self.jumps = self._jumps(faces, registered, apart)
+        self._fallback = fallback() if self.jumps.any() and fallback is not None else None
+        self.paired = sampled[faces].all(axis=1) & (~self.jumps | (self._fallback is not None))
+        self.weight = area * np.where(self.paired, weights.wd, weights.wi)
         # Ev per vertex: a third of each adjacent face's area, and the area-weighted mean of their maps J_f.
         share = sp.csr_matrix((np.repeat(area / 3, 3), (faces.ravel(), np.repeat(np.arange(self.m), 3))),
                               shape=(self.n, self.m))
         vertex_area = np.asarray(share.sum(axis=1)).ravel()
-        self.vertex_weight = weights.wv * vertex_area * sampled
+        smooth = np.ones(self.n, dtype=bool)
+        smooth[faces[self.jumps].ravel()] = False
+        self.vertex_weight = weights.wv * vertex_area * sampled * smooth
         mean = sp.diags(1.0 / np.maximum(vertex_area, 1e-300)) @ share
         self._vertex_carry = (mean @ carry.reshape(self.m, 9)).reshape(self.n, 3, 3)
+
+    def _jumps(self, faces: np.ndarray, registered: np.ndarray, apart, batch: int = 8) -> np.ndarray:
+        """`(m,)` bool: faces with an edge across which a sampled source motion changes by more than `JUMP`
+        edge lengths and whose two samples lie apart on the source's surface (`apart(a, b)`, vertex pairs)."""
+        edges = np.unique(np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1),
+                          axis=0)
+        length = np.linalg.norm(registered[edges[:, 0]] - registered[edges[:, 1]], axis=1)
+        worst = np.zeros(len(edges))
+        for start in range(0, len(self._deltas), batch):
+            d = self._deltas[start:start + batch]
+            moved = (self._sample @ np.moveaxis(d, 0, 1).reshape(d.shape[1], -1)).reshape(self.n, len(d), 3)
+            worst = np.maximum(worst, np.linalg.norm(moved[edges[:, 0]] - moved[edges[:, 1]], axis=2).max(axis=1))
+        steep = edges[worst > JUMP * np.maximum(length, 1e-300)]
+        torn = steep[apart(steep[:, 0], steep[:, 1])] if len(steep) else steep
+        vertex_torn = sp.csr_matrix((np.ones(len(torn)), (torn[:, 0], torn[:, 1])), shape=(self.n, self.n))
+        vertex_torn = vertex_torn + vertex_torn.T
+        f = faces
+        return np.asarray(vertex_torn[f[:, 0], f[:, 1]] + vertex_torn[f[:, 1], f[:, 2]]
+                          + vertex_torn[f[:, 2], f[:, 0]]).ravel() > 0
 
     def __len__(self) -> int:
         return len(self._deltas)
@@ -144,6 +179,8 @@ class SampledTargets:
         moved = self._sample @ np.moveaxis(d, 0, 1).reshape(d.shape[1], 3 * k)  # (n, k·3)
         rows = (self._g @ moved).reshape(self.m, 3, k, 3)  # [f, c, shape, r] = (D E⁺)[r, c]
         out = self._carry[None] @ rows.transpose(2, 0, 3, 1)
+        if self._fallback is not None:
+            out[:, self.jumps] = self._fallback(chunk)[0][:, self.jumps]
         out[:, ~self.paired] = 0.0
         return out, np.einsum("vij,vkj->kvi", self._vertex_carry, moved.reshape(self.n, k, 3))
 
