@@ -68,10 +68,10 @@ def main():
     wall = statistics.median(r[0] for r in runs)
     stages = {k: statistics.median(r[1]["timings_s"][k] for r in runs) for k in runs[0][1]["timings_s"]}
     per_shape = statistics.median(r[1]["per_shape_ms"] for r in runs)
-    print(f"whole run        {wall:6.2f} s   (median of 3; target <= 10 s)")
+    print(f"whole run        {wall:6.2f} s   (median of 3; target <= 5 s)")
     for k, v in stages.items():
         print(f"  {k:12s}   {v:6.3f} s")
-    print(f"per key shape    {per_shape:6.1f} ms after the factorisation (target <= 50 ms)")
+    print(f"per key shape    {per_shape:6.1f} ms after the factorisation (target <= 20 ms)")
 
     # The published way: assemble and factor the system again for every shape.
     from keyshapes.align import align_to_source
