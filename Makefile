@@ -26,7 +26,7 @@ $(VENV)/.debs:
 $(VENV)/.installed: pyproject.toml $(VENV)/.debs
 	@[ -x $(PY) ] || python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test]'
+	$(PY) -m pip install -q -e '.[test,cluster]'
 	@touch $@
 
 test: setup

@@ -55,7 +55,21 @@ def build_parser() -> argparse.ArgumentParser:
                    help="paper: landmark-guided (default); sumner: Sumner & Popovic 2004, the baseline")
     p.add_argument("-o", "--output", type=Path, required=True, help="the rig to write (.glb or .npz)")
     p.add_argument("--report", type=Path, help="write per-stage timings and per-shape quality as JSON")
+    p.add_argument("--names", choices=["ict", "arkit"], default="ict",
+                   help="ict: ICT-FaceKit's 57 names (default); arkit: ARKit's 52 (VTuber 'perfect sync')")
     p.set_defaults(run=cmd_keyshapes)
+
+    p = verbs.add_parser("batch", help="key shapes for a catalogue of avatars, here or on a Ray cluster")
+    p.add_argument("catalogue", type=Path, help="a folder of meshes with landmark files of the same stem, or a "
+                                                "CSV avatar,landmarks[,output]")
+    p.add_argument("-o", "--output", type=Path, required=True, help="folder for the rigs and report.csv")
+    p.add_argument("--address", help="join a Ray cluster (auto, or ray://host:10001); default: a local Ray")
+    p.add_argument("--workers", type=int, default=os.cpu_count(), help="local workers (default: the cores)")
+    p.add_argument("--method", choices=["paper", "sumner"], default="paper")
+    p.add_argument("--names", choices=["ict", "arkit"], default="ict")
+    p.add_argument("--source", type=Path, help="source model: ICT-FaceKit folder or a rig (default: sample ICT)")
+    p.add_argument("--report", type=Path, help="also write the report as JSON")
+    p.set_defaults(run=cmd_batch)
 
     p = verbs.add_parser("sheet", help="a labelled grid of a rig's neutral and key shapes (PNG)")
     p.add_argument("rig", type=Path)
@@ -213,6 +227,11 @@ def cmd_keyshapes(args) -> int:
     bar = Progress()
     rig, report = generate(avatar, source, Options(method=args.method), progress=bar)
     bar.done()
+    if args.names == "arkit":
+        from keyshapes.arkit import arkit_rig
+
+        rig, notes = arkit_rig(rig)
+        report["names"] = {"arkit": notes}
     save_model(args.output, rig)
     if args.report:
         with atomic_path(args.report) as tmp:
@@ -227,6 +246,36 @@ def cmd_keyshapes(args) -> int:
         s = report["shapes"]["jawOpen"]
         print(f"  jawOpen: opens {s['jaw_open_ratio']:.2f} mouth sizes (source {s['source_jaw_open_ratio']:.2f})")
     return 0
+
+
+def cmd_batch(args) -> int:
+    """Exit status: the number of avatars that failed (at most 100); 0 when every rig was made or up to date."""
+    from .batch import Interrupted, catalogue, run, summary, write_report
+    from .progress import Progress
+    from .sources import load_source
+
+    if args.workers is None or args.workers < 1:
+        raise InputError(f"--workers {args.workers}: give at least one worker")
+    items = catalogue(args.catalogue, args.output)
+    args.output.mkdir(parents=True, exist_ok=True)
+    source = load_source(args.source)
+    bar = Progress()
+    try:
+        rows = run(items, source, args.workers, args.address, args.method, args.names,
+                   progress=lambda done, failed, total: bar("batch", done, total,
+                                                            f"{failed} failed, {bar.rate_note(done, total)}"))
+    except Interrupted as stop:  # what finished stays finished, and the report says what did not
+        bar.done()
+        write_report(stop.rows, args.output / "report.csv", args.report)
+        raise
+    bar.done()
+    write_report(rows, args.output / "report.csv", args.report)
+    counts = summary(rows)
+    for row in rows:
+        if row["status"] == "failed":
+            print(f"  failed  {row['avatar']}: {row['error']}")
+    print(f"{args.output / 'report.csv'}: {len(rows)} avatars, " + ", ".join(f"{v} {k}" for k, v in counts.items()))
+    return min(counts.get("failed", 0), 100)
 
 
 def _subset(model, names):

@@ -3,6 +3,8 @@ for Left/Right, splits browInnerUp and cheekPuff per side, and adds cheekRaiser 
 
 from __future__ import annotations
 
+import numpy as np
+
 ARKIT_52 = (
     "eyeBlinkLeft", "eyeLookDownLeft", "eyeLookInLeft", "eyeLookOutLeft", "eyeLookUpLeft", "eyeSquintLeft",
     "eyeWideLeft", "eyeBlinkRight", "eyeLookDownRight", "eyeLookInRight", "eyeLookOutRight", "eyeLookUpRight",
@@ -36,3 +38,25 @@ def to_arkit(weights: dict) -> dict:
         else:
             out[name] = float(weights.get(ict_name(name), 0.0))
     return out
+
+
+def arkit_rig(rig):
+    """`rig` (ICT names) with exactly ARKit's 52 key shapes, in ARKit's order, and a note of what changed: the
+    two ICT halves of a shape ARKit keeps whole are added (both brows rise at weight 1), ICT shapes ARKit lacks
+    are dropped, and ARKit shapes the source lacks (tongueOut) are left still."""
+    deltas, notes = [], []
+    for name in ARKIT_52:
+        if name in MERGED:
+            a, b = MERGED[name]
+            deltas.append(rig.deltas[rig.index(a)] + rig.deltas[rig.index(b)])
+            notes.append(f"{name} = {a} + {b}")
+        elif ict_name(name) in rig.names:
+            deltas.append(rig.deltas[rig.index(ict_name(name))])
+        else:
+            deltas.append(np.zeros_like(rig.neutral))
+            notes.append(f"{name}: no source shape, left still")
+    kept = {ict_name(n) for n in ARKIT_52} | {x for pair in MERGED.values() for x in pair}
+    dropped = [n for n in rig.names if n not in kept]
+    if dropped:
+        notes.append("dropped (ARKit has no such shape): " + ", ".join(dropped))
+    return rig.with_shapes(np.stack(deltas), list(ARKIT_52)), notes

@@ -1,0 +1,230 @@
+"""`retarget batch`: key shapes for a whole catalogue of avatars, on this machine or on a Ray cluster.
+
+Each avatar is one Ray task that calls `generate_one`, the same pipeline `retarget keyshapes` runs. The source
+model goes into Ray's object store once; each worker process builds its prepared `Source` from it on its first
+task and keeps it. Without an address a local Ray starts with one worker per core (on 127.0.0.1, no dashboard,
+no usage statistics); with one, the batch joins that cluster, whose nodes need the package installed and the
+catalogue's paths readable.
+
+Safe to stop and to rerun: every rig is written to a temporary name and renamed, an avatar whose rig is newer
+than its mesh and landmarks is skipped, a bad avatar fails alone with one line in the report, a task whose
+worker dies (killed, out of memory) runs again up to `RETRIES` times, and Ctrl-C cancels what is still running
+and keeps what finished.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import resource
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from keyshapes.atomic import atomic_path
+from keyshapes.errors import InputError
+from keyshapes.mesh_io import MESH_SUFFIXES
+
+LANDMARK_SUFFIXES = (".json", ".txt")
+RETRIES = 2
+FIELDS = ["avatar", "status", "seconds", "vertices", "blink_left", "blink_right", "jaw_ratio", "drift",
+          "peak_mb", "output", "error"]
+
+
+@dataclass(frozen=True)
+class Item:
+    """One avatar of a catalogue: its mesh, its landmark file, and where its rig goes."""
+
+    avatar: Path
+    landmarks: Path
+    output: Path
+
+    def up_to_date(self) -> bool:
+        """The rig exists and is newer than both inputs."""
+        try:
+            done = self.output.stat().st_mtime
+        except OSError:
+            return False
+        return all(p.is_file() and p.stat().st_mtime <= done for p in (self.avatar, self.landmarks))
+
+
+def catalogue(path: Path, outdir: Path) -> list[Item]:
+    """The avatars of a catalogue: a folder (each mesh with a landmark file of the same stem beside it,
+    `NAME.json`, `NAME.landmarks.json` or `NAME.txt`) or a CSV with columns `avatar,landmarks[,output]`
+    (relative paths are relative to the CSV). Rigs go to `outdir/NAME.glb` unless the CSV names them."""
+    path = Path(path)
+    if path.is_dir():
+        items = []
+        for mesh in sorted(p for p in path.iterdir() if p.suffix.lower() in MESH_SUFFIXES):
+            marks = next((c for c in (mesh.with_suffix(".json"), mesh.with_name(f"{mesh.stem}.landmarks.json"),
+                                      mesh.with_suffix(".txt")) if c.is_file()), None)
+            if marks is None:
+                raise InputError(f"{mesh}: no landmark file beside it ({mesh.stem}.json or {mesh.stem}.txt); "
+                                 "add one or list the avatars in a CSV")
+            items.append(Item(mesh, marks, outdir / f"{mesh.stem}.glb"))
+        if not items:
+            raise InputError(f"{path}: no meshes in this folder ({', '.join(sorted(MESH_SUFFIXES))})")
+        return items
+    if path.suffix.lower() != ".csv" or not path.is_file():
+        raise InputError(f"{path}: a catalogue is a folder of meshes with landmark files, or a .csv file")
+    items = []
+    with open(path, newline="") as f:
+        for line, row in enumerate(csv.DictReader(f), start=2):
+            if not row.get("avatar") or not row.get("landmarks"):
+                raise InputError(f"{path}:{line}: each row needs 'avatar' and 'landmarks' (header "
+                                 "avatar,landmarks[,output])")
+            avatar, marks = path.parent / row["avatar"], path.parent / row["landmarks"]
+            output = path.parent / row["output"] if row.get("output") else outdir / f"{avatar.stem}.glb"
+            items.append(Item(avatar, marks, output))
+    if not items:
+        raise InputError(f"{path}: the catalogue lists no avatars")
+    outputs = [i.output for i in items]
+    if len(set(outputs)) != len(outputs):
+        dup = next(o for o in outputs if outputs.count(o) > 1)
+        raise InputError(f"{path}: two avatars would write {dup}; give them different outputs")
+    return items
+
+
+def generate_one(source, item: Item, method: str = "paper", names: str = "ict") -> dict:
+    """Make one rig (the single-avatar pipeline) and return its report row; a bad avatar gives a failed row
+    with the reason in one line instead of raising. `source` is a `Source` or a `BlendshapeModel`."""
+    from keyshapes.arkit import arkit_rig
+    from keyshapes.landmarks import load_landmarks
+    from keyshapes.model_io import load_model, save_model
+    from keyshapes.pipeline import Options, generate
+
+    start = time.perf_counter()
+    row = {"avatar": str(item.avatar), "output": str(item.output)}
+    try:
+        avatar = load_model(item.avatar)
+        avatar.landmarks = load_landmarks(item.landmarks, avatar.faces, avatar.n_vertices)
+        rig, report = generate(avatar, source, Options(method=method))
+        if names == "arkit":
+            rig, _ = arkit_rig(rig)
+        item.output.parent.mkdir(parents=True, exist_ok=True)
+        save_model(item.output, rig)
+        shapes = report["shapes"]
+        size = float(np.linalg.norm(np.ptp(avatar.neutral, axis=0)))
+        row.update(
+            status="done", vertices=avatar.n_vertices,
+            blink_left=round(shapes["eyeBlink_L"]["eyelid_gap_ratio"], 3),
+            blink_right=round(shapes["eyeBlink_R"]["eyelid_gap_ratio"], 3),
+            jaw_ratio=round(shapes["jawOpen"]["jaw_open_ratio"] / shapes["jawOpen"]["source_jaw_open_ratio"], 3),
+            drift=float(f"{max(s['far_drift'] for s in shapes.values()) / size:.2e}"),
+        )
+    except InputError as exc:
+        row.update(status="failed", error=str(exc))
+    except Exception as exc:  # a crash in one avatar must not end the catalogue: it becomes its row
+        row.update(status="failed", error=f"{exc.__class__.__name__}: {exc}".splitlines()[0][:300])
+    row["seconds"] = round(time.perf_counter() - start, 2)
+    row["peak_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
+    return row
+
+
+_SOURCES = {}  # per worker process: the prepared Source of each source model in the object store
+
+
+def _remote_task():
+    import ray
+
+    @ray.remote(max_retries=RETRIES, retry_exceptions=False)
+    def generate_rig(boxed_ref, item, method, names):
+        from keyshapes.pipeline import Source
+
+        ref = boxed_ref[0]  # boxed, so Ray hands over the reference and this worker resolves it only once
+        key = ref.hex()
+        if key not in _SOURCES:
+            _SOURCES[key] = Source(ray.get(ref))
+        return generate_one(_SOURCES[key], item, method, names)
+
+    return generate_rig
+
+
+def start_ray(address: str | None, workers: int):
+    """Join the cluster at `address`, or start a private local Ray with `workers` CPUs."""
+    try:
+        import ray
+    except ImportError:
+        raise InputError("batch runs on Ray, which is not installed; pip install 'rgbd-retarget[cluster]'") from None
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # Ray would otherwise report usage over the network
+    quiet = dict(include_dashboard=False, log_to_driver=False, logging_level="ERROR", ignore_reinit_error=True)
+    try:
+        if address:
+            ray.init(address=address, **quiet)
+        else:
+            ray.init(num_cpus=workers, _node_ip_address="127.0.0.1", **quiet)
+    except (ConnectionError, RuntimeError, ValueError) as exc:
+        raise InputError(f"cannot start or reach Ray at {address or 'this machine'} "
+                         f"({str(exc).splitlines()[0][:160]}); for a cluster, run 'ray start --head' there first")
+    return ray
+
+
+def run(items: list[Item], source_model, workers: int, address: str | None = None, method: str = "paper",
+        names: str = "ict", progress=None) -> list[dict]:
+    """Every item's report row, in catalogue order: up-to-date rigs are skipped, the rest run as Ray tasks.
+    `progress(done, failed, total)` after each finished avatar. Ctrl-C cancels what is still running."""
+    rows = {i: {"avatar": str(it.avatar), "output": str(it.output), "status": "skipped"}
+            for i, it in enumerate(items) if it.up_to_date()}
+    todo = [i for i in range(len(items)) if i not in rows]
+    if todo:
+        ray = start_ray(address, workers)
+        task = _remote_task()
+        source_ref = ray.put(source_model)
+        pending = {task.remote([source_ref], items[i], method, names): i for i in todo}
+        try:
+            while pending:
+                ready, _ = ray.wait(list(pending), num_returns=1)
+                i = pending.pop(ready[0])
+                try:
+                    rows[i] = ray.get(ready[0])
+                except ray.exceptions.RayError as exc:
+                    rows[i] = {"avatar": str(items[i].avatar), "output": str(items[i].output), "status": "failed",
+                               "error": f"its worker died {RETRIES + 1} times (killed or out of memory): "
+                                        f"{exc.__class__.__name__}"}
+                if progress:
+                    finished = [r for r in rows.values() if r["status"] != "skipped"]
+                    progress(len(finished), sum(r["status"] == "failed" for r in finished), len(todo))
+        except KeyboardInterrupt:
+            for ref, i in pending.items():
+                ray.cancel(ref, force=True)
+            for i in range(len(items)):
+                rows.setdefault(i, {"avatar": str(items[i].avatar), "output": str(items[i].output),
+                                    "status": "cancelled"})
+            raise Interrupted([rows[i] for i in range(len(items))]) from None
+        finally:
+            if not address:
+                ray.shutdown()
+    return [rows[i] for i in range(len(items))]
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C during a batch, with the rows so far (finished, failed, and the cancelled rest)."""
+
+    def __init__(self, rows: list[dict]):
+        super().__init__()
+        self.rows = rows
+
+
+def write_report(rows: list[dict], csv_path: Path, json_path: Path | None = None) -> None:
+    """The rows as CSV (always) and JSON (if asked), each written whole or not at all."""
+    with atomic_path(csv_path) as tmp:
+        with open(tmp, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=FIELDS)
+            writer.writeheader()
+            for row in rows:
+                writer.writerow({k: row.get(k, "") for k in FIELDS})
+    if json_path is not None:
+        with atomic_path(json_path) as tmp:
+            tmp.write_text(json.dumps([{k: row.get(k) for k in FIELDS if k in row} for row in rows], indent=1) + "\n")
+
+
+def summary(rows: list[dict]) -> dict:
+    """Counts of each status."""
+    out = {}
+    for row in rows:
+        out[row["status"]] = out.get(row["status"], 0) + 1
+    return out
+

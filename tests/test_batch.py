@@ -1,0 +1,143 @@
+"""`retarget batch` on a local Ray with two workers: a broken avatar fails alone, a worker killed mid-task is
+retried, a rerun does nothing, Ctrl-C keeps what finished; catalogues from folders and CSVs."""
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from app.batch import Item, catalogue
+from keyshapes import InputError
+from keyshapes.landmarks import save_landmarks
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def shelf(tmp_path_factory, skin):
+    """Five avatars in a folder: the ICT skin remeshed to 1/6 and three warps of it, and an OBJ with 0-based faces."""
+    from keyshapes.variants import remeshed, warped
+
+    folder = tmp_path_factory.mktemp("catalogue")
+    coarse, _ = remeshed(skin, 1 / 6)
+    for i, warp in enumerate([None, "bigger_eyes", "snout", "squashed"]):
+        avatar = coarse if warp is None else warped(coarse, warp)
+        trimesh.Trimesh(avatar.neutral, avatar.faces, process=False).export(folder / f"a{i}.obj")
+        save_landmarks(folder / f"a{i}.json", avatar.landmarks)
+    (folder / "broken.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 0 1 2\n")
+    save_landmarks(folder / "broken.json", coarse.landmarks)
+    return folder
+
+
+def batch(*args, **kwargs):
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "RAY_USAGE_STATS_ENABLED": "0"}
+    return subprocess.Popen([sys.executable, "-m", "app", "batch", *map(str, args)], cwd=ROOT, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs)
+
+
+def report(folder):
+    with open(folder / "report.csv", newline="") as f:
+        return {Path(r["avatar"]).stem: r for r in csv.DictReader(f)}
+
+
+def kill_a_busy_worker(proc, timeout=60.0):
+    """SIGKILL the first Ray worker seen running a rig (its process is titled ray::generate_rig)."""
+    end = time.time() + timeout
+    while time.time() < end and proc.poll() is None:
+        ps = subprocess.run(["ps", "-eo", "pid,args"], capture_output=True, text=True).stdout
+        busy = [int(line.split()[0]) for line in ps.splitlines() if "ray::generate_rig" in line]
+        if busy:
+            os.kill(busy[0], signal.SIGKILL)
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_batch_survives_a_broken_avatar_and_a_killed_worker_and_reruns_as_nothing(shelf, tmp_path):
+    from keyshapes.arkit import ARKIT_52
+    from keyshapes.model_io import load_model
+
+    out = tmp_path / "rigs"
+    proc = batch(shelf, "-o", out, "--workers", 2, "--names", "arkit", "--report", tmp_path / "r.json")
+    assert kill_a_busy_worker(proc)
+    stdout, stderr = proc.communicate(timeout=300)
+    assert proc.returncode == 1, stderr  # the exit status is the number of avatars that failed
+    rows = report(out)
+    assert {k: r["status"] for k, r in rows.items()} == {"a0": "done", "a1": "done", "a2": "done", "a3": "done",
+                                                         "broken": "failed"}
+    assert "count from 1" in rows["broken"]["error"] and "\n" not in rows["broken"]["error"]
+    assert "failed" in stdout and "broken.obj" in stdout
+    for k in ("a0", "a1", "a2", "a3"):
+        rig = load_model(out / f"{k}.glb")
+        assert rig.names == list(ARKIT_52) and np.isfinite(rig.deltas).all()
+        assert float(rows[k]["blink_left"]) < 0.3 and 0.75 < float(rows[k]["jaw_ratio"]) < 1.33
+    assert not list(out.glob("*.tmp*")) and not (out / "broken.glb").exists()
+    assert (tmp_path / "r.json").is_file()
+
+    stamps = {p.name: p.stat().st_mtime_ns for p in out.glob("*.glb")}
+    again = batch(shelf, "-o", out, "--workers", 2, "--names", "arkit")
+    stdout, _ = again.communicate(timeout=300)
+    assert again.returncode == 1
+    assert {k: r["status"] for k, r in report(out).items()} == {"a0": "skipped", "a1": "skipped", "a2": "skipped",
+                                                                "a3": "skipped", "broken": "failed"}
+    assert {p.name: p.stat().st_mtime_ns for p in out.glob("*.glb")} == stamps  # nothing rewritten
+
+
+def test_ctrl_c_keeps_what_finished(shelf, tmp_path):
+    from keyshapes.model_io import load_model
+
+    out = tmp_path / "rigs"
+    proc = batch(shelf, "-o", out, "--workers", 1)
+    end = time.time() + 120
+    while time.time() < end and not list(out.glob("*.glb")):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr
+    rows = report(out)
+    statuses = {r["status"] for r in rows.values()}
+    assert "done" in statuses and "cancelled" in statuses
+    for k, r in rows.items():
+        if r["status"] == "done":
+            assert load_model(out / f"{k}.glb").n_shapes == 57  # finished rigs are whole
+
+
+def test_catalogues_from_a_folder_and_a_csv(shelf, tmp_path):
+    items = catalogue(shelf, tmp_path)
+    assert [i.avatar.name for i in items] == ["a0.obj", "a1.obj", "a2.obj", "a3.obj", "broken.obj"]
+    assert items[0] == Item(shelf / "a0.obj", shelf / "a0.json", tmp_path / "a0.glb")
+    listing = tmp_path / "list.csv"
+    listing.write_text(f"avatar,landmarks,output\n{shelf}/a1.obj,{shelf}/a1.json,mine/one.glb\n"
+                       f"{shelf}/a2.obj,{shelf}/a2.json,\n")
+    items = catalogue(listing, tmp_path / "out")
+    assert items[0].output == tmp_path / "mine" / "one.glb" and items[1].output == tmp_path / "out" / "a2.glb"
+    lonely = tmp_path / "lonely"
+    lonely.mkdir()
+    (lonely / "x.obj").write_text("v 0 0 0\n")
+    with pytest.raises(InputError, match="no landmark file beside it"):
+        catalogue(lonely, tmp_path)
+    listing.write_text(f"avatar,landmarks,output\n{shelf}/a1.obj,{shelf}/a1.json,o.glb\n"
+                       f"{shelf}/a2.obj,{shelf}/a2.json,o.glb\n")
+    with pytest.raises(InputError, match="two avatars would write"):
+        catalogue(listing, tmp_path)
+    listing.write_text("mesh,marks\nx.obj,x.json\n")
+    with pytest.raises(InputError, match="needs 'avatar' and 'landmarks'"):
+        catalogue(listing, tmp_path)
+
+
+def test_arkit_names_are_the_52_exactly(skin):
+    from keyshapes.arkit import ARKIT_52, arkit_rig
+
+    rig, notes = arkit_rig(skin)
+    assert rig.names == list(ARKIT_52) and len(rig.names) == 52
+    both = skin.deltas[skin.index("browInnerUp_L")] + skin.deltas[skin.index("browInnerUp_R")]
+    np.testing.assert_array_equal(rig.deltas[rig.index("browInnerUp")], both)
+    assert np.abs(rig.deltas[rig.index("tongueOut")]).max() == 0
+    assert any("cheekRaiser_L" in n for n in notes) and any("tongueOut" in n for n in notes)
