@@ -130,7 +130,9 @@ _SOURCES = {}  # per worker process: the prepared Source of each source model in
 def _remote_task():
     import ray
 
-    @ray.remote(max_retries=RETRIES, retry_exceptions=False)
+    # one BLAS thread a worker: a worker is a core, and two workers' thread pools on two cores fight
+    @ray.remote(max_retries=RETRIES, retry_exceptions=False,
+                runtime_env={"env_vars": {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}})
     def generate_rig(boxed_ref, item, method, names):
         from keyshapes.pipeline import Source
 
@@ -168,7 +170,8 @@ def run(items: list[Item], source_model, workers: int, address: str | None = Non
     `progress(done, failed, total)` after each finished avatar. Ctrl-C cancels what is still running."""
     rows = {i: {"avatar": str(it.avatar), "output": str(it.output), "status": "skipped"}
             for i, it in enumerate(items) if it.up_to_date()}
-    todo = [i for i in range(len(items)) if i not in rows]
+    # biggest first: the last task to finish is then a small one, and no worker idles while one big rig runs
+    todo = sorted((i for i in range(len(items)) if i not in rows), key=lambda i: -_size(items[i].avatar))
     if todo:
         ray = start_ray(address, workers)
         task = _remote_task()
@@ -198,6 +201,13 @@ def run(items: list[Item], source_model, workers: int, address: str | None = Non
             if not address:
                 ray.shutdown()
     return [rows[i] for i in range(len(items))]
+
+
+def _size(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except OSError:
+        return 0
 
 
 class Interrupted(KeyboardInterrupt):
