@@ -205,7 +205,24 @@ def make_handler(picker: Picker):
         def _json(self, code: int, doc: dict) -> None:
             self._send(code, json.dumps(doc).encode(), "application/json")
 
+        def _refused(self, changes: bool) -> bool:
+            """Answer 403 and return True unless the request is for this server by its own name: `Host`
+            127.0.0.1 or localhost with its port (a page elsewhere that rebinds its name to 127.0.0.1 still
+            sends its own), and for a request that changes anything, a same-origin `Origin`."""
+            port = self.server.server_address[1]
+            hosts = {f"127.0.0.1:{port}", f"localhost:{port}"}
+            reason = None
+            if self.headers.get("Host") not in hosts:
+                reason = "wrong Host: open the page at the address the picker printed"
+            elif changes and self.headers.get("Origin") not in {f"http://{h}" for h in hosts}:
+                reason = "changes are accepted only from the picker's own page"
+            if reason:
+                self._json(403, {"ok": False, "reason": reason})
+            return reason is not None
+
         def do_GET(self):
+            if self._refused(changes=False):
+                return
             url = urllib.parse.urlsplit(self.path)
             q = urllib.parse.parse_qs(url.query)
             try:
@@ -231,6 +248,8 @@ def make_handler(picker: Picker):
                 self._json(400, {"ok": False, "reason": str(exc)})
 
         def do_POST(self):
+            if self._refused(changes=True):
+                return
             url = urllib.parse.urlsplit(self.path)
             try:
                 length = int(self.headers.get("Content-Length", "0"))

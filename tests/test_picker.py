@@ -103,10 +103,12 @@ def test_picking_dragging_undo_and_save_in_a_browser(picker, skin):
 def test_the_server_serves_only_its_page_and_api(picker):
     url, _, _ = picker
 
-    def status(path, data=None):
+    origin = url.rstrip("/")
+
+    def status(path, data=None, headers=None):
         try:
-            req = urllib.request.Request(url.rstrip("/") + path, data=data,
-                                         headers={"Content-Type": "application/json"} if data else {})
+            sent = {"Content-Type": "application/json", "Origin": origin} if data else {}
+            req = urllib.request.Request(url.rstrip("/") + path, data=data, headers={**sent, **(headers or {})})
             with urllib.request.urlopen(req, timeout=20) as r:
                 return r.status, r.read()
         except urllib.error.HTTPError as e:
@@ -123,3 +125,12 @@ def test_the_server_serves_only_its_page_and_api(picker):
     assert status("/api/place", b"x" * 10000)[0] == 400
     assert status("/api/place", b"[1, 2]")[0] == 400
     assert url.startswith("http://127.0.0.1:")
+    # DNS rebinding and cross-site requests: another Host, or a change from another origin or none, is refused
+    port = url.rstrip("/").rsplit(":", 1)[1]
+    assert status("/", headers={"Host": "evil.example"})[0] == 403
+    assert status("/api/state", headers={"Host": f"evil.example:{port}"})[0] == 403
+    assert status("/", headers={"Host": f"localhost:{port}"})[0] == 200
+    assert status("/api/undo", b"{}", headers={"Origin": "http://evil.example"})[0] == 403
+    assert status("/api/undo", b"{}", headers={"Origin": ""})[0] == 403
+    code, body = status("/api/undo", b"{}")
+    assert code == 200, body
