@@ -126,8 +126,10 @@ class SampledTargets:
     fused lips, whose registered vertices fall on ICT's upper and lower lip) sees the opening as a tear, and its
     sampled gradient as a stretch of ten or twenty times that folds the surface (Nefertiti's jawOpen: spikes
     under the lip, 33 flipped triangles). Faces with an edge across which some source shape's sampled motion
-    jumps by more than `JUMP` edge lengths take Sumner's mean gradient instead (`fallback()`, built only then),
-    and their vertices drop out of Ev.
+    changes by more than `JUMP` edge lengths, and whose two samples are not near each other on the source's
+    skin (`apart`: closed lips touch in space, not on the skin), take Sumner's mean gradient instead
+    (`fallback()`, built only then), and their vertices drop out of Ev (Nefertiti: 3 flipped triangles). A steep
+    edge alone is no tear: the source's own lid margins change by 8 edge lengths across one edge in a blink.
     """
 
     def __init__(self, g: sp.csr_matrix, faces: np.ndarray, sample: sp.csr_matrix, sampled: np.ndarray,
