@@ -20,8 +20,14 @@ ARKIT_52 = (
 MERGED = {"browInnerUp": ("browInnerUp_L", "browInnerUp_R"), "cheekPuff": ("cheekPuff_L", "cheekPuff_R")}
 
 
+# ARKit names whose "Left"/"Right" is the motion itself, not a side of the face: ICT spells them the same
+WHOLE = {"jawLeft", "jawRight", "mouthLeft", "mouthRight"}
+
+
 def ict_name(arkit: str) -> str:
-    """The ICT name of an ARKit shape (`eyeBlinkLeft` -> `eyeBlink_L`)."""
+    """The ICT name of an ARKit shape (`eyeBlinkLeft` -> `eyeBlink_L`; `jawLeft` stays `jawLeft`)."""
+    if arkit in WHOLE:
+        return arkit
     for side, suffix in (("Left", "_L"), ("Right", "_R")):
         if arkit.endswith(side):
             return arkit[: -len(side)] + suffix

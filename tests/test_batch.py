@@ -141,3 +141,7 @@ def test_arkit_names_are_the_52_exactly(skin):
     np.testing.assert_array_equal(rig.deltas[rig.index("browInnerUp")], both)
     assert np.abs(rig.deltas[rig.index("tongueOut")]).max() == 0
     assert any("cheekRaiser_L" in n for n in notes) and any("tongueOut" in n for n in notes)
+    assert [n for n in notes if "left still" in n] == ["tongueOut: no source shape, left still"]
+    np.testing.assert_array_equal(rig.deltas[rig.index("jawLeft")], skin.deltas[skin.index("jawLeft")])
+    np.testing.assert_array_equal(rig.deltas[rig.index("eyeBlinkLeft")], skin.deltas[skin.index("eyeBlink_L")])
+

@@ -196,3 +196,9 @@ def test_the_fit_is_drawn_with_the_calibrated_model(ict, rig, recording):
     assert tracker.model is not ict and tracker.model.names == ict.names
     assert not np.allclose(tracker.model.neutral, ict.neutral)
     assert views.source_model is tracker.model and fits.count == 8 and fits.last.shape == (480, 640, 3)
+
+
+def test_arkit_weights_keep_the_jaw_and_mouth_sideways():
+    # jawLeft is a motion to the left, not the left half of a jaw: it was read as "jaw_L" and sent as 0
+    w = to_arkit({"jawLeft": 0.7, "mouthRight": 0.4, "eyeBlink_L": 0.9, "browInnerUp_L": 1.0})
+    assert w["jawLeft"] == 0.7 and w["mouthRight"] == 0.4 and w["eyeBlinkLeft"] == 0.9 and w["browInnerUp"] == 0.5
