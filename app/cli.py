@@ -115,6 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("recording", type=Path, help="a recording folder (or TUM RGB-D folder)")
     p.add_argument("-o", "--output", type=Path, required=True, help="track.jsonl")
     p.add_argument("--source", type=Path, help="source model (default: the sample ICT-FaceKit)")
+    p.add_argument("--strict", action="store_true", help="refuse a recording with damaged frames (default: skip them)")
     _calibration_flags(p)
     p.set_defaults(run=cmd_track)
 
@@ -139,6 +140,8 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "replay":
             p.add_argument("recording", type=Path)
             p.add_argument("--every-frame", action="store_true", help="process every frame (offline renders)")
+            p.add_argument("--strict", action="store_true",
+                           help="refuse a recording with damaged frames (default: skip them and say which)")
         else:
             p.add_argument("--camera", default="oak", help="oak, oak:ID, webcam or webcam:N (default: oak)")
             p.add_argument("--record", type=Path, help="also record the camera into this new folder")
@@ -414,7 +417,7 @@ def cmd_track(args) -> int:
     from .progress import Progress
     from .sources import load_source
 
-    recording = open_recording(args.recording)
+    recording = open_recording(args.recording, strict=args.strict)
     tracker = Tracker(load_source(args.source), calibration=_calibration(args))
     bar = Progress()
     tracked = 0
@@ -429,6 +432,7 @@ def cmd_track(args) -> int:
     bar.done()
     recording.close()
     print(f"{args.output}: {tracked} of {len(recording)} frames tracked, median {np.median(frame_ms):.1f} ms a frame")
+    _say_damaged(getattr(recording, "damaged", {}))
     if tracker.calibration_s is not None:
         print(f"calibrated to the face in the first {args.calibrate_seconds:g} s ({tracker.calibration_s:.1f} s)")
     return 0
@@ -511,8 +515,19 @@ def cmd_session(args) -> int:
     from .session import Session, Views
     from .sources import load_source
 
+    if not (args.video or args.avatar_video or args.frames_dir or args.osc or args.window):
+        raise InputError("no output: add --window, --video FILE, --avatar-video FILE, --frames DIR or --osc [HOST:PORT]")
     rig = load_model(args.rig)
     source_model = load_source(args.source)
+    # the source first: a recording refused at the door leaves no empty output behind
+    if getattr(args, "recording", None) is not None:
+        frames = open_recording(args.recording, strict=args.strict)
+        every = args.every_frame
+    else:
+        frames = open_camera(args.camera)
+        every = False
+        if args.record:
+            frames = _recording_tee(frames, args.record)
     outputs = []
     if args.video:
         outputs.append(VideoOutput(args.video))
@@ -522,16 +537,6 @@ def cmd_session(args) -> int:
         outputs.append(FramesOutput(args.frames_dir))
     if args.osc:
         outputs.append(VmcOutput(args.osc))
-    if not outputs and not args.window:
-        raise InputError("no output: add --window, --video FILE, --avatar-video FILE, --frames DIR or --osc [HOST:PORT]")
-    if getattr(args, "recording", None) is not None:
-        frames = open_recording(args.recording)
-        every = args.every_frame
-    else:
-        frames = open_camera(args.camera)
-        every = False
-        if args.record:
-            frames = _recording_tee(frames, args.record)
     ctx = None
     if args.window:
         from .window import WindowOutput
@@ -550,9 +555,19 @@ def cmd_session(args) -> int:
         tracker.close()
     summary = stats.summary()
     print(f"done: {stats.line()}")
+    _say_damaged(stats.damaged)
     bound = max(summary["stages"], key=lambda k: summary["stages"][k]["median_ms"])
     print(f"the slowest stage is {bound} ({summary['stages'][bound]['median_ms']:.1f} ms median)")
     return 0
+
+
+def _say_damaged(damaged: dict) -> None:
+    """One line naming the frames a recording skipped, if any."""
+    if damaged:
+        listed = ", ".join(f"{i} ({reason})" for i, reason in sorted(damaged.items())[:10])
+        more = f" and {len(damaged) - 10} more" if len(damaged) > 10 else ""
+        print(f"skipped {len(damaged)} damaged frame{'s' if len(damaged) > 1 else ''}: {listed}{more} "
+              "(--strict refuses such recordings)")
 
 
 def _recording_tee(source, folder):

@@ -30,6 +30,7 @@ class Stats:
     tracked: int = 0
     dropped: int = 0
     out: int = 0
+    damaged: dict = field(default_factory=dict)  # frames the source skipped: {index: reason}
     stages: dict = field(default_factory=lambda: {"track": [], "render": [], "output": []})
     latency: list = field(default_factory=list)
     started: float = field(default_factory=time.perf_counter)
@@ -41,6 +42,7 @@ class Stats:
 
         elapsed = time.perf_counter() - self.started
         return {"frames_in": self.frames_in, "tracked": self.tracked, "dropped": self.dropped, "out": self.out,
+                "damaged": len(self.damaged), "damaged_frames": {str(i): r for i, r in sorted(self.damaged.items())},
                 "fps_out": round(self.out / elapsed, 2) if elapsed > 0 else 0.0,
                 "stages": {k: stat(v) for k, v in self.stages.items()}, "latency": stat(self.latency)}
 
@@ -54,7 +56,8 @@ class Stats:
     def line(self) -> str:
         s = self.summary()
         stages = ", ".join(f"{k} {v['median_ms']:.1f}/{v['p95_ms']:.1f}" for k, v in s["stages"].items())
-        return (f"in {s['frames_in']}  tracked {s['tracked']}  dropped {s['dropped']}  out {s['out']} "
+        return (f"in {s['frames_in']}  tracked {s['tracked']}  dropped {s['dropped']}  damaged {s['damaged']}  "
+                f"out {s['out']} "
                 f"({s['fps_out']:.1f} fps)  stages median/p95 ms: {stages}  latency {s['latency']['median_ms']:.1f}"
                 f"/{s['latency']['p95_ms']:.1f} ms")
 
@@ -170,6 +173,7 @@ class Session:
             for frame in self.source:
                 if self.stop.is_set():
                     break
+                self.stats.damaged = dict(getattr(self.source, "damaged", {}))
                 self.stats.frames_in += 1
                 self._put(out, (frame, time.perf_counter()))
                 if self.max_frames is not None and self.stats.frames_in >= self.max_frames:
@@ -177,6 +181,7 @@ class Session:
         except Exception as exc:  # reported by the main thread, which then ends the session
             self.errors.append(exc)
         finally:
+            self.stats.damaged = dict(getattr(self.source, "damaged", {}))
             self._put(out, _END)
 
     def _track(self, inp: queue.Queue, out: queue.Queue) -> None:

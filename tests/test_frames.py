@@ -89,7 +89,7 @@ def test_a_recording_cut_off_mid_frame_opens_with_every_complete_frame(tmp_path)
     (lambda f: (f / "meta.json").unlink(), "no meta.json"),
     (lambda f: (f / "meta.json").write_text("{oops"), "bad meta"),
     (lambda f: (f / "meta.json").write_text(json.dumps({"format": "other"})), "bad meta|not 'retarget"),
-    (lambda f: (f / "depth" / "000002.png").unlink(), "frame 2 has no depth image"),
+    (lambda f: (f / "depth" / "000002.png").unlink(), "frame 2: no depth image"),
     (lambda f: (f / "color" / "000040.png").write_bytes((f / "color" / "000000.png").read_bytes()),
      "000040 has no line in frames.csv"),
     (lambda f: (f / "color" / "notes.txt").write_text("hi"), "unexpected file"),
@@ -100,7 +100,7 @@ def test_malformed_recordings_are_refused_in_one_line(tmp_path, damage, message)
     write(tmp_path / "rec", 4)
     damage(tmp_path / "rec")
     with pytest.raises(InputError, match=message) as info:
-        Recording(tmp_path / "rec")
+        Recording(tmp_path / "rec", strict=True)
     assert "\n" not in str(info.value)
 
 
@@ -108,8 +108,30 @@ def test_a_frame_of_the_wrong_size_is_refused_on_read(tmp_path):
     write(tmp_path / "rec", 2)
     cv2.imwrite(str(tmp_path / "rec" / "color" / "000001.png"), np.zeros((10, 10, 3), np.uint8))
     rec = Recording(tmp_path / "rec")
-    with pytest.raises(InputError, match="frame 1 is 10x10"):
+    with pytest.raises(InputError, match="frame 1: 10x10"):
         rec[1]
+
+
+def test_damaged_frames_are_skipped_and_named(tmp_path):
+    folder = tmp_path / "rec"
+    write(folder, 10)
+    colour = folder / "color" / "000003.png"
+    colour.write_bytes(colour.read_bytes()[:200])  # truncated
+    (folder / "depth" / "000005.png").unlink()
+    stamps = (folder / "frames.csv").read_text().splitlines()
+    stamps[1 + 8] = f"8,{stamps[1 + 7].split(',')[1]}"  # frame 8 does not advance in time
+    (folder / "frames.csv").write_text("\n".join(stamps) + "\n")
+    rec = Recording(folder)
+    got = [f.index for f in rec]
+    assert got == [0, 1, 2, 4, 6, 7, 9]
+    assert rec.damaged == {3: "colour image cannot be decoded", 5: "no depth image", 8: "timestamp does not advance"}
+    with pytest.raises(InputError, match="frame 5: no depth image") as info:
+        Recording(folder, strict=True)
+    assert "--strict" in str(info.value)
+    for i in range(10):
+        (folder / "depth" / f"{i:06d}.png").unlink(missing_ok=True)
+    with pytest.raises(InputError, match="every frame"):
+        Recording(folder)
 
 
 def test_tum_layout_pairs_colour_and_depth_by_timestamp(tmp_path):

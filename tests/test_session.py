@@ -202,3 +202,28 @@ def test_arkit_weights_keep_the_jaw_and_mouth_sideways():
     # jawLeft is a motion to the left, not the left half of a jaw: it was read as "jaw_L" and sent as 0
     w = to_arkit({"jawLeft": 0.7, "mouthRight": 0.4, "eyeBlink_L": 0.9, "browInnerUp_L": 1.0})
     assert w["jawLeft"] == 0.7 and w["mouthRight"] == 0.4 and w["eyeBlinkLeft"] == 0.9 and w["browInnerUp"] == 0.5
+
+
+def test_replay_skips_damaged_frames_and_says_which(ict, rig, recording, tmp_path, capsys):
+    import shutil
+
+    from app.cli import main
+    from keyshapes.model_io import save_model
+
+    damaged = tmp_path / "damaged"
+    shutil.copytree(recording, damaged)
+    colour = damaged / "color" / "000002.png"
+    colour.write_bytes(colour.read_bytes()[:500])  # truncated by a full disk or a bad copy
+    (damaged / "depth" / "000005.png").unlink()
+    save_model(tmp_path / "rig.glb", rig)
+    assert main(["replay", str(damaged), "--rig", str(tmp_path / "rig.glb"), "--every-frame", "--no-calibrate",
+                 "--frames", str(tmp_path / "frames")]) == 0
+    out = capsys.readouterr().out
+    assert len(list((tmp_path / "frames").glob("*.png"))) == 6  # 8 frames, the 2 damaged ones left out
+    assert "damaged 2" in out
+    assert "skipped 2 damaged frames: 2 (colour image cannot be decoded), 5 (no depth image)" in out
+    assert main(["replay", str(damaged), "--rig", str(tmp_path / "rig.glb"), "--every-frame", "--strict",
+                 "--frames", str(tmp_path / "strict")]) == 2
+    err = capsys.readouterr().err
+    assert "frame 2" in err or "frame 5" in err
+    assert err.count("\n") == 1 and not (tmp_path / "strict").exists()

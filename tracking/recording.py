@@ -104,11 +104,27 @@ def _write_image(path: Path, image: np.ndarray, params) -> None:
         tmp.write_bytes(data.tobytes())
 
 
-class Recording:
-    """A recording folder: `len()`, `rec[i]` (lazy), iteration with read-ahead, `intrinsics`, `close()`."""
+class DamagedFrame(InputError):
+    """One frame of a recording cannot be used; `reason` says why."""
 
-    def __init__(self, folder):
+    def __init__(self, folder, index: int, reason: str):
+        super().__init__(f"{folder}: frame {index}: {reason}; the recording is damaged")
+        self.reason = reason
+
+
+class Recording:
+    """A recording folder: `len()`, `rec[i]` (lazy), iteration with read-ahead, `intrinsics`, `close()`.
+
+    A camera, a disk or a copy damages a frame in thousands: iteration skips frames whose colour or depth image
+    is missing, cannot be decoded or has the wrong size, and frames whose timestamp does not advance, and
+    `damaged` says which and why (``{index: reason}``), as video players and bag players do. `strict` refuses
+    the recording at its first damaged frame instead. A recording with no good frame at all is refused.
+    """
+
+    def __init__(self, folder, strict: bool = False):
         self.folder = Path(folder)
+        self.strict = strict
+        self.damaged = {}
         if not self.folder.is_dir():
             raise InputError(f"{self.folder}: no such recording folder")
         meta_path = self.folder / "meta.json"
@@ -134,13 +150,28 @@ class Recording:
         self._pool = None
         for name, files in (("color", self._color), ("depth", depth)):
             missing = [i for i in range(len(self.timestamps)) if i not in files]
-            if missing:
-                raise InputError(f"{self.folder}: frame {missing[0]} has no {name} image "
-                                 f"({len(missing)} missing); the recording is damaged")
+            for i in missing:
+                self._damage(i, f"no {name} image", f"{len(missing)} missing")
             # frames a writer had in flight when it was cut off have images but no line yet: ignored
             extra = sorted(i for i in files if i >= len(self.timestamps) + MAX_IN_FLIGHT)
             if extra:
                 raise InputError(f"{self.folder / name}: image {extra[0]:06d} has no line in frames.csv")
+        latest = None
+        for i, stamp in enumerate(self.timestamps):
+            if latest is not None and stamp <= latest:
+                self._damage(i, "timestamp does not advance")
+            else:
+                latest = stamp
+        if self.timestamps and len(self.damaged) == len(self.timestamps):
+            raise InputError(f"{self.folder}: every frame of the recording is damaged (frame 0: "
+                             f"{self.damaged[0]}); nothing to play")
+
+    def _damage(self, i: int, reason: str, more: str = "") -> None:
+        """Note frame `i` as damaged, or refuse the recording when strict."""
+        if self.strict:
+            raise InputError(f"{self.folder}: frame {i}: {reason}{f' ({more})' if more else ''}; the recording "
+                             "is damaged (without --strict damaged frames are skipped)")
+        self.damaged.setdefault(i, reason)
 
     def _read_index(self) -> list:
         path = self.folder / "frames.csv"
@@ -183,28 +214,41 @@ class Recording:
         if not -len(self) <= i < len(self):
             raise IndexError(i)
         i %= len(self)
+        if i in self.damaged:
+            raise DamagedFrame(self.folder, i, self.damaged[i])
         color = cv2.imread(str(self._color[i]), cv2.IMREAD_COLOR)
         depth = cv2.imread(str(self.folder / "depth" / f"{i:06d}.png"), cv2.IMREAD_UNCHANGED)
         k = self.intrinsics
         if color is None or depth is None:
-            raise InputError(f"{self.folder}: frame {i} cannot be decoded; the recording is damaged")
+            raise DamagedFrame(self.folder, i, f"{'colour' if color is None else 'depth'} image cannot be decoded")
         if color.shape[:2] != (k.height, k.width) or depth.shape != (k.height, k.width) or depth.dtype != np.uint16:
-            raise InputError(f"{self.folder}: frame {i} is {color.shape[1]}x{color.shape[0]} colour / "
-                             f"{depth.shape[::-1]} {depth.dtype} depth, meta says {k.width}x{k.height} uint16")
+            raise DamagedFrame(self.folder, i, f"{color.shape[1]}x{color.shape[0]} colour / {depth.shape[::-1]} "
+                                               f"{depth.dtype} depth, meta says {k.width}x{k.height} uint16")
         return RGBDFrame(cv2.cvtColor(color, cv2.COLOR_BGR2RGB), depth.astype(np.float32) * np.float32(self.depth_scale),
                          k, self.timestamps[i], i)
 
     def __iter__(self):
-        """Frames in order, decoded two ahead on worker threads (OpenCV releases the GIL while decoding)."""
+        """The good frames in order, decoded two ahead on worker threads (OpenCV releases the GIL while
+        decoding); a frame that fails to decode is skipped and noted in `damaged` (refused when strict)."""
         if self._pool is None:
             self._pool = ThreadPoolExecutor(max_workers=2)
+        good = [i for i in range(len(self)) if i not in self.damaged]
         ahead = 3
-        pending = [self._pool.submit(self.__getitem__, i) for i in range(min(ahead, len(self)))]
-        for i in range(len(self)):
-            frame = pending.pop(0).result()
-            if i + ahead < len(self):
-                pending.append(self._pool.submit(self.__getitem__, i + ahead))
+        pending = [self._pool.submit(self.__getitem__, i) for i in good[:ahead]]
+        yielded = 0
+        for n, i in enumerate(good):
+            job = pending.pop(0)
+            if n + ahead < len(good):
+                pending.append(self._pool.submit(self.__getitem__, good[n + ahead]))
+            try:
+                frame = job.result()
+            except DamagedFrame as exc:
+                self._damage(i, exc.reason)
+                continue
+            yielded += 1
             yield frame
+        if len(self) and not yielded:
+            raise InputError(f"{self.folder}: every frame of the recording is damaged; nothing to play")
 
     def close(self) -> None:
         if self._pool is not None:

@@ -25,12 +25,13 @@ def open_camera(spec: str, width: int = 640, height: int = 480, fps: float = 30.
     raise InputError(f"--camera {spec}: unknown camera; use oak, oak:ID, webcam or webcam:N")
 
 
-def open_recording(path):
-    """A recorded sequence: this project's format (meta.json) or the TUM RGB-D layout (rgb.txt)."""
+def open_recording(path, strict: bool = False):
+    """A recorded sequence: this project's format (meta.json) or the TUM RGB-D layout (rgb.txt). Damaged
+    frames of this project's format are skipped and listed in `damaged`; `strict` refuses them instead."""
     from .recording import Recording
     from .tum import TumSequence
 
     path = Path(path)
     if (path / "rgb.txt").is_file() and not (path / "meta.json").exists():
         return TumSequence(path)
-    return Recording(path)
+    return Recording(path, strict=strict)
