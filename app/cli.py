@@ -556,6 +556,8 @@ def cmd_session(args) -> int:
     summary = stats.summary()
     print(f"done: {stats.line()}")
     _say_damaged(stats.damaged)
+    for label, reason in stats.failed_outputs.items():
+        print(f"output {label} stopped early: {reason}; what it wrote before stays valid")
     bound = max(summary["stages"], key=lambda k: summary["stages"][k]["median_ms"])
     print(f"the slowest stage is {bound} ({summary['stages'][bound]['median_ms']:.1f} ms median)")
     return 0

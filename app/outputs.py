@@ -25,6 +25,7 @@ class FramesOutput:
 
     def __init__(self, folder, picture: str = "side_by_side"):
         self.folder, self.picture = Path(folder), picture
+        self.label = str(self.folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.count = 0
 
@@ -41,6 +42,7 @@ class VideoOutput:
 
     def __init__(self, path, fps: float = 30.0, picture: str = "side_by_side"):
         self.path, self.fps, self.picture = Path(path), fps, picture
+        self.label = str(self.path)
         if self.path.suffix.lower() not in (".mp4", ".avi"):
             raise InputError(f"{path}: name the video .mp4 (or .avi)")
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -88,6 +90,7 @@ class VmcOutput:
         from pythonosc.udp_client import SimpleUDPClient
 
         host, _, port = address.rpartition(":")
+        self.label = f"VMC {address}"
         try:
             self.client = SimpleUDPClient(host or "127.0.0.1", int(port))
         except (ValueError, OSError) as exc:

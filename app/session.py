@@ -31,6 +31,7 @@ class Stats:
     dropped: int = 0
     out: int = 0
     damaged: dict = field(default_factory=dict)  # frames the source skipped: {index: reason}
+    failed_outputs: dict = field(default_factory=dict)  # outputs stopped on an error: {label: reason}
     stages: dict = field(default_factory=lambda: {"track": [], "render": [], "output": []})
     latency: list = field(default_factory=list)
     started: float = field(default_factory=time.perf_counter)
@@ -43,6 +44,7 @@ class Stats:
         elapsed = time.perf_counter() - self.started
         return {"frames_in": self.frames_in, "tracked": self.tracked, "dropped": self.dropped, "out": self.out,
                 "damaged": len(self.damaged), "damaged_frames": {str(i): r for i, r in sorted(self.damaged.items())},
+                "failed_outputs": dict(self.failed_outputs),
                 "fps_out": round(self.out / elapsed, 2) if elapsed > 0 else 0.0,
                 "stages": {k: stat(v) for k, v in self.stages.items()}, "latency": stat(self.latency)}
 
@@ -201,6 +203,20 @@ class Session:
         finally:
             self._put(out, _END)
 
+    def _drop(self, output, exc: OSError) -> None:
+        """Stop one output that failed, say so in one line, and keep the others going."""
+        label = str(getattr(output, "label", output.__class__.__name__))
+        reason = f"{exc.__class__.__name__}: {exc.strerror or exc}"
+        self.stats.failed_outputs[label] = reason
+        if output in self.outputs:
+            self.outputs.remove(output)
+        try:
+            output.close()
+        except OSError:
+            pass
+        if self.report:
+            self.report(f"output {label} stopped ({reason}); {len(self.outputs)} other output(s) go on")
+
     def run(self) -> Stats:
         frames, records = queue.Queue(maxsize=1), queue.Queue(maxsize=1)
         threads = [threading.Thread(target=self._capture, args=(frames,), daemon=True),
@@ -227,8 +243,13 @@ class Session:
                             else {"record": record})
                 self.stats.stages["render"].append(time.perf_counter() - t)
                 t = time.perf_counter()
-                for output in self.outputs:
-                    output.write(pictures)
+                for output in list(self.outputs):
+                    try:
+                        output.write(pictures)
+                    except OSError as exc:  # a full disk, a vanished folder, an unreachable host: that output only
+                        self._drop(output, exc)
+                if not self.outputs:
+                    break
                 now = time.perf_counter()
                 self.stats.stages["output"].append(now - t)
                 self.stats.latency.append(now - captured)
@@ -244,8 +265,11 @@ class Session:
             self.source.close()
             for th in threads:
                 th.join(timeout=5)
-            for output in self.outputs:
-                output.close()
+            for output in list(self.outputs):
+                try:
+                    output.close()
+                except OSError as exc:
+                    self._drop(output, exc)
         if self.errors:
             raise self.errors[0]
         return self.stats

@@ -227,3 +227,30 @@ def test_replay_skips_damaged_frames_and_says_which(ict, rig, recording, tmp_pat
     err = capsys.readouterr().err
     assert "frame 2" in err or "frame 5" in err
     assert err.count("\n") == 1 and not (tmp_path / "strict").exists()
+
+
+def test_an_output_that_fails_stops_alone(ict, recording, tmp_path):
+    """A folder that turns into something it cannot write into mid-session (a path another program took over,
+    as a full disk or an unmounted one would also fail): that output stops with one line, the other gets every
+    frame, and the session ends normally."""
+    import shutil
+
+    from app.outputs import FramesOutput
+    from tracking.recording import Recording
+
+    class Vanishing(FramesOutput):
+        def write(self, item):
+            if self.count == 3:
+                shutil.rmtree(self.folder)
+                self.folder.write_text("not a folder any more")
+            super().write(item)
+
+    doomed, kept = Vanishing(tmp_path / "doomed", picture="avatar"), FramesOutput(tmp_path / "kept", picture="avatar")
+    lines = []
+    views = Views(headless_context(), ict, ict, Recording(recording).intrinsics)
+    stats = Session(Recording(recording), Tracker(ict), [doomed, kept], views, every_frame=True,
+                    report=lines.append).run()
+    assert len(list((tmp_path / "kept").glob("*.png"))) == 8 and stats.out == 8
+    assert list(stats.failed_outputs) == [str(tmp_path / "doomed")]
+    assert any("stopped" in line and "doomed" in line and "1 other output" in line for line in lines)
+    assert "Error" in stats.summary()["failed_outputs"][str(tmp_path / "doomed")]
