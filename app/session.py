@@ -32,6 +32,7 @@ class Stats:
     out: int = 0
     damaged: dict = field(default_factory=dict)  # frames the source skipped: {index: reason}
     failed_outputs: dict = field(default_factory=dict)  # outputs stopped on an error: {label: reason}
+    restarts: int = 0  # tracker processes that died and were started again
     stages: dict = field(default_factory=lambda: {"track": [], "render": [], "output": []})
     latency: list = field(default_factory=list)
     started: float = field(default_factory=time.perf_counter)
@@ -44,7 +45,7 @@ class Stats:
         elapsed = time.perf_counter() - self.started
         return {"frames_in": self.frames_in, "tracked": self.tracked, "dropped": self.dropped, "out": self.out,
                 "damaged": len(self.damaged), "damaged_frames": {str(i): r for i, r in sorted(self.damaged.items())},
-                "failed_outputs": dict(self.failed_outputs),
+                "failed_outputs": dict(self.failed_outputs), "restarts": self.restarts,
                 "fps_out": round(self.out / elapsed, 2) if elapsed > 0 else 0.0,
                 "stages": {k: stat(v) for k, v in self.stages.items()}, "latency": stat(self.latency)}
 
@@ -59,7 +60,7 @@ class Stats:
         s = self.summary()
         stages = ", ".join(f"{k} {v['median_ms']:.1f}/{v['p95_ms']:.1f}" for k, v in s["stages"].items())
         return (f"in {s['frames_in']}  tracked {s['tracked']}  dropped {s['dropped']}  damaged {s['damaged']}  "
-                f"out {s['out']} "
+                f"{f'restarts {self.restarts}  ' if self.restarts else ''}out {s['out']} "
                 f"({s['fps_out']:.1f} fps)  stages median/p95 ms: {stages}  latency {s['latency']['median_ms']:.1f}"
                 f"/{s['latency']['p95_ms']:.1f} ms")
 
@@ -197,6 +198,7 @@ class Session:
                 record = self.tracker.track(frame)
                 self.stats.stages["track"].append(time.perf_counter() - t)
                 self.stats.tracked += record["status"] == "tracked"
+                self.stats.restarts = getattr(self.tracker, "restarts", 0)
                 self._put(out, (frame, record, captured))
         except Exception as exc:
             self.errors.append(exc)

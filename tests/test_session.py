@@ -198,6 +198,29 @@ def test_the_fit_is_drawn_with_the_calibrated_model(ict, rig, recording):
     assert views.source_model is tracker.model and fits.count == 8 and fits.last.shape == (480, 640, 3)
 
 
+def test_a_restarted_tracker_keeps_its_calibration(ict, recording):
+    import os
+    import signal
+
+    from tracking.calibration import CalibrationOptions
+    from tracking.process import TrackerProcess
+    from tracking.recording import Recording
+
+    frames = list(Recording(recording))
+    tracker = TrackerProcess(ict, calibration=CalibrationOptions(seconds=0.1), background=False)
+    try:
+        for frame in frames[:6]:
+            tracker.track(frame)
+        calibrated = tracker.model
+        assert calibrated is not ict
+        os.kill(tracker._process.pid, signal.SIGKILL)
+        record = tracker.track(frames[6])
+        assert tracker.restarts == 1 and tracker.model is calibrated and record["status"] == "tracked"
+        # the new child sends no model of its own: it resumed the calibration instead of making another
+    finally:
+        tracker.close()
+
+
 def test_arkit_weights_keep_the_jaw_and_mouth_sideways():
     # jawLeft is a motion to the left, not the left half of a jaw: it was read as "jaw_L" and sent as 0
     w = to_arkit({"jawLeft": 0.7, "mouthRight": 0.4, "eyeBlink_L": 0.9, "browInnerUp_L": 1.0})

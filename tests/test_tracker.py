@@ -247,3 +247,23 @@ def test_a_tracker_process_gives_the_same_records(ict, sequence):
     finally:
         remote.close()
     assert not remote._process.is_alive()
+
+
+def test_a_tracker_process_that_dies_is_restarted(ict, sequence):
+    import os
+    import signal
+
+    from tracking.process import TrackerProcess
+
+    remote = TrackerProcess(ict, face_region=FACE)
+    try:
+        for frame, _ in sequence[:2]:
+            assert remote.track(frame)["status"] == "tracked"
+        first = remote._process.pid
+        os.kill(first, signal.SIGKILL)  # as the kernel's out-of-memory killer would
+        record = remote.track(sequence[2][0])  # noticed on the next frame, restarted, the frame tracked
+        assert record["status"] == "tracked" and remote.restarts == 1 and remote._process.pid != first
+        assert remote.recoveries_s[0] < 30
+        assert remote.track(sequence[3][0])["status"] == "tracked"
+    finally:
+        remote.close()

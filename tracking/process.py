@@ -12,17 +12,20 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import time
 
 from keyshapes.model import BlendshapeModel
 
 from .frames import RGBDFrame
 
 
-def _serve(conn, model, kwargs) -> None:
+def _serve(conn, model, kwargs, calibrated=None) -> None:
     from .tracker import Tracker
 
     try:
         tracker = Tracker(model, **kwargs)
+        if calibrated is not None:
+            tracker.resume(calibrated)
         tracker.prepare()
     except Exception as exc:  # the parent raises it
         conn.send(("error", f"{type(exc).__name__}: {exc}"))
@@ -36,9 +39,9 @@ def _serve(conn, model, kwargs) -> None:
         frame, landmarks = message
         try:
             record = tracker.track(frame, landmarks)
-            if tracker.model is not model:  # calibrated: the parent draws the user's model from now on
-                model = tracker.model
-                conn.send(("model", model))
+            if tracker.model is not model:  # calibrated: the parent draws the user's model from now on,
+                model = tracker.model        # and keeps the calibration for a restarted child
+                conn.send(("model", tracker.calibrated))
             conn.send(("record", record))
         except Exception as exc:
             conn.send(("error", f"{type(exc).__name__}: {exc}"))
@@ -47,12 +50,23 @@ def _serve(conn, model, kwargs) -> None:
 
 class TrackerProcess:
     """`Tracker(model, **kwargs)` run in a child process; `track(frame)` returns its record, `close()` ends it.
-    `model` is the one the child tracks with: the template, then the user's once calibrated."""
+    `model` is the one the child tracks with: the template, then the user's once calibrated.
+
+    A child that dies (killed, crashed, out of memory) is noticed on the frame it was given (its pipe closes),
+    started again with the calibration it had made, if any, and given that frame again; `restarts` counts them
+    and `recoveries_s` times them. A child that dies on the same frame twice is an error of the frame's."""
 
     def __init__(self, model: BlendshapeModel, **kwargs):
+        self.model, self._template, self._kwargs, self._calibrated = model, model, kwargs, None
+        self.restarts, self.recoveries_s = 0, []
+        self._start()
+
+    def _start(self) -> None:
         context = multiprocessing.get_context("spawn")  # no fork of a process holding GL contexts and threads
         self._conn, child = context.Pipe()
-        self._process = context.Process(target=_serve, args=(child, model, kwargs), name="tracker", daemon=True)
+        kwargs = dict(self._kwargs, calibration=None) if self._calibrated is not None else self._kwargs
+        self._process = context.Process(target=_serve, args=(child, self._template, kwargs, self._calibrated),
+                                        name="tracker", daemon=True)
         unset = "OPENBLAS_NUM_THREADS" not in os.environ  # a user's setting wins
         if unset:
             os.environ["OPENBLAS_NUM_THREADS"] = "1"  # the child reads its environment when it starts
@@ -62,7 +76,6 @@ class TrackerProcess:
             if unset:
                 del os.environ["OPENBLAS_NUM_THREADS"]
         child.close()
-        self.model = model
         self._receive()
 
     def _receive(self):
@@ -70,16 +83,28 @@ class TrackerProcess:
             try:
                 kind, payload = self._conn.recv()
             except EOFError:
-                raise RuntimeError(f"the tracker process ended (exit code {self._process.exitcode})") from None
+                raise ChildDied(self._process.exitcode) from None
             if kind == "error":
                 raise RuntimeError(f"in the tracker process: {payload}")
             if kind != "model":
                 return payload
-            self.model = payload
+            self._calibrated = payload
+            self.model = payload[0]
 
     def track(self, frame: RGBDFrame, landmarks=None) -> dict:
-        self._conn.send((frame, landmarks))
-        return self._receive()
+        for attempt in range(2):
+            try:
+                self._conn.send((frame, landmarks))
+                return self._receive()
+            except (ChildDied, BrokenPipeError, ConnectionResetError):
+                if attempt:
+                    raise RuntimeError(f"the tracker process died twice on frame {frame.index}") from None
+                t = time.perf_counter()
+                self._conn.close()
+                self._process.join(timeout=1)
+                self._start()
+                self.restarts += 1
+                self.recoveries_s.append(time.perf_counter() - t)
 
     def close(self) -> None:
         if self._process.is_alive():
@@ -91,3 +116,8 @@ class TrackerProcess:
             if self._process.is_alive():
                 self._process.terminate()
         self._conn.close()
+
+
+class ChildDied(RuntimeError):
+    def __init__(self, exitcode):
+        super().__init__(f"the tracker process ended (exit code {exitcode})")

@@ -70,6 +70,12 @@ class Tracker:
         if self.detector is None:
             self.detector = Dlib68()
 
+    def resume(self, calibrated: tuple) -> None:
+        """Go on with a calibration made earlier (the user's model, the detector's landmark offsets), as a
+        restarted tracker process does, instead of collecting a new one."""
+        self.calibrated, self.observations = calibrated, None
+        self._use(*calibrated)
+
     def _use(self, model: BlendshapeModel, landmark_offsets: np.ndarray | None = None) -> None:
         self.model = model
         self.fitter = Fitter(model, self.fit_weights, face_region=self.face_region, landmark_offsets=landmark_offsets)
