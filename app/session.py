@@ -33,6 +33,7 @@ class Stats:
     damaged: dict = field(default_factory=dict)  # frames the source skipped: {index: reason}
     failed_outputs: dict = field(default_factory=dict)  # outputs stopped on an error: {label: reason}
     restarts: int = 0  # tracker processes that died and were started again
+    reconnects: int = 0  # times a camera that went away was opened again
     stages: dict = field(default_factory=lambda: {"track": [], "render": [], "output": []})
     latency: list = field(default_factory=list)
     started: float = field(default_factory=time.perf_counter)
@@ -46,6 +47,7 @@ class Stats:
         return {"frames_in": self.frames_in, "tracked": self.tracked, "dropped": self.dropped, "out": self.out,
                 "damaged": len(self.damaged), "damaged_frames": {str(i): r for i, r in sorted(self.damaged.items())},
                 "failed_outputs": dict(self.failed_outputs), "restarts": self.restarts,
+                "reconnects": self.reconnects,
                 "fps_out": round(self.out / elapsed, 2) if elapsed > 0 else 0.0,
                 "stages": {k: stat(v) for k, v in self.stages.items()}, "latency": stat(self.latency)}
 
@@ -60,7 +62,8 @@ class Stats:
         s = self.summary()
         stages = ", ".join(f"{k} {v['median_ms']:.1f}/{v['p95_ms']:.1f}" for k, v in s["stages"].items())
         return (f"in {s['frames_in']}  tracked {s['tracked']}  dropped {s['dropped']}  damaged {s['damaged']}  "
-                f"{f'restarts {self.restarts}  ' if self.restarts else ''}out {s['out']} "
+                f"{f'restarts {self.restarts}  ' if self.restarts else ''}"
+                f"{f'reconnects {self.reconnects}  ' if self.reconnects else ''}out {s['out']} "
                 f"({s['fps_out']:.1f} fps)  stages median/p95 ms: {stages}  latency {s['latency']['median_ms']:.1f}"
                 f"/{s['latency']['p95_ms']:.1f} ms")
 
@@ -177,6 +180,7 @@ class Session:
                 if self.stop.is_set():
                     break
                 self.stats.damaged = dict(getattr(self.source, "damaged", {}))
+                self.stats.reconnects = getattr(self.source, "reconnects", 0)
                 self.stats.frames_in += 1
                 self._put(out, (frame, time.perf_counter()))
                 if self.max_frames is not None and self.stats.frames_in >= self.max_frames:

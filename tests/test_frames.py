@@ -289,3 +289,44 @@ def test_record_without_a_device_exits_2(tmp_path, capsys):
     assert "no OAK device" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
     assert os.environ["DEPTHAI_PROTOCOL"] == "usb" and os.environ["DEPTHAI_TELEMETRY"] == "0"
+
+
+def test_a_webcam_that_stops_is_reopened_with_back_off():
+    """A fake device that gives 3 frames, is unplugged (two failed opens), then comes back with 2 more."""
+    from tracking.webcam import Webcam
+
+    class Capture:
+        plan = iter([3, None, None, 2])  # frames each opening gives; None: the device is not there
+
+        def __init__(self, device):
+            self.left = next(Capture.plan, 0)
+
+        def isOpened(self):
+            return self.left is not None
+
+        def set(self, *a):
+            pass
+
+        def get(self, prop):
+            return {cv2.CAP_PROP_FRAME_WIDTH: 64, cv2.CAP_PROP_FRAME_HEIGHT: 48}.get(prop, 0)
+
+        def read(self):
+            if not self.left:
+                return False, None
+            self.left -= 1
+            return True, np.full((48, 64, 3), 100, np.uint8)
+
+        def release(self):
+            pass
+
+    events = []
+    cam = Webcam(0, 64, 48, opener=Capture, on_event=events.append, retry_s=0.01)
+    got = []
+    start = time.perf_counter()
+    for frame in cam:
+        got.append(frame.index)
+        if len(got) == 5:
+            cam.close()
+    assert got == [0, 1, 2, 3, 4] and cam.reconnects == 1
+    assert events == ["webcam 0 stopped giving frames; reconnecting", "webcam 0 reconnected"]
+    assert time.perf_counter() - start >= 0.01 + 0.02 + 0.04  # waited, doubling, while it was gone

@@ -124,9 +124,13 @@ def open_pipeline(device_id: str | None, width: int, height: int, fps: float) ->
     return OakStreams(q_color, q_depth, device.readCalibration(), close)
 
 
+MAX_RETRY_S = 8.0  # an unplugged camera is tried at most this often once it has been gone a while
+
+
 class OakCamera:
     """An OAK as a frame source. Fails at once with one line when no device is connected; when the device
-    disconnects mid-session it reports it (`on_event`) and reconnects."""
+    disconnects mid-session it reports it (`on_event`) and reconnects, waiting `retry_s`, then twice as long
+    each failed try up to `MAX_RETRY_S`; `reconnects` counts the reconnections."""
 
     def __init__(self, device_id: str | None = None, width: int = 640, height: int = 480, fps: float = 30.0,
                  opener=open_pipeline, on_event=print, retry_s: float = 1.0):
@@ -145,6 +149,7 @@ class OakCamera:
             _calibrated(self.streams.calibration, width, height)
         self._from_frame = False
         self.index = 0
+        self.reconnects = 0
         self._closed = False
 
     def __iter__(self):
@@ -175,13 +180,16 @@ class OakCamera:
             self.streams.close()
         except RuntimeError:
             pass
+        wait = self.retry_s
         while not self._closed:
             try:
                 self.streams = self.opener(self.device_id, self.width, self.height, self.fps)
+                self.reconnects += 1
                 self.on_event("OAK camera reconnected")
                 return
             except RuntimeError:
-                time.sleep(self.retry_s)
+                time.sleep(wait)
+                wait = min(2 * wait, MAX_RETRY_S)
 
     def close(self) -> None:
         if not self._closed:

@@ -32,11 +32,22 @@ def load_calibration(path, width: int, height: int) -> Intrinsics:
         raise InputError(f"{path}: not a calibration file ({exc.__class__.__name__}); expected fx, fy, cx, cy, width, height") from None
 
 
-class Webcam:
-    """`Webcam(0)` for a device, `Webcam("clip.mp4")` for a file (which is how it is tested)."""
+MAX_RETRY_S = 8.0
 
-    def __init__(self, device=0, width: int = 640, height: int = 480, calibration=None):
-        self.capture = cv2.VideoCapture(device)
+
+class Webcam:
+    """`Webcam(0)` for a device, `Webcam("clip.mp4")` for a file (which is how it is tested).
+
+    A device that stops giving frames (unplugged, taken by another program) is reopened, waiting `retry_s`, then
+    twice as long each failed try up to `MAX_RETRY_S`, and `on_event` says so; a file simply ends."""
+
+    def __init__(self, device=0, width: int = 640, height: int = 480, calibration=None, opener=cv2.VideoCapture,
+                 on_event=print, retry_s: float = 0.5):
+        self.device, self.width, self.height = device, width, height
+        self.opener, self.on_event, self.retry_s = opener, on_event, retry_s
+        self.reconnects = 0
+        self._closed = False
+        self.capture = opener(device)
         if not self.capture.isOpened():
             raise InputError(f"cannot open webcam {device!r}; check the device number (retarget devices lists cameras)")
         if isinstance(device, int):
@@ -48,10 +59,12 @@ class Webcam:
         self.index = 0
 
     def __iter__(self):
-        while True:
+        while not self._closed:
             ok, bgr = self.capture.read()
             if not ok:
-                return
+                if not isinstance(self.device, int) or not self._reopen():
+                    return
+                continue
             stamp = time.monotonic_ns()
             k = self.intrinsics
             if bgr.shape[:2] != (k.height, k.width):
@@ -60,5 +73,21 @@ class Webcam:
                             stamp, self.index)
             self.index += 1
 
+    def _reopen(self) -> bool:
+        """Open the device again with back-off until it gives a frame or the source is closed."""
+        self.on_event(f"webcam {self.device} stopped giving frames; reconnecting")
+        self.capture.release()
+        wait = self.retry_s
+        while not self._closed:
+            time.sleep(wait)
+            self.capture = self.opener(self.device)
+            if self.capture.isOpened():
+                self.reconnects += 1
+                self.on_event(f"webcam {self.device} reconnected")
+                return True
+            wait = min(2 * wait, MAX_RETRY_S)
+        return False
+
     def close(self) -> None:
+        self._closed = True
         self.capture.release()
