@@ -6,7 +6,9 @@ and the pictures made for it ("camera", "fit", "avatar", "side_by_side").
 
 from __future__ import annotations
 
+import errno
 import math
+import os
 from pathlib import Path
 
 import cv2
@@ -38,7 +40,14 @@ class FramesOutput:
 
 
 class VideoOutput:
-    """An MP4 of one picture through OpenCV's writer, written to a temporary name and renamed on close."""
+    """An MP4 of one picture through OpenCV's writer, written to a temporary name and renamed on close.
+
+    OpenCV's writer does not report a full disk: it drops the frames and, with no room for the index written
+    at the end, leaves a file nothing plays. So the output watches the free space and, when less than
+    `RESERVE_FRAMES` frames' worth (or 4 MB) is left, closes the video while it still can and raises ENOSPC:
+    the session stops this output alone and the MP4 plays, up to that frame."""
+
+    RESERVE_FRAMES = 30
 
     def __init__(self, path, fps: float = 30.0, picture: str = "side_by_side"):
         self.path, self.fps, self.picture = Path(path), fps, picture
@@ -59,6 +68,11 @@ class VideoOutput:
                 raise InputError(f"{self.path}: OpenCV cannot write this video format")
         self.writer.write(cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
         self.count += 1
+        disk = os.statvfs(self._tmp.parent)
+        size = self._tmp.stat().st_size if self._tmp.exists() else 0
+        if disk.f_bavail * disk.f_frsize < max(4 << 20, self.RESERVE_FRAMES * size / self.count):
+            self.close()
+            raise OSError(errno.ENOSPC, f"the disk is nearly full; {self.path} closed after {self.count} frames")
 
     def close(self) -> None:
         """Finish the file: renamed into place when it has frames, removed when it has none."""

@@ -1,5 +1,7 @@
 """Sessions, outputs and the demo: replay into files, VMC packets on 127.0.0.1, dropping, Ctrl-C, the demo."""
 
+import os
+import subprocess
 import threading
 import time
 
@@ -277,3 +279,37 @@ def test_an_output_that_fails_stops_alone(ict, recording, tmp_path):
     assert list(stats.failed_outputs) == [str(tmp_path / "doomed")]
     assert any("stopped" in line and "doomed" in line and "1 other output" in line for line in lines)
     assert "Error" in stats.summary()["failed_outputs"][str(tmp_path / "doomed")]
+
+
+@pytest.fixture
+def tiny_disk(tmp_path):
+    """A 6 MB filesystem of its own (tmpfs), to fill up on purpose; this machine's CI runs as root."""
+    if os.geteuid() != 0:
+        pytest.skip("mounting a tmpfs needs root")
+    folder = tmp_path / "tiny"
+    folder.mkdir()
+    subprocess.run(["mount", "-t", "tmpfs", "-o", "size=6m", "tmpfs", str(folder)], check=True)
+    yield folder
+    subprocess.run(["umount", str(folder)], check=True)
+
+
+def test_a_full_disk_stops_its_video_alone_and_the_video_plays(ict, rig, recording, tiny_disk, tmp_path):
+    from app.outputs import FramesOutput
+    from tracking.recording import Recording
+
+    disk = os.statvfs(tiny_disk)
+    free = disk.f_bavail * disk.f_frsize
+    (tiny_disk / "ballast").write_bytes(b"\0" * (free - (4 << 20) + (64 << 10)))  # 64 KB into the reserve
+    video = VideoOutput(tiny_disk / "v.mp4", picture="avatar")
+    kept = FramesOutput(tmp_path / "kept", picture="avatar")
+    lines = []
+    views = Views(headless_context(), ict, rig, Recording(recording).intrinsics)
+    stats = Session(Recording(recording), Tracker(ict), [video, kept], views, every_frame=True,
+                    report=lines.append).run()
+    assert len(list((tmp_path / "kept").glob("*.png"))) == 8 and str(tiny_disk / "v.mp4") in stats.failed_outputs
+    assert any("nearly full" in line for line in lines)
+    cap = cv2.VideoCapture(str(tiny_disk / "v.mp4"))
+    n = 0
+    while cap.read()[0]:
+        n += 1
+    assert n == video.count == 1  # stopped at the first frame that found the disk nearly full, and it plays
