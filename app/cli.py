@@ -550,7 +550,8 @@ def cmd_session(args) -> int:
     # a live session keeps tracking with the template while the user's model is made; an offline render waits
     tracker = TrackerProcess(source_model, calibration=_calibration(args), background=not every)
     try:
-        stats = Session(frames, tracker, outputs, views, every_frame=every).run()
+        stats = Session(frames, tracker, outputs, views, every_frame=every,
+                        new_context=None if ctx else headless_context).run()
     finally:
         tracker.close()
     summary = stats.summary()

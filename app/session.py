@@ -34,6 +34,7 @@ class Stats:
     failed_outputs: dict = field(default_factory=dict)  # outputs stopped on an error: {label: reason}
     restarts: int = 0  # tracker processes that died and were started again
     reconnects: int = 0  # times a camera that went away was opened again
+    contexts: int = 0  # GL contexts lost and made anew
     stages: dict = field(default_factory=lambda: {"track": [], "render": [], "output": []})
     latency: list = field(default_factory=list)
     started: float = field(default_factory=time.perf_counter)
@@ -47,7 +48,7 @@ class Stats:
         return {"frames_in": self.frames_in, "tracked": self.tracked, "dropped": self.dropped, "out": self.out,
                 "damaged": len(self.damaged), "damaged_frames": {str(i): r for i, r in sorted(self.damaged.items())},
                 "failed_outputs": dict(self.failed_outputs), "restarts": self.restarts,
-                "reconnects": self.reconnects,
+                "reconnects": self.reconnects, "contexts": self.contexts,
                 "fps_out": round(self.out / elapsed, 2) if elapsed > 0 else 0.0,
                 "stages": {k: stat(v) for k, v in self.stages.items()}, "latency": stat(self.latency)}
 
@@ -63,7 +64,8 @@ class Stats:
         stages = ", ".join(f"{k} {v['median_ms']:.1f}/{v['p95_ms']:.1f}" for k, v in s["stages"].items())
         return (f"in {s['frames_in']}  tracked {s['tracked']}  dropped {s['dropped']}  damaged {s['damaged']}  "
                 f"{f'restarts {self.restarts}  ' if self.restarts else ''}"
-                f"{f'reconnects {self.reconnects}  ' if self.reconnects else ''}out {s['out']} "
+                f"{f'reconnects {self.reconnects}  ' if self.reconnects else ''}"
+                f"{f'new GL contexts {self.contexts}  ' if self.contexts else ''}out {s['out']} "
                 f"({s['fps_out']:.1f} fps)  stages median/p95 ms: {stages}  latency {s['latency']['median_ms']:.1f}"
                 f"/{s['latency']['p95_ms']:.1f} ms")
 
@@ -74,7 +76,7 @@ class Views:
     def __init__(self, ctx, source_model, avatar, intrinsics: Intrinsics, size: int = 480):
         from render.renderer import Renderer
 
-        self.ctx, self.intrinsics = ctx, intrinsics
+        self.ctx, self.intrinsics, self.size = ctx, intrinsics, size
         self.source_model = self.fit_renderer = None
         self.follow(source_model)
         k = Intrinsics.from_fov(size, size, 30.0)
@@ -84,6 +86,10 @@ class Views:
         self.centre = avatar.neutral.mean(axis=0)
         self.avatar = avatar
         self.avatar_names = set(avatar.names)
+
+    def rebuilt(self, ctx) -> "Views":
+        """The same views in a new GL context (after the old one was lost)."""
+        return Views(ctx, self.source_model, self.avatar, self.intrinsics, self.size)
 
     def follow(self, source_model) -> None:
         """Draw the fit with `source_model` from now on (the tracker's model: the user's once calibrated)."""
@@ -145,8 +151,9 @@ class Session:
     """One run of a source through the tracker into outputs. `run()` returns the final `Stats`."""
 
     def __init__(self, source, tracker, outputs: list, views: Views | None = None, every_frame: bool = False,
-                 report=print, report_every_s: float = 1.0, max_frames: int | None = None):
+                 report=print, report_every_s: float = 1.0, max_frames: int | None = None, new_context=None):
         self.source, self.tracker, self.outputs, self.views = source, tracker, outputs, views
+        self.new_context = new_context  # makes a GL context when the views' one is lost (headless sessions)
         self.every_frame, self.report, self.report_every_s = every_frame, report, report_every_s
         self.max_frames = max_frames
         self.stats = Stats()
@@ -209,6 +216,23 @@ class Session:
         finally:
             self._put(out, _END)
 
+    def _pictures(self, frame, record: dict, lines: list) -> dict:
+        """The outputs' pictures; a lost GL context (a driver reset) is made anew once a frame, if it can be."""
+        if not (self.views and self.wanted):
+            return {"record": record}
+        import moderngl
+
+        try:
+            return self.views.make(frame, record, lines, self.wanted)
+        except moderngl.Error as exc:
+            if self.new_context is None:
+                raise
+            self.views = self.views.rebuilt(self.new_context())
+            self.stats.contexts += 1
+            if self.report:
+                self.report(f"the GL context was lost ({exc}); drawing in a new one")
+            return self.views.make(frame, record, lines, self.wanted)
+
     def _drop(self, output, exc: OSError) -> None:
         """Stop one output that failed, say so in one line, and keep the others going."""
         label = str(getattr(output, "label", output.__class__.__name__))
@@ -245,8 +269,7 @@ class Session:
                 if self.views is not None and getattr(self.tracker, "model", None) is not None:
                     self.views.follow(self.tracker.model)
                 lines = [self.stats.overlay(), record["status"]]
-                pictures = (self.views.make(frame, record, lines, self.wanted) if self.views and self.wanted
-                            else {"record": record})
+                pictures = self._pictures(frame, record, lines)
                 self.stats.stages["render"].append(time.perf_counter() - t)
                 t = time.perf_counter()
                 for output in list(self.outputs):

@@ -313,3 +313,26 @@ def test_a_full_disk_stops_its_video_alone_and_the_video_plays(ict, rig, recordi
     while cap.read()[0]:
         n += 1
     assert n == video.count == 1  # stopped at the first frame that found the disk nearly full, and it plays
+
+
+def test_a_lost_gl_context_is_made_anew(ict, rig, recording, tmp_path):
+    """A driver reset, as moderngl sees it: the views' context released under them after the third frame."""
+    from app.outputs import FramesOutput
+    from tracking.recording import Recording
+
+    class Resetting(FramesOutput):
+        def write(self, item):
+            super().write(item)
+            if self.count == 3:
+                views.ctx.release()
+
+    views = Views(headless_context(), ict, rig, Recording(recording).intrinsics)
+    out = Resetting(tmp_path / "frames", picture="avatar")
+    lines = []
+    session = Session(Recording(recording), Tracker(ict), [out], views, every_frame=True, report=lines.append,
+                      new_context=headless_context)
+    stats = session.run()
+    assert stats.out == 8 and stats.contexts == 1 and session.views is not views
+    assert any("GL context was lost" in line for line in lines)
+    first, last = (cv2.imread(str(p)) for p in sorted((tmp_path / "frames").glob("*.png"))[::7])
+    assert last.std() > 5 and last.shape == first.shape  # the new context draws the avatar, not a blank
