@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import json
+from collections import Counter
 import os
 import resource
 import time
@@ -28,7 +29,6 @@ from keyshapes.atomic import atomic_path
 from keyshapes.errors import InputError
 from keyshapes.mesh_io import MESH_SUFFIXES
 
-LANDMARK_SUFFIXES = (".json", ".txt")
 RETRIES = 2
 FIELDS = ["avatar", "status", "seconds", "vertices", "blink_left", "blink_right", "jaw_ratio", "drift",
           "peak_mb", "output", "error"]
@@ -41,6 +41,10 @@ class Item:
     avatar: Path
     landmarks: Path
     output: Path
+
+    def row(self, status: str, **fields) -> dict:
+        """This avatar's report row."""
+        return {"avatar": str(self.avatar), "output": str(self.output), "status": status, **fields}
 
     def up_to_date(self) -> bool:
         """The rig exists and is newer than both inputs."""
@@ -97,7 +101,7 @@ def generate_one(source, item: Item, method: str = "paper", names: str = "ict") 
     from keyshapes.pipeline import Options, generate
 
     start = time.perf_counter()
-    row = {"avatar": str(item.avatar), "output": str(item.output)}
+    row = item.row("failed")
     try:
         avatar = load_model(item.avatar)
         avatar.landmarks = load_landmarks(item.landmarks, avatar.faces, avatar.n_vertices)
@@ -116,9 +120,9 @@ def generate_one(source, item: Item, method: str = "paper", names: str = "ict") 
             drift=float(f"{max(s['far_drift'] for s in shapes.values()) / size:.2e}"),
         )
     except InputError as exc:
-        row.update(status="failed", error=str(exc))
+        row["error"] = str(exc)
     except Exception as exc:  # a crash in one avatar must not end the catalogue: it becomes its row
-        row.update(status="failed", error=f"{exc.__class__.__name__}: {exc}".splitlines()[0][:300])
+        row["error"] = f"{exc.__class__.__name__}: {exc}".splitlines()[0][:300]
     row["seconds"] = round(time.perf_counter() - start, 2)
     row["peak_mb"] = round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
     return row
@@ -168,8 +172,7 @@ def run(items: list[Item], source_model, workers: int, address: str | None = Non
         names: str = "ict", progress=None) -> list[dict]:
     """Every item's report row, in catalogue order: up-to-date rigs are skipped, the rest run as Ray tasks.
     `progress(done, failed, total)` after each finished avatar. Ctrl-C cancels what is still running."""
-    rows = {i: {"avatar": str(it.avatar), "output": str(it.output), "status": "skipped"}
-            for i, it in enumerate(items) if it.up_to_date()}
+    rows = {i: it.row("skipped") for i, it in enumerate(items) if it.up_to_date()}
     # biggest first: the last task to finish is then a small one, and no worker idles while one big rig runs
     todo = sorted((i for i in range(len(items)) if i not in rows), key=lambda i: -_size(items[i].avatar))
     if todo:
@@ -177,6 +180,7 @@ def run(items: list[Item], source_model, workers: int, address: str | None = Non
         task = _remote_task()
         source_ref = ray.put(source_model)
         pending = {task.remote([source_ref], items[i], method, names): i for i in todo}
+        failed = 0
         try:
             while pending:
                 ready, _ = ray.wait(list(pending), num_returns=1)
@@ -184,18 +188,16 @@ def run(items: list[Item], source_model, workers: int, address: str | None = Non
                 try:
                     rows[i] = ray.get(ready[0])
                 except ray.exceptions.RayError as exc:
-                    rows[i] = {"avatar": str(items[i].avatar), "output": str(items[i].output), "status": "failed",
-                               "error": f"its worker died {RETRIES + 1} times (killed or out of memory): "
-                                        f"{exc.__class__.__name__}"}
+                    rows[i] = items[i].row("failed", error=f"its worker died {RETRIES + 1} times (killed or out of "
+                                                           f"memory): {exc.__class__.__name__}")
+                failed += rows[i]["status"] == "failed"
                 if progress:
-                    finished = [r for r in rows.values() if r["status"] != "skipped"]
-                    progress(len(finished), sum(r["status"] == "failed" for r in finished), len(todo))
+                    progress(len(todo) - len(pending), failed, len(todo))
         except KeyboardInterrupt:
-            for ref, i in pending.items():
+            for ref in pending:
                 ray.cancel(ref, force=True)
-            for i in range(len(items)):
-                rows.setdefault(i, {"avatar": str(items[i].avatar), "output": str(items[i].output),
-                                    "status": "cancelled"})
+            for i, item in enumerate(items):
+                rows.setdefault(i, item.row("cancelled"))
             raise Interrupted([rows[i] for i in range(len(items))]) from None
         finally:
             if not address:
@@ -232,9 +234,6 @@ def write_report(rows: list[dict], csv_path: Path, json_path: Path | None = None
 
 
 def summary(rows: list[dict]) -> dict:
-    """Counts of each status."""
-    out = {}
-    for row in rows:
-        out[row["status"]] = out.get(row["status"], 0) + 1
-    return out
+    """Counts of each status, in the order they first appear."""
+    return dict(Counter(row["status"] for row in rows))
 

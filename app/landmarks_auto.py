@@ -47,12 +47,11 @@ def candidate_rotations(step_deg: float = 45.0) -> np.ndarray:
     return np.array(out)
 
 
-# Each opening's two corners and the contour points between them that a ray can pass through (scheme indices).
-OPENINGS = [
-    (np.array([dlib(36), dlib(39)]), np.array([dlib(i) for i in (37, 38, 40, 41)])),
-    (np.array([dlib(42), dlib(45)]), np.array([dlib(i) for i in (43, 44, 46, 47)])),
-    (np.array([dlib(60), dlib(64)]), np.array([dlib(i) for i in (61, 62, 63, 65, 66, 67)])),
-]
+# Closed contours (dlib numbering, in order) and the pair of corners that gives each its size.
+CONTOURS = [(range(36, 42), (36, 39)), (range(42, 48), (42, 45)), (range(48, 60), (48, 54)), (range(60, 68), (60, 64))]
+# The openings a ray can pass through (the eyes and the inner lips): their corners and the contour between them.
+OPENINGS = [(np.array([dlib(a), dlib(b)]), np.array([dlib(i) for i in loop if i not in (a, b)]))
+            for loop, (a, b) in CONTOURS if loop.start != 48]  # the outer lip line is skin: nothing behind it
 SLIT_DEPTH = 0.25  # an opening's widths behind its corners: deeper than any lid or lip curves back
 MIN_SCORE = 0.5  # HOG scores of statues and clay heads run 1-2; animal heads give false faces under 0.5
 
@@ -117,8 +116,6 @@ def separate(points: np.ndarray, min_px: float = 1.0) -> np.ndarray:
     return out
 
 
-# Closed contours (dlib numbering, in order) and the pair of corners that gives each its size.
-CONTOURS = [(range(36, 42), (36, 39)), (range(42, 48), (42, 45)), (range(48, 60), (48, 54)), (range(60, 68), (60, 64))]
 OFF_CURVE = 0.3  # a contour point farther than this many contour widths from its neighbours' midpoint is suspect
 
 

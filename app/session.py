@@ -14,6 +14,7 @@ import time
 from dataclasses import dataclass, field
 
 import cv2
+import moderngl
 import numpy as np
 
 from render.camera import MODEL_TO_CAMERA, Intrinsics, look_at_model
@@ -182,11 +183,11 @@ class Session:
             q.put_nowait(item)
 
     def _capture(self, out: queue.Queue) -> None:
+        self.stats.damaged = getattr(self.source, "damaged", {})  # the source's own tally, kept up to date by it
         try:
             for frame in self.source:
                 if self.stop.is_set():
                     break
-                self.stats.damaged = dict(getattr(self.source, "damaged", {}))
                 self.stats.reconnects = getattr(self.source, "reconnects", 0)
                 self.stats.frames_in += 1
                 self._put(out, (frame, time.perf_counter()))
@@ -195,7 +196,6 @@ class Session:
         except Exception as exc:  # reported by the main thread, which then ends the session
             self.errors.append(exc)
         finally:
-            self.stats.damaged = dict(getattr(self.source, "damaged", {}))
             self._put(out, _END)
 
     def _track(self, inp: queue.Queue, out: queue.Queue) -> None:
@@ -220,8 +220,6 @@ class Session:
         """The outputs' pictures; a lost GL context (a driver reset) is made anew once a frame, if it can be."""
         if not (self.views and self.wanted):
             return {"record": record}
-        import moderngl
-
         try:
             return self.views.make(frame, record, lines, self.wanted)
         except moderngl.Error as exc:

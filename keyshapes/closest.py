@@ -8,7 +8,7 @@ from functools import cached_property
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .gradients import face_normals
+from .gradients import face_normals, unique_edges
 
 
 def barycentric(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
@@ -77,8 +77,7 @@ class Surface:
         """The surface's edges as a sparse symmetric `(n, n)` matrix of their lengths (for path distances)."""
         import scipy.sparse as sp
 
-        f = self.faces
-        e = np.unique(np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1), axis=0)
+        e = unique_edges(self.faces)
         w = np.linalg.norm(self.vertices[e[:, 0]] - self.vertices[e[:, 1]], axis=1)
         n = len(self.vertices)
         g = sp.coo_matrix((w, (e[:, 0], e[:, 1])), shape=(n, n))

@@ -87,6 +87,26 @@ def to_rows(t: np.ndarray) -> np.ndarray:
     return np.swapaxes(t, -1, -2).reshape(*t.shape[:-3], 3 * t.shape[-3], 3)
 
 
+def unique_edges(faces: np.ndarray) -> np.ndarray:
+    """The undirected edges `(e,2)` of a triangle mesh, each once, smaller index first."""
+    return np.unique(np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1), axis=0)
+
+
+def vertex_components(faces: np.ndarray, n: int) -> np.ndarray:
+    """Connected-component label `(n,)` of every vertex (an unreferenced vertex is a component of its own)."""
+    from scipy.sparse.csgraph import connected_components
+
+    adj = sp.coo_matrix((np.ones(3 * len(faces)), (faces.ravel(), np.roll(faces, 1, axis=1).ravel())), shape=(n, n))
+    return connected_components(adj, directed=False)[1]
+
+
+def polar_rotation(m: np.ndarray) -> np.ndarray:
+    """The rotation `(3,3)` nearest a 3x3 matrix (its polar factor, reflection removed): of a linear map, the
+    turn it makes; of a cross-covariance ``Σ bᵢ aᵢᵀ``, the Kabsch rotation taking the a's onto the b's."""
+    u, _, vt = np.linalg.svd(m)
+    return u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
+
+
 def face_adjacency(faces: np.ndarray) -> np.ndarray:
     """Pairs `(p,2)` of faces sharing an edge (every pair of faces around an edge, so non-manifold edges too)."""
     m = len(faces)

@@ -5,8 +5,9 @@ from its name where the file names it and else from where it sits:
 
 - ``eye_left`` / ``eye_right``: an eyeball turns rigidly about its centre for the ``eyeLook*`` shapes, about the
   axes of the avatar's own eye (an eye that faces sideways turns about its own up axis) and stays put otherwise;
-- ``jaw``: the lower teeth, gums and tongue move rigidly with the chin (the rigid motion that best fits the skin
-  under the lower lip), the upper ones (``still``) with the skull;
+- ``jaw``: the lower teeth, gums and tongue move rigidly with the source's own jaw, carried onto the avatar's
+  mouth (or, for a source without teeth, with the rigid motion that best fits the skin under the lower lip),
+  the upper ones (``still``) with the skull;
 - ``follow``: anything that touches or nearly touches the skin (lashes, brows, a beard, an eye socket, a hat)
   moves with the closest skin point, so nothing tears where two parts meet;
 - ``still``: the rest (a body, a far-off prop).
@@ -20,10 +21,9 @@ from __future__ import annotations
 import re
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
 from .closest import Surface, barycentric
+from .gradients import polar_rotation, vertex_components
 from .landmarks import PARTS, dlib
 
 EYE_LOOK_DEGREES = {"Up": 25.0, "Down": 30.0, "In": 30.0, "Out": 30.0}
@@ -34,12 +34,6 @@ HINTS = [
     ("teeth", re.compile(r"teeth|tooth|tongue|gum|jaw")),
 ]
 TOUCH = 0.3  # eye widths: a piece this close to the skin follows it
-
-
-def components(faces: np.ndarray, n: int) -> np.ndarray:
-    """Connected-component label `(n,)` of every vertex (unreferenced vertices get their own)."""
-    adj = sp.coo_matrix((np.ones(3 * len(faces)), (faces.ravel(), np.roll(faces, 1, axis=1).ravel())), shape=(n, n))
-    return connected_components(adj, directed=False)[1]
 
 
 def face_frame(points: np.ndarray) -> np.ndarray:
@@ -67,7 +61,7 @@ def part_kinds(vertices: np.ndarray, faces: np.ndarray, skin: np.ndarray, points
     mouth = points[PARTS["mouth"]]
     lip_line = (points[dlib(62)] + points[dlib(66)]) / 2
     surface = Surface(vertices, faces[skin[faces].all(axis=1)])
-    label = components(faces, n)
+    label = vertex_components(faces, n)
     mouth_pieces = []
     for c in np.unique(label[~skin]):
         idx = np.flatnonzero((label == c) & ~skin)
@@ -127,9 +121,7 @@ def _bite_plane(centres: np.ndarray, lip_line: np.ndarray, frame: np.ndarray) ->
 def _rigid(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Least-squares rotation R and translation t with ``b ≈ a Rᵀ + t`` (Kabsch)."""
     ca, cb = a.mean(axis=0), b.mean(axis=0)
-    u, _, vt = np.linalg.svd((b - cb).T @ (a - ca))
-    d = np.sign(np.linalg.det(u @ vt))
-    r = u @ np.diag([1, 1, d]) @ vt
+    r = polar_rotation((b - cb).T @ (a - ca))
     return r, cb - ca @ r.T
 
 

@@ -9,21 +9,19 @@ from dataclasses import asdict, dataclass, field
 from functools import cached_property
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
 from .align import align_to_source
 from .closest import Surface, barycentric
 from .correspondence import correspondences, vertex_samples
 from .errors import InputError
-from .gradients import deformation_gradients, face_areas, gradient_operator, local_maps, vertex_normals
+from .gradients import (deformation_gradients, face_areas, gradient_operator, local_maps, polar_rotation,
+                        vertex_components, vertex_normals)
 from .landmark_motion import carried_motion, part_maps
 from .parts import jaw_motion, part_kinds, part_motion
-from .landmarks import Landmarks, dlib
+from .landmarks import PARTS, Landmarks, dlib
 from .model import BlendshapeModel
 from .quality import shape_report
 from .registration import PAPER_SCHEDULE, register
-from .landmarks import PARTS
 from .transfer import PairedTargets, SampledTargets, Transfer, TransferWeights, far_weights
 
 METHODS = ("paper", "sumner")
@@ -54,9 +52,8 @@ def mean_edge(vertices: np.ndarray, faces: np.ndarray) -> float:
 
 def face_component(model: BlendshapeModel) -> np.ndarray:
     """Faces of the connected part that carries the landmarks; refuses landmarks spread over several parts."""
-    n, f = model.n_vertices, model.faces
-    adj = sp.coo_matrix((np.ones(3 * len(f)), (f.ravel(), np.roll(f, 1, axis=1).ravel())), shape=(n, n))
-    _, label = connected_components(adj, directed=False)
+    f = model.faces
+    label = vertex_components(f, model.n_vertices)
     marks = label[f[model.landmarks.face, 0]]
     if len(np.unique(marks)) > 1:
         counts = np.unique(marks, return_counts=True)[1]
@@ -84,12 +81,6 @@ def upsample(vertices, faces, options: Options, length_of_eye: float):
     return vertices, faces, levels
 
 
-def _rotation_of(m: np.ndarray) -> np.ndarray:
-    """The rotation of a linear map's polar decomposition."""
-    u, _, vt = np.linalg.svd(m)
-    return u @ np.diag([1, 1, np.sign(np.linalg.det(u @ vt))]) @ vt
-
-
 def correspond(vertices: np.ndarray, faces: np.ndarray, registered: np.ndarray, landmark_faces: np.ndarray,
                landmarks: np.ndarray, source: "Source", options: Options):
     """Step 3 (eq. 14) and what the transfer needs of it, for the aligned avatar `(n,3)`, its registration
@@ -98,20 +89,19 @@ def correspond(vertices: np.ndarray, faces: np.ndarray, registered: np.ndarray, 
     vertex's closest valid source point and maps each face from the registered surface back to the avatar."""
     g, projectors = gradient_operator(vertices, faces)
     reach = options.pair_distance * source.length
-    if options.method == "sumner":
+
+    def paired() -> PairedTargets:
         pairs = correspondences(Surface(registered, faces), source.surface, reach)
-        targets = PairedTargets(pairs, len(faces), source.gradients, projectors, options.weights)
-        return g, targets, source.landmark_motion  # Sumner's method has no landmark term: motion is unused
+        return PairedTargets(pairs, len(faces), source.gradients, projectors, options.weights)
+
+    if options.method == "sumner":
+        return g, paired(), source.landmark_motion  # Sumner's method has no landmark term: motion is unused
     sample, sampled, apart = vertex_samples(registered, vertex_normals(registered, faces), source.surface,
                                             source.model.n_vertices, reach)
     carry = local_maps(registered, vertices, faces)
     area = face_areas(vertices, faces) / source.area
-    def fallback():
-        pairs = correspondences(Surface(registered, faces), source.surface, reach)
-        return PairedTargets(pairs, len(faces), source.gradients, projectors, options.weights)
-
     targets = SampledTargets(g, faces, sample, sampled, carry, area, source.model.deltas, options.weights,
-                             registered, apart, fallback)
+                             registered, apart, paired)
     priors = {part: carry[landmark_faces[idx]].mean(axis=0) for part, idx in PARTS.items()}
     return g, targets, carried_motion(part_maps(source.landmarks, landmarks, priors), source.landmark_motion)
 
@@ -149,7 +139,7 @@ def _carried_jaw(source: Source, mouth: np.ndarray, points: np.ndarray):
     if source.jaw is None:
         return None
     r, t = source.jaw
-    q = _rotation_of(mouth)
+    q = polar_rotation(mouth)
     c_s, c_a = source.landmarks[PARTS["mouth"]].mean(axis=0), points[PARTS["mouth"]].mean(axis=0)
     turned = q @ r @ q.T
     # x' = Q R Qᵀ (x − c_a) + c_a + M (R c_s + t − c_s)
@@ -242,7 +232,7 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
     aligned[:, used] = solved[:, :n_original]
     if not skin.all():
         maps = part_maps(source.landmarks, aligned_points, {part: np.eye(3) for part in PARTS})
-        eyes = {side: _rotation_of(maps[f"eye_{side}"]).T for side in ("left", "right")}
+        eyes = {side: polar_rotation(maps[f"eye_{side}"]).T for side in ("left", "right")}
         aligned = part_motion(everything, avatar.faces, kind, aligned, source.model.names, aligned_points, eyes,
                               _carried_jaw(source, maps["mouth"], aligned_points))
     deltas = sim.inverse_vectors(aligned)
@@ -257,7 +247,7 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
         "avatar": {"vertices": avatar.n_vertices, "faces": len(avatar.faces), "face_part_vertices": int(len(used)),
                    "upsample_levels": levels, "scale_to_source": sim.scale},
         "unpaired_faces": int((~targets.paired).sum()),
-        "faces_across_a_jump": int(getattr(targets, "jumps", np.zeros(0)).sum()),
+        "faces_across_a_jump": int(targets.jumps.sum()),
         "parts": _part_report(avatar, kind),
         "timings_s": timings,
         "per_shape_ms": round(1000 * timings["transfer"] / k, 2),

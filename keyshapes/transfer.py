@@ -41,7 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .gradients import smoothness_operator, to_rows
+from .gradients import smoothness_operator, to_rows, unique_edges
 from .solver import Factorised
 
 
@@ -90,6 +90,7 @@ class PairedTargets:
                                       shape=(m, source_gradients.shape[1]))
         self._gradients, self._projectors, self.m = source_gradients, projectors, m
         self.vertex_weight = None  # no vertex targets (Ev)
+        self.jumps = np.zeros(m, dtype=bool)  # nothing is sampled, so nothing jumps
 
     def __len__(self) -> int:
         return len(self._gradients)
@@ -135,8 +136,11 @@ class SampledTargets:
     def __init__(self, g: sp.csr_matrix, faces: np.ndarray, sample: sp.csr_matrix, sampled: np.ndarray,
                  carry: np.ndarray, area: np.ndarray, source_deltas: np.ndarray, weights: "TransferWeights",
                  registered: np.ndarray, apart, fallback=None):
-        self._g, self._sample, self._carry, self._deltas = g, sample, carry, source_deltas
+        self._g, self._carry, self._k = g, carry, len(source_deltas)
         self.m, self.n = len(faces), sample.shape[0]
+        # every shape's source motion at every vertex, sampled once (n, k, 3): the jump test and every chunk use it
+        self._moved = (sample @ np.moveaxis(source_deltas, 0, 1).reshape(source_deltas.shape[1], -1)).reshape(
+            self.n, self._k, 3)
         self.jumps = self._jumps(faces, registered, apart)
         self._fallback = fallback() if self.jumps.any() and fallback is not None else None
         self.paired = sampled[faces].all(axis=1) & (~self.jumps | (self._fallback is not None))
@@ -154,13 +158,11 @@ class SampledTargets:
     def _jumps(self, faces: np.ndarray, registered: np.ndarray, apart, batch: int = 8) -> np.ndarray:
         """`(m,)` bool: faces with an edge across which a sampled source motion changes by more than `JUMP`
         edge lengths and whose two samples lie apart on the source's surface (`apart(a, b)`, vertex pairs)."""
-        edges = np.unique(np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1),
-                          axis=0)
+        edges = unique_edges(faces)
         length = np.linalg.norm(registered[edges[:, 0]] - registered[edges[:, 1]], axis=1)
         worst = np.zeros(len(edges))
-        for start in range(0, len(self._deltas), batch):
-            d = self._deltas[start:start + batch]
-            moved = (self._sample @ np.moveaxis(d, 0, 1).reshape(d.shape[1], -1)).reshape(self.n, len(d), 3)
+        for start in range(0, self._k, batch):  # a few shapes at a time: (edges, batch, 3) stays small
+            moved = self._moved[:, start:start + batch]
             worst = np.maximum(worst, np.linalg.norm(moved[edges[:, 0]] - moved[edges[:, 1]], axis=2).max(axis=1))
         steep = edges[worst > JUMP * np.maximum(length, 1e-300)]
         torn = steep[apart(steep[:, 0], steep[:, 1])] if len(steep) else steep
@@ -171,20 +173,19 @@ class SampledTargets:
                           + vertex_torn[f[:, 2], f[:, 0]]).ravel() > 0
 
     def __len__(self) -> int:
-        return len(self._deltas)
+        return self._k
 
     def __call__(self, chunk: slice) -> tuple[np.ndarray, np.ndarray]:
         """Departures `(c, m, 3, 3)` of key shapes `chunk` (zero where the source does not reach) and the
         vertex targets ``J_v d_v`` `(c, n, 3)` of Ev."""
-        d = self._deltas[chunk]
-        k = len(d)
-        moved = self._sample @ np.moveaxis(d, 0, 1).reshape(d.shape[1], 3 * k)  # (n, k·3)
-        rows = (self._g @ moved).reshape(self.m, 3, k, 3)  # [f, c, shape, r] = (D E⁺)[r, c]
+        moved = np.ascontiguousarray(self._moved[:, chunk])  # (n, c, 3)
+        k = moved.shape[1]
+        rows = (self._g @ moved.reshape(self.n, 3 * k)).reshape(self.m, 3, k, 3)  # [f, c, shape, r] = (D E⁺)[r, c]
         out = self._carry[None] @ rows.transpose(2, 0, 3, 1)
         if self._fallback is not None:
             out[:, self.jumps] = self._fallback(chunk)[0][:, self.jumps]
         out[:, ~self.paired] = 0.0
-        return out, np.einsum("vij,vkj->kvi", self._vertex_carry, moved.reshape(self.n, k, 3))
+        return out, np.einsum("vij,vkj->kvi", self._vertex_carry, moved)
 
 
 class Transfer:
