@@ -128,15 +128,15 @@ def generate_one(source, item: Item, method: str = "paper", names: str = "ict") 
     return row
 
 
+# one BLAS thread a worker: a worker is a core, and two workers' thread pools on two cores fight
+ONE_THREAD = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
 _SOURCES = {}  # per worker process: the prepared Source of each source model in the object store
 
 
 def _remote_task():
     import ray
 
-    # one BLAS thread a worker: a worker is a core, and two workers' thread pools on two cores fight
-    @ray.remote(max_retries=RETRIES, retry_exceptions=False,
-                runtime_env={"env_vars": {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}})
+    @ray.remote(max_retries=RETRIES, retry_exceptions=False)
     def generate_rig(boxed_ref, item, method, names):
         from keyshapes.pipeline import Source
 
@@ -159,8 +159,11 @@ def start_ray(address: str | None, workers: int):
     quiet = dict(include_dashboard=False, log_to_driver=False, logging_level="ERROR", ignore_reinit_error=True)
     try:
         if address:
-            ray.init(address=address, **quiet)
+            ray.init(address=address, runtime_env={"env_vars": ONE_THREAD}, **quiet)
         else:
+            # a local Ray's workers inherit this environment; a runtime_env would leave the workers Ray starts
+            # with it idle and start new ones at the first task (about 1 s of every batch, measured)
+            os.environ.update(ONE_THREAD)
             ray.init(num_cpus=workers, _node_ip_address="127.0.0.1", **quiet)
     except (ConnectionError, RuntimeError, ValueError) as exc:
         raise InputError(f"cannot start or reach Ray at {address or 'this machine'} "
