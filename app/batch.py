@@ -68,7 +68,7 @@ def catalogue(path: Path, outdir: Path) -> list[Item]:
             if marks is None:
                 raise InputError(f"{mesh}: no landmark file beside it ({mesh.stem}.json or {mesh.stem}.txt); "
                                  "add one or list the avatars in a CSV")
-            items.append(Item(mesh, marks, outdir / f"{mesh.stem}.glb"))
+            items.append(Item(mesh, marks, outdir / _rig_name(mesh)))
         if not items:
             raise InputError(f"{path}: no meshes in this folder ({', '.join(sorted(MESH_SUFFIXES))})")
         return items
@@ -81,7 +81,7 @@ def catalogue(path: Path, outdir: Path) -> list[Item]:
                 raise InputError(f"{path}:{line}: each row needs 'avatar' and 'landmarks' (header "
                                  "avatar,landmarks[,output])")
             avatar, marks = path.parent / row["avatar"], path.parent / row["landmarks"]
-            output = path.parent / row["output"] if row.get("output") else outdir / f"{avatar.stem}.glb"
+            output = path.parent / row["output"] if row.get("output") else outdir / _rig_name(avatar)
             items.append(Item(avatar, marks, output))
     if not items:
         raise InputError(f"{path}: the catalogue lists no avatars")
@@ -92,12 +92,18 @@ def catalogue(path: Path, outdir: Path) -> list[Item]:
     return items
 
 
+def _rig_name(avatar: Path) -> str:
+    """A VRM comes back as a VRM; any other avatar as a GLB (its own document where it was a glTF)."""
+    return avatar.stem + (".vrm" if avatar.suffix.lower() == ".vrm" else ".glb")
+
+
 def generate_one(source, item: Item, method: str = "paper", names: str = "ict") -> dict:
     """Make one rig (the single-avatar pipeline) and return its report row; a bad avatar gives a failed row
     with the reason in one line instead of raising. `source` is a `Source` or a `BlendshapeModel`."""
     from keyshapes.arkit import arkit_rig
+    from keyshapes.avatar_file import save_rig
     from keyshapes.landmarks import load_landmarks
-    from keyshapes.model_io import load_model, save_model
+    from keyshapes.model_io import load_model
     from keyshapes.pipeline import Options, generate
 
     start = time.perf_counter()
@@ -108,8 +114,7 @@ def generate_one(source, item: Item, method: str = "paper", names: str = "ict") 
         rig, report = generate(avatar, source, Options(method=method))
         if names == "arkit":
             rig, _ = arkit_rig(rig)
-        item.output.parent.mkdir(parents=True, exist_ok=True)
-        save_model(item.output, rig)
+        save_rig(item.output, rig, item.avatar)
         shapes = report["shapes"]
         size = float(np.linalg.norm(np.ptp(avatar.neutral, axis=0)))
         row.update(

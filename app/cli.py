@@ -48,15 +48,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=cmd_info)
 
     p = verbs.add_parser("keyshapes", help="generate an avatar's key shapes (landmark-guided deformation transfer)")
-    p.add_argument("avatar", type=Path, help="the avatar's neutral mesh (OBJ, PLY, OFF, GLB)")
+    p.add_argument("avatar", type=Path, help="the avatar's neutral mesh (OBJ, PLY, OFF, STL, glTF/GLB, VRM)")
     p.add_argument("--landmarks", type=Path, required=True, help="its 51 landmarks (JSON or plain text)")
     p.add_argument("--source", type=Path, help="source model: ICT-FaceKit folder or a rig (default: sample ICT)")
     p.add_argument("--method", choices=["paper", "sumner"], default="paper",
                    help="paper: landmark-guided (default); sumner: Sumner & Popovic 2004, the baseline")
-    p.add_argument("-o", "--output", type=Path, required=True, help="the rig to write (.glb or .npz)")
+    p.add_argument("-o", "--output", type=Path, required=True,
+                   help="the rig to write (.glb, .vrm or .npz); a glTF or VRM avatar written as .glb/.vrm comes back "
+                        "whole (skeleton, materials, animations kept) with the key shapes as morph targets")
     p.add_argument("--report", type=Path, help="write per-stage timings and per-shape quality as JSON")
     p.add_argument("--names", choices=["ict", "arkit"], default="ict",
                    help="ict: ICT-FaceKit's 57 names (default); arkit: ARKit's 52 (VTuber 'perfect sync')")
+    p.add_argument("--part", action="append", default=[], metavar="NAME=KIND",
+                   help="say what a part is, where the guess is wrong: eye, teeth, follow (moves with the skin it "
+                        "touches) or still (not part of the head); NAME as `retarget info` lists the parts")
     p.set_defaults(run=cmd_keyshapes)
 
     p = verbs.add_parser("batch", help="key shapes for a catalogue of avatars, here or on a Ray cluster")
@@ -215,33 +220,40 @@ def cmd_info(args) -> int:
 
 def cmd_keyshapes(args) -> int:
     from keyshapes.atomic import atomic_path
+    from keyshapes.avatar_file import check_output, save_rig
     from keyshapes.landmarks import load_landmarks
-    from keyshapes.model_io import load_model, save_model
+    from keyshapes.model_io import load_model
     from keyshapes.pipeline import Options, generate
 
     from .progress import Progress
     from .sources import load_source
 
-    if args.output.suffix.lower() not in (".glb", ".npz"):
-        raise InputError(f"{args.output}: name the rig .glb or .npz")
+    check_output(args.output, args.avatar)
+    parts = dict(_part_kind(text) for text in args.part)
     avatar = load_model(args.avatar)
     avatar.landmarks = load_landmarks(args.landmarks, avatar.faces, avatar.n_vertices)
     source = load_source(args.source)
     bar = Progress()
-    rig, report = generate(avatar, source, Options(method=args.method), progress=bar)
+    rig, report = generate(avatar, source, Options(method=args.method, parts=parts), progress=bar)
     bar.done()
     if args.names == "arkit":
         from keyshapes.arkit import arkit_rig
 
         rig, notes = arkit_rig(rig)
         report["names"] = {"arkit": notes}
-    save_model(args.output, rig)
+    report["output"] = save_rig(args.output, rig, args.avatar)
     if args.report:
         with atomic_path(args.report) as tmp:
             tmp.write_text(json.dumps(report, indent=1) + "\n")
     t = report["timings_s"]
     print(f"{args.output}: {rig.n_shapes} key shapes on {rig.n_vertices} vertices ({args.method}) in "
           f"{sum(t.values()):.1f} s; " + ", ".join(f"{k} {v:.2f} s" for k, v in t.items()))
+    written = report["output"]
+    if "meshes_with_targets" in written:
+        vrm = written["vrm_expressions"]
+        print(f"  into {args.avatar.name}'s own document: morph targets on {', '.join(written['meshes_with_targets'])}"
+              + (f"; VRM {vrm['version']} expressions: {len(vrm['filled'])} presets filled, {len(vrm['kept'])} the "
+                 f"file had kept, {vrm['custom']} ARKit customs" if vrm else ""))
     for name in ("eyeBlink_L", "eyeBlink_R"):
         if name in report["shapes"]:
             print(f"  {name}: eyelid gap {report['shapes'][name]['eyelid_gap_ratio']:.2f} of neutral")
@@ -249,6 +261,13 @@ def cmd_keyshapes(args) -> int:
         s = report["shapes"]["jawOpen"]
         print(f"  jawOpen: opens {s['jaw_open_ratio']:.2f} mouth sizes (source {s['source_jaw_open_ratio']:.2f})")
     return 0
+
+
+def _part_kind(text: str) -> tuple[str, str]:
+    name, _, kind = text.rpartition("=")
+    if not name or kind not in ("eye", "teeth", "follow", "still"):
+        raise InputError(f"--part {text}: write NAME=KIND with KIND one of eye, teeth, follow, still")
+    return name, kind
 
 
 def cmd_batch(args) -> int:

@@ -15,7 +15,8 @@ import numpy as np
 from .errors import InputError
 from .model import BlendshapeModel
 
-MESH_SUFFIXES = {".obj", ".ply", ".off", ".glb", ".gltf", ".stl"}
+GLTF_SUFFIXES = (".glb", ".gltf", ".vrm")
+MESH_SUFFIXES = {".obj", ".ply", ".off", ".stl", *GLTF_SUFFIXES}
 
 
 def load_mesh(path) -> BlendshapeModel:
@@ -31,6 +32,12 @@ def load_mesh(path) -> BlendshapeModel:
         raise InputError(f"{path}: no such file; check the path")
     if path.suffix.lower() not in MESH_SUFFIXES:
         raise InputError(f"{path}: not a mesh file; use one of {', '.join(sorted(MESH_SUFFIXES))}")
+    if path.suffix.lower() in GLTF_SUFFIXES:  # read as the scene its own tools show (skins posed)
+        from .gltf_document import Document, scene_model
+
+        model = scene_model(Document.load(path))[0]
+        model.deltas, model.names = np.zeros((0, model.n_vertices, 3)), []
+        return check_model(model, path)
     if path.suffix.lower() == ".obj":
         check_obj_indices(path)
     try:
@@ -44,11 +51,15 @@ def load_mesh(path) -> BlendshapeModel:
         raise InputError(f"{path}: the file holds no triangles; is it an empty or point-cloud file?")
     for _, mesh in meshes:
         check_faces(np.asarray(mesh.vertices), np.asarray(mesh.faces), str(path), shape=False)
-    model = _merge(meshes)
+    return check_model(_merge(meshes), path)
+
+
+def check_model(model: BlendshapeModel, path, shape: bool = True) -> BlendshapeModel:
+    """`model`, refused in one line where a vertex is not finite or the faces are unusable (`check_faces`)."""
     if not np.isfinite(model.neutral).all():
         bad = int(np.argmax(~np.isfinite(model.neutral).all(axis=1)))
         raise InputError(f"{path}: vertex {bad} has a NaN or infinite coordinate; fix the mesh")
-    check_faces(model.neutral, model.faces, str(path))
+    check_faces(model.neutral, model.faces, str(path), shape)
     return model
 
 
@@ -137,7 +148,7 @@ def _merge(meshes) -> BlendshapeModel:
         vertex_part[np.asarray(m.faces).ravel() + o] = k
     uv = _gather(meshes, offsets, n, _uv_of, 2)
     colors = _gather(meshes, offsets, n, _colors_of, 4)
-    texture, uv = _atlas([_texture_of(m) for _, m in meshes], [np.asarray(m.faces).ravel() + o
+    texture, uv = texture_atlas([_texture_of(m) for _, m in meshes], [np.asarray(m.faces).ravel() + o
                                                                  for (_, m), o in zip(meshes, offsets)], uv)
     return BlendshapeModel(
         vertices, faces, uv=uv, colors=None if colors is None else colors.astype(np.uint8), texture=texture,
@@ -145,7 +156,7 @@ def _merge(meshes) -> BlendshapeModel:
     )
 
 
-def _atlas(textures: list, corners: list, uv: np.ndarray | None):
+def texture_atlas(textures: list, corners: list, uv: np.ndarray | None):
     """One texture for parts that each bring their own: the images side by side in a row (RGBA, top-aligned)
     and each part's UVs (OpenGL convention, v up) moved into its image's cell, so a model keeps one texture and
     one UV set whatever the file held. `corners[i]`: the vertex indices part i's faces use; a vertex two

@@ -13,14 +13,16 @@ import numpy as np
 
 from .atomic import atomic_path
 from .errors import InputError
-from .gltf import load_glb, save_glb
+from .gltf import save_glb
+from .gltf_document import Document, scene_model
 from .landmarks import Landmarks
-from .mesh_io import MESH_SUFFIXES, count_polygons, load_mesh, read_obj_positions
+from .mesh_io import GLTF_SUFFIXES, MESH_SUFFIXES, check_model, count_polygons, load_mesh, read_obj_positions
 from .model import BlendshapeModel
 
 
 def load_model(path, neutral: str | None = None) -> BlendshapeModel:
-    """Any model or mesh: a folder of OBJs, a `.npz` rig, a `.glb`/`.gltf` rig, or a plain mesh file."""
+    """Any model or mesh: a folder of OBJs, a `.npz` rig, a glTF scene (`.glb`, `.gltf`, `.vrm`: all its meshes,
+    their morph targets as key shapes), or a plain mesh file."""
     path = Path(path)
     if path.is_dir():
         return load_obj_folder(path, neutral)
@@ -29,8 +31,8 @@ def load_model(path, neutral: str | None = None) -> BlendshapeModel:
     suffix = path.suffix.lower()
     if suffix == ".npz":
         return load_npz(path)
-    if suffix in (".glb", ".gltf"):
-        return load_glb(path)
+    if suffix in GLTF_SUFFIXES:
+        return check_model(scene_model(Document.load(path))[0], path, shape=False)  # a rig may be any shape
     if suffix in MESH_SUFFIXES:
         return load_mesh(path)
     raise InputError(f"{path}: unknown model format; use a folder of OBJs, .npz, .glb or a mesh file")

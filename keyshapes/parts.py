@@ -10,7 +10,7 @@ from its name where the file names it and else from where it sits:
   the upper ones (``still``) with the skull;
 - ``follow``: anything that touches or nearly touches the skin (lashes, brows, a beard, an eye socket, a hat)
   moves with the closest skin point, so nothing tears where two parts meet;
-- ``still``: the rest (a body, a far-off prop).
+- ``still``: the rest (a body, a far-off prop, anything much bigger than the head, even where it meets the neck).
 
 ICT's eyeballs do not move in its eyeLook shapes (engines turn them as bones); ARKit's eyeLook shapes do turn
 them, by an amount Apple does not state. `EYE_LOOK_DEGREES` is the turn at weight 1.
@@ -47,9 +47,10 @@ def face_frame(points: np.ndarray) -> np.ndarray:
 
 
 def part_kinds(vertices: np.ndarray, faces: np.ndarray, skin: np.ndarray, points: np.ndarray,
-               part_names: list, vertex_part: np.ndarray) -> np.ndarray:
+               part_names: list, vertex_part: np.ndarray, named: dict | None = None) -> np.ndarray:
     """The kind ("skin", "eye_left", "eye_right", "jaw", "follow" or "still") of every vertex `(n,)`: "skin" on the vertices `skin` (bool `(n,)`), and for
-    each other connected piece by its part name, else by where it sits near the 51 landmark `points`."""
+    each other connected piece by its part name, else by where it sits near the 51 landmark `points`. `named` maps
+    part names to a kind hint ("eye", "teeth", "follow", "still") that overrides the name's."""
     n = len(vertices)
     kind = np.full(n, "still", dtype=object)
     kind[skin] = "skin"
@@ -62,13 +63,16 @@ def part_kinds(vertices: np.ndarray, faces: np.ndarray, skin: np.ndarray, points
     lip_line = (points[dlib(62)] + points[dlib(66)]) / 2
     surface = Surface(vertices, faces[skin[faces].all(axis=1)])
     label = vertex_components(faces, n)
+    head_size = np.linalg.norm(np.ptp(vertices[skin], axis=0))
     mouth_pieces = []
     for c in np.unique(label[~skin]):
         idx = np.flatnonzero((label == c) & ~skin)
         if len(idx) == 0:
             continue
-        name = part_names[np.bincount(vertex_part[idx]).argmax()].lower()
-        hint = next((k for k, pattern in HINTS if pattern.search(name)), None)
+        name = part_names[np.bincount(vertex_part[idx]).argmax()]
+        hint = (named or {}).get(name) or next((k for k, pattern in HINTS if pattern.search(name.lower())), None)
+        if hint == "still" or hint is None and np.linalg.norm(np.ptp(vertices[idx], axis=0)) > 1.5 * head_size:
+            continue
         centre = vertices[idx].mean(axis=0)
         near_eye = min(eyes, key=lambda s: np.linalg.norm(centre - eyes[s].mean(axis=0)))
         at_eye = np.linalg.norm(centre - eyes[near_eye].mean(axis=0)) < 0.8 * eye_width

@@ -37,6 +37,7 @@ class Options:
     pair_distance: float = 5.0  # correspondences farther apart than this many source edge lengths are dropped
     min_edges_per_eye: float = 4.0  # up-sample until an eye is at least this many avatar edges wide
     max_upsample: int = 1  # each level quadruples the faces: one is enough for the landmarks to find a place
+    parts: dict = field(default_factory=dict)  # part name -> "eye", "teeth", "follow" or "still": overrides the guess
 
     def __post_init__(self):
         if self.method not in METHODS:
@@ -227,7 +228,11 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
     everything = sim.apply(avatar.neutral)
     skin = np.zeros(avatar.n_vertices, dtype=bool)
     skin[used] = True
-    kind = part_kinds(everything, avatar.faces, skin, aligned_points, avatar.part_names, avatar.vertex_part)
+    unknown = sorted(set(options.parts) - set(avatar.part_names))
+    if unknown:
+        raise InputError(f"no part named {unknown[0]!r} in the avatar; its parts are: {', '.join(avatar.part_names)}")
+    kind = part_kinds(everything, avatar.faces, skin, aligned_points, avatar.part_names, avatar.vertex_part,
+                      options.parts)
     aligned = np.zeros((k, avatar.n_vertices, 3))
     aligned[:, used] = solved[:, :n_original]
     if not skin.all():

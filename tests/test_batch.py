@@ -96,7 +96,7 @@ def test_ctrl_c_keeps_what_finished(shelf, tmp_path):
     out = tmp_path / "rigs"
     proc = batch(shelf, "-o", out, "--workers", 1)
     end = time.time() + 120
-    while time.time() < end and not list(out.glob("*.glb")):
+    while time.time() < end and not list(out.glob("[!.]*.glb")):  # not a rig still being written
         time.sleep(0.05)
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=120)

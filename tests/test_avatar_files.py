@@ -1,0 +1,172 @@
+"""The user's own glTF / VRM file back with key shapes: everything the file held still there, byte for byte,
+morph targets on the head's primitives only, the skinning undone exactly, VRM expressions filled, and every
+file the Khronos validator's."""
+
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.cli import main
+from keyshapes.arkit import ARKIT_52
+from keyshapes.gltf_document import Document, scene_model
+from keyshapes.model_io import load_model
+
+from avatar_files import BONES, LIFT, NOD, UNKNOWN, build
+
+ROOT = Path(__file__).resolve().parents[1]
+VALIDATE = ROOT / "app" / "web" / "validate.mjs"
+
+
+def validate(*paths) -> list:
+    """The Khronos glTF validator's report line for each file (node, from the Makefile's npm install)."""
+    done = subprocess.run(["node", str(VALIDATE), *map(str, paths)], capture_output=True, text=True, timeout=120)
+    assert done.stdout, done.stderr
+    return [json.loads(line) for line in done.stdout.splitlines()]
+
+
+@pytest.fixture(scope="module")
+def files(ict, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("avatars")
+    return {kind: build(ict, folder, kind) for kind in ("glb", "vrm1", "vrm0")}
+
+
+@pytest.fixture(scope="module")
+def augmented(files, tmp_path_factory):
+    """Each test avatar through `retarget keyshapes` (the GLB with ICT names, the VRMs with ARKit's)."""
+    out = tmp_path_factory.mktemp("augmented")
+    done = {}
+    for kind, (avatar, marks) in files.items():
+        target = out / f"{kind}{avatar.suffix}"
+        names = ["--names", "arkit"] if kind != "glb" else []
+        report = out / f"{kind}.json"
+        assert main(["keyshapes", str(avatar), "--landmarks", str(marks), "-o", str(target), "--report",
+                     str(report), *names]) == 0
+        done[kind] = target, json.loads(report.read_text())
+    return done
+
+
+def _view_bytes(doc, i):
+    view = doc.json["bufferViews"][i]
+    start = view.get("byteOffset", 0)
+    return bytes(doc.blob[start: start + view["byteLength"]])
+
+
+def test_the_scene_is_read_posed_by_its_skin(files):
+    """The neck is bent NOD degrees away from the bind pose: the head's vertices (all on the head bone) turn
+    about the neck joint by that much, the body's (on spine and chest) stay where they were bound."""
+    avatar, _ = files["glb"]
+    doc = Document.load(avatar)
+    model, pieces = scene_model(doc)
+    assert [p.name for p in pieces] == ["Skin", "Eyes", "Teeth", "Body"]
+    bind = np.concatenate([doc.read(doc.json["meshes"][p.mesh]["primitives"][p.primitive]["attributes"]["POSITION"])
+                           for p in pieces])
+    neck = np.array(dict((n, a) for n, _, a in BONES)["neck"])
+    a = np.radians(NOD)
+    turn = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    on_head = bind[:, 1] >= dict((n, a) for n, _, a in BONES)["head"][1]
+    on_head[model.vertex_part == 3] = False
+    np.testing.assert_allclose(model.neutral[on_head], (bind[on_head] - neck) @ turn.T + neck, atol=2e-6)
+    np.testing.assert_allclose(model.neutral[model.vertex_part == 3], bind[model.vertex_part == 3], atol=1e-6)
+    assert model.part_names == ["Skin", "Eyes", "Teeth", "Body"] and model.texture is not None
+    assert np.abs(model.neutral - LIFT).max() < 1.5  # metres, standing
+
+
+def test_a_skinned_textured_glb_comes_back_whole(files, augmented):
+    before, after = Document.load(files["glb"][0]), Document.load(augmented["glb"][0])
+    old, new = before.json, after.json
+    for key in ("bufferViews", "accessors", "materials", "textures", "images", "samplers", "skins", "nodes",
+                "animations", "scenes"):
+        assert new[key][: len(old[key])] == old[key], key  # every original entry, at its index, unchanged
+    for i in range(len(old["bufferViews"])):
+        assert _view_bytes(after, i) == _view_bytes(before, i)
+    assert len(new["nodes"]) == len(old["nodes"]) and new["extensionsUsed"] == old["extensionsUsed"]
+    assert new["nodes"][len(BONES)]["extensions"] == {UNKNOWN: {"kept": True}}
+    head, body = new["meshes"]
+    assert head["extras"]["artist"] == "tests" and len(head["extras"]["targetNames"]) == 57
+    assert "targets" not in body["primitives"][0] and "extras" not in body  # the body is not the head
+    for prim, was in zip(head["primitives"], old["meshes"][0]["primitives"]):
+        assert prim["attributes"] == was["attributes"] and prim["indices"] == was["indices"]
+        assert len(prim["targets"]) == 57 and all({"POSITION", "NORMAL"} <= set(t) for t in prim["targets"])
+    assert head["weights"] == [0.0] * 57
+    report = validate(augmented["glb"][0])[0]
+    assert report["errors"] == 0, report
+
+
+def test_morph_targets_undo_the_skinning_exactly(files, augmented, ict, source):
+    """Read back through the skin, the file's targets are the key shapes the pipeline made in the scene's frame;
+    skin moves, eyeballs turn only for the eyeLook shapes, lower teeth drop with the jaw."""
+    from keyshapes.landmarks import load_landmarks
+    from keyshapes.pipeline import generate
+
+    avatar, marks = files["glb"]
+    model = load_model(avatar)
+    model.landmarks = load_landmarks(marks, model.faces, model.n_vertices)
+    rig, _ = generate(model, source)
+    back = load_model(augmented["glb"][0])
+    assert back.names == rig.names
+    np.testing.assert_allclose(back.deltas, rig.deltas, atol=2e-6)
+    eyes, teeth = back.vertex_part == 1, back.vertex_part == 2
+    assert np.abs(back.deltas[back.index("eyeLookUp_L"), eyes]).max() > 0.002
+    assert np.abs(back.deltas[back.index("eyeBlink_L"), eyes]).max() < 1e-6
+    assert np.abs(back.deltas[back.index("jawOpen"), teeth]).max() > 0.005
+
+
+def test_a_vrm1_gets_arkit_names_and_expressions(files, augmented):
+    out, report = augmented["vrm1"]
+    gltf = Document.load(out).json
+    head = gltf["meshes"][0]
+    assert head["extras"]["targetNames"] == list(ARKIT_52)
+    vrm = gltf["extensions"]["VRMC_vrm"]
+    was = Document.load(files["vrm1"][0]).json["extensions"]["VRMC_vrm"]
+    assert vrm["meta"] == was["meta"] and vrm["humanoid"] == was["humanoid"] and vrm["lookAt"] == was["lookAt"]
+    preset = vrm["expressions"]["preset"]
+    face = next(i for i, n in enumerate(gltf["nodes"]) if n.get("name") == "Face")
+    assert {"blink", "blinkLeft", "blinkRight", "aa", "ih", "ou", "ee", "oh", "happy", "angry", "sad", "relaxed",
+            "surprised", "lookUp", "lookDown", "lookLeft", "lookRight"} <= set(preset)
+    assert preset["blinkLeft"]["morphTargetBinds"] == [
+        {"node": face, "index": ARKIT_52.index("eyeBlinkLeft"), "weight": 1.0}]
+    assert set(vrm["expressions"]["custom"]) == set(ARKIT_52)
+    assert report["output"]["vrm_expressions"]["custom"] == 52
+    assert validate(out)[0]["errors"] == 0
+
+
+def test_a_vrm0_is_read_and_gets_blend_shape_groups(augmented):
+    out, report = augmented["vrm0"]
+    gltf = Document.load(out).json
+    groups = {g["presetName"]: g for g in gltf["extensions"]["VRM"]["blendShapeMaster"]["blendShapeGroups"]}
+    assert {"blink", "blink_l", "blink_r", "a", "i", "u", "e", "o", "joy", "angry", "sorrow", "fun"} <= set(groups)
+    assert groups["a"]["binds"] == [{"mesh": 0, "index": ARKIT_52.index("jawOpen"), "weight": 70.0}]
+    assert report["output"]["vrm_expressions"]["version"] == "0.x"
+    assert validate(out)[0]["errors"] == 0
+
+
+def test_an_artists_own_expressions_and_targets_are_kept(augmented, tmp_path, files):
+    """Run again on its own output: the presets the file now binds are kept, the targets of the same names
+    replaced in place (no second copy), and the file still valid."""
+    first, _ = augmented["vrm1"]
+    again = tmp_path / "again.vrm"
+    assert main(["keyshapes", str(first), "--landmarks", str(files["vrm1"][1]), "-o", str(again), "--names",
+                 "arkit", "--report", str(tmp_path / "r.json")]) == 0
+    report = json.loads((tmp_path / "r.json").read_text())["output"]
+    assert len(report["vrm_expressions"]["kept"]) == 17 and not report["vrm_expressions"]["filled"]
+    assert len(report["replaced_targets"]) == 52
+    head = Document.load(again).json["meshes"][0]
+    assert head["extras"]["targetNames"] == list(ARKIT_52) and len(head["primitives"][0]["targets"]) == 52
+    assert validate(again)[0]["errors"] == 0
+
+
+def test_bad_avatar_files_get_one_line(tmp_path, capsys):
+    bad = tmp_path / "bad.glb"
+    bad.write_bytes(b"glTF\x02\x00\x00\x00\x20\x00\x00\x00garbage")
+    lm = tmp_path / "l.json"
+    lm.write_text("{}")
+    assert main(["keyshapes", str(bad), "--landmarks", str(lm), "-o", str(tmp_path / "o.glb")]) == 2
+    err = capsys.readouterr().err
+    assert "bad.glb: not a glTF file" in err and len(err.strip().splitlines()) == 1
+    plain = tmp_path / "m.obj"
+    plain.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3\nf 2 4 3\n")
+    assert main(["keyshapes", str(plain), "--landmarks", str(lm), "-o", str(tmp_path / "o.vrm")]) == 2
+    assert not (tmp_path / "o.vrm").exists() and not (tmp_path / "o.glb").exists()
