@@ -64,6 +64,20 @@ def build_parser() -> argparse.ArgumentParser:
                         "touches) or still (not part of the head); NAME as `retarget info` lists the parts")
     p.set_defaults(run=cmd_keyshapes)
 
+    p = verbs.add_parser("view", help="look at an avatar in the browser: a slider per key shape, a track to play")
+    p.add_argument("avatar", type=Path, help="a rig (.glb, .npz), or an avatar file (.glb, .gltf, .vrm)")
+    p.add_argument("--track", type=Path, help="a tracking file to play on it (retarget track's JSON lines)")
+    p.add_argument("--port", type=int, default=0, help="port on 127.0.0.1 (default: a free one)")
+    p.add_argument("--open", action="store_true", help="open the page in a browser")
+    p.set_defaults(run=cmd_view)
+
+    p = verbs.add_parser("bake", help="a tracked performance into the avatar's file as a glTF animation")
+    p.add_argument("track", type=Path, help="retarget track's JSON lines (or a recording's truth.jsonl)")
+    p.add_argument("avatar", type=Path, help="the avatar with key shapes (.glb, .vrm from retarget keyshapes, or .npz)")
+    p.add_argument("-o", "--output", type=Path, required=True, help="performance.glb (or .vrm)")
+    p.add_argument("--name", default="performance", help="the animation's name (default: performance)")
+    p.set_defaults(run=cmd_bake)
+
     p = verbs.add_parser("batch", help="key shapes for a catalogue of avatars, here or on a Ray cluster")
     p.add_argument("catalogue", type=Path, help="a folder of meshes with landmark files of the same stem, or a "
                                                 "CSV avatar,landmarks[,output]")
@@ -483,8 +497,6 @@ def cmd_landmarks(args) -> int:
 
 
 def _pick(args, avatar) -> int:
-    import webbrowser
-
     from keyshapes.landmarks import load_landmarks
     from render.context import headless_context
 
@@ -504,9 +516,16 @@ def _pick(args, avatar) -> int:
             start = None
     avatar.landmarks = start
     server = serve(Picker(ctx, avatar, load_source(), output, start), args.port)
+    return _serve(server, "landmark picker", f"saves to {output}", args.open)
+
+
+def _serve(server, what: str, note: str, open_page: bool) -> int:
+    """Serve a local page until Ctrl-C, printing its address."""
+    import webbrowser
+
     url = f"http://127.0.0.1:{server.server_address[1]}/"
-    print(f"landmark picker: {url}  (saves to {output}; Ctrl-C to stop)", flush=True)
-    if args.open:
+    print(f"{what}: {url}  ({note}; Ctrl-C to stop)", flush=True)
+    if open_page:
         webbrowser.open(url)
     try:
         server.serve_forever()
@@ -515,6 +534,35 @@ def _pick(args, avatar) -> int:
     finally:
         server.server_close()
     return 0
+
+
+def cmd_bake(args) -> int:
+    from keyshapes.avatar_file import document_of
+    from keyshapes.gltf_animation import add_performance
+
+    from .tracks import load_track
+
+    suffix = args.output.suffix.lower()
+    if suffix not in (".glb", ".vrm"):
+        raise InputError(f"{args.output}: name the performance .glb (or .vrm for a VRM avatar)")
+    curves = load_track(args.track)
+    doc = document_of(args.avatar)
+    if suffix == ".vrm" and not {"VRM", "VRMC_vrm"} & set(doc.json.get("extensions", {})):
+        raise InputError(f"{args.avatar}: not a VRM, so {args.output.name} would not be one; name it .glb")
+    done = add_performance(doc, curves.times, curves.weights, curves.rotations, name=args.name)
+    doc.save(args.output)
+    print(f"{args.output}: animation {args.name!r}, {len(curves.times)} keyframes over {curves.times[-1]:.1f} s; "
+          f"weights of {', '.join(map(str, done['nodes']))} ({done['matched']} key shapes from the track)"
+          + (f"; head turns on {done['head']}" if done["head"] is not None else "; no head node found to turn"))
+    return 0
+
+
+def cmd_view(args) -> int:
+    from .viewer import serve
+
+    server = serve(args.avatar, args.track, args.port)
+    return _serve(server, "viewer", f"{args.avatar.name}" + (f" with {args.track.name}" if args.track else ""),
+                  args.open)
 
 
 def cmd_demo(args) -> int:

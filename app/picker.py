@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 import math
 import urllib.parse
-from http.server import BaseHTTPRequestHandler, HTTPServer
+from http.server import HTTPServer
 from pathlib import Path
 
 import cv2
@@ -25,6 +25,8 @@ from render.camera import Intrinsics, look_at_model
 from render.renderer import Renderer
 from render.sheet import front_rotation
 from scipy.spatial.transform import Rotation
+
+from .local_server import LocalHandler
 
 MAX_SIDE = 2048
 PAGE = Path(__file__).with_name("picker.html")
@@ -187,38 +189,9 @@ def _number(query: dict, name: str, lo: float, hi: float, default=None) -> float
 
 
 def make_handler(picker: Picker):
-    class Handler(BaseHTTPRequestHandler):
+    class Handler(LocalHandler):
         server_version = "retarget-picker"
-
-        def log_message(self, *args):  # quiet: the terminal shows only what the verb prints
-            pass
-
-        def _send(self, code: int, body: bytes, kind: str) -> None:
-            self.send_response(code)
-            self.send_header("Content-Type", kind)
-            self.send_header("Content-Length", str(len(body)))
-            self.send_header("Cache-Control", "no-store")
-            self.send_header("X-Content-Type-Options", "nosniff")
-            self.end_headers()
-            self.wfile.write(body)
-
-        def _json(self, code: int, doc: dict) -> None:
-            self._send(code, json.dumps(doc).encode(), "application/json")
-
-        def _refused(self, changes: bool) -> bool:
-            """Answer 403 and return True unless the request is for this server by its own name: `Host`
-            127.0.0.1 or localhost with its port (a page elsewhere that rebinds its name to 127.0.0.1 still
-            sends its own), and for a request that changes anything, a same-origin `Origin`."""
-            port = self.server.server_address[1]
-            hosts = {f"127.0.0.1:{port}", f"localhost:{port}"}
-            reason = None
-            if self.headers.get("Host") not in hosts:
-                reason = "wrong Host: open the page at the address the picker printed"
-            elif changes and self.headers.get("Origin") not in {f"http://{h}" for h in hosts}:
-                reason = "changes are accepted only from the picker's own page"
-            if reason:
-                self._json(403, {"ok": False, "reason": reason})
-            return reason is not None
+        page = "the picker's page"
 
         def do_GET(self):
             if self._refused(changes=False):

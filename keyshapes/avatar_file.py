@@ -64,6 +64,23 @@ def save_rig(output, rig: BlendshapeModel, avatar=None) -> dict:
             "replaced_targets": added["replaced"], "vrm_expressions": expressions}
 
 
+def document_of(path) -> Document:
+    """A glTF document for any avatar or rig: a glTF file as it is; a rig (.npz) or a plain mesh as a new one-mesh
+    GLB with its key shapes as morph targets."""
+    path = Path(path)
+    if path.suffix.lower() in GLTF_SUFFIXES:
+        return Document.load(path)
+    import tempfile
+
+    from .model_io import load_model
+
+    with tempfile.TemporaryDirectory() as folder:
+        save_model(Path(folder) / "rig.glb", load_model(path))
+        doc = Document.load(Path(folder) / "rig.glb")
+    doc.path = str(path)
+    return doc
+
+
 def _generator(previous: str | None) -> str:
     if previous and "rgbd-retarget" in previous:
         return previous

@@ -195,8 +195,8 @@ class Document:
         if name not in used:
             used.append(name)
 
-    def save(self, path) -> None:
-        """Write the document as GLB (atomically)."""
+    def to_bytes(self) -> bytes:
+        """The document as GLB bytes."""
         self._pad()
         self._one_buffer()
         text = json.dumps(self.json, separators=(",", ":"), ensure_ascii=False).encode()
@@ -204,8 +204,13 @@ class Document:
         chunks = struct.pack("<II", len(text), _JSON) + text
         if self.blob:
             chunks += struct.pack("<II", len(self.blob), _BIN) + bytes(self.blob)
+        return struct.pack("<III", _GLB, 2, 12 + len(chunks)) + chunks
+
+    def save(self, path) -> None:
+        """Write the document as GLB (atomically)."""
+        data = self.to_bytes()
         with atomic_path(path) as tmp:
-            tmp.write_bytes(struct.pack("<III", _GLB, 2, 12 + len(chunks)) + chunks)
+            tmp.write_bytes(data)
 
 
 def _read_glb(data: bytes) -> tuple[dict, bytes]:

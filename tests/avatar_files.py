@@ -5,10 +5,16 @@ VRM 1.0 (``VRMC_vrm``) or VRM 0.x (``VRM``)."""
 
 from __future__ import annotations
 
+import json
+import subprocess
+from pathlib import Path
+
 import numpy as np
 
 from keyshapes.gltf_document import ELEMENT_ARRAY_BUFFER, Document
 from keyshapes.landmarks import save_landmarks
+
+VALIDATE = Path(__file__).resolve().parents[1] / "app" / "web" / "validate.mjs"
 
 LIFT = np.array([0.0, 1.5, 0.0])  # the head stands where a person's does
 # (name, parent, bind position in metres): VRM 1.0's required humanoid bones and a neck
@@ -145,6 +151,13 @@ def build(ict, folder, kind: str = "glb"):
     marks = folder / f"avatar-{kind}.json"
     save_landmarks(marks, landmarks)  # on the skin, the scene's first primitive: its face indices are the scene's
     return path, marks
+
+
+def validate(*paths) -> list:
+    """The Khronos glTF validator's report line for each file (node, from the Makefile's npm install)."""
+    done = subprocess.run(["node", str(VALIDATE), *map(str, paths)], capture_output=True, text=True, timeout=120)
+    assert done.stdout, done.stderr
+    return [json.loads(line) for line in done.stdout.splitlines()]
 
 
 def _normals(v, f):

@@ -36,3 +36,31 @@ def skin(ict):
     from keyshapes.variants import skin_avatar
 
     return skin_avatar(ict)
+
+
+@pytest.fixture(scope="session")
+def files(ict, tmp_path_factory):
+    """Our own avatar files (tests/avatar_files.py): {"glb" | "vrm1" | "vrm0": (avatar, landmark file)}."""
+    from avatar_files import build
+
+    folder = tmp_path_factory.mktemp("avatars")
+    return {kind: build(ict, folder, kind) for kind in ("glb", "vrm1", "vrm0")}
+
+
+@pytest.fixture(scope="session")
+def augmented(files, tmp_path_factory):
+    """Each of `files` through `retarget keyshapes` (the GLB with ICT names, the VRMs with ARKit's):
+    {kind: (output, report)}."""
+    import json
+
+    from app.cli import main
+
+    out = tmp_path_factory.mktemp("augmented")
+    done = {}
+    for kind, (avatar, marks) in files.items():
+        target, report = out / f"{kind}{avatar.suffix}", out / f"{kind}.json"
+        names = ["--names", "arkit"] if kind != "glb" else []
+        assert main(["keyshapes", str(avatar), "--landmarks", str(marks), "-o", str(target), "--report",
+                     str(report), *names]) == 0
+        done[kind] = target, json.loads(report.read_text())
+    return done

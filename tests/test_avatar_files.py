@@ -3,50 +3,15 @@ morph targets on the head's primitives only, the skinning undone exactly, VRM ex
 file the Khronos validator's."""
 
 import json
-import subprocess
-from pathlib import Path
 
 import numpy as np
-import pytest
 
 from app.cli import main
 from keyshapes.arkit import ARKIT_52
 from keyshapes.gltf_document import Document, scene_model
 from keyshapes.model_io import load_model
 
-from avatar_files import BONES, LIFT, NOD, UNKNOWN, build
-
-ROOT = Path(__file__).resolve().parents[1]
-VALIDATE = ROOT / "app" / "web" / "validate.mjs"
-
-
-def validate(*paths) -> list:
-    """The Khronos glTF validator's report line for each file (node, from the Makefile's npm install)."""
-    done = subprocess.run(["node", str(VALIDATE), *map(str, paths)], capture_output=True, text=True, timeout=120)
-    assert done.stdout, done.stderr
-    return [json.loads(line) for line in done.stdout.splitlines()]
-
-
-@pytest.fixture(scope="module")
-def files(ict, tmp_path_factory):
-    folder = tmp_path_factory.mktemp("avatars")
-    return {kind: build(ict, folder, kind) for kind in ("glb", "vrm1", "vrm0")}
-
-
-@pytest.fixture(scope="module")
-def augmented(files, tmp_path_factory):
-    """Each test avatar through `retarget keyshapes` (the GLB with ICT names, the VRMs with ARKit's)."""
-    out = tmp_path_factory.mktemp("augmented")
-    done = {}
-    for kind, (avatar, marks) in files.items():
-        target = out / f"{kind}{avatar.suffix}"
-        names = ["--names", "arkit"] if kind != "glb" else []
-        report = out / f"{kind}.json"
-        assert main(["keyshapes", str(avatar), "--landmarks", str(marks), "-o", str(target), "--report",
-                     str(report), *names]) == 0
-        done[kind] = target, json.loads(report.read_text())
-    return done
-
+from avatar_files import BONES, LIFT, NOD, UNKNOWN, validate
 
 def _view_bytes(doc, i):
     view = doc.json["bufferViews"][i]
