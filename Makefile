@@ -4,8 +4,9 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 # System libraries: open3d needs libusb; moderngl's headless EGL needs Mesa; the picker page's test drives
 # Debian's chromium (Playwright never downloads a browser here); the window's test runs on Xvfb; node and npm install
-# the viewer's three.js and three-vrm and the Khronos glTF validator (app/web/package-lock.json).
-DEBS := libusb-1.0-0 libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 chromium xvfb nodejs
+# the viewer's three.js and three-vrm and the Khronos glTF validator (app/web/package-lock.json); the tests import a
+# baked performance with Blender's own glTF importer (which needs Debian's numpy).
+DEBS := libusb-1.0-0 libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 chromium xvfb nodejs blender python3-numpy
 WEB := app/web/node_modules/.installed
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 RETARGET_DATA ?= $(if $(wildcard ../shared/data),$(abspath ../shared/data),)

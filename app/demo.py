@@ -9,6 +9,8 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import numpy as np
+
 from keyshapes.cache import cache_dir, files_key
 from keyshapes.model_io import load_model, save_model
 from keyshapes.pipeline import generate
@@ -17,11 +19,44 @@ from . import data
 from .sources import load_source
 
 
-def demo_avatar(source):
-    """The demo's avatar: a cartoon head made from the source's skin (bigger eyes, wider mouth, a muzzle)."""
-    from keyshapes.variants import cartoon, skin_avatar
+# the demo avatar's colours (RGBA) by ICT part; the skin keeps the renderer's clay
+COLOURS = {"eyeball": (245, 245, 240, 255), "teeth": (236, 230, 210, 255), "gums_and_tongue": (170, 70, 80, 255),
+           "mouth_socket": (60, 20, 25, 255), "eyelashes": (70, 45, 40, 255)}
+IRIS = (60, 110, 150, 255)
 
-    return cartoon(skin_avatar(source))
+
+def demo_avatar(source):
+    """The demo's avatar: not a human face but a cartoon made from the source's whole head (eyes 1.6x larger,
+    mouth wider, a short muzzle), with its eyeballs (white, a blue iris where they look), teeth, tongue and
+    lashes, so the eyes turn and the jaw opens as the performer's do."""
+    from keyshapes.ict import opaque_mask
+    from keyshapes.landmarks import Landmarks
+    from keyshapes.variants import cartoon
+
+    head, used = source.restricted(np.flatnonzero(opaque_mask(source)))
+    remap = np.full(source.n_vertices, -1)
+    remap[used] = np.arange(len(used))
+    head.landmarks = Landmarks.from_vertices(remap[source.landmarks.vertex], head.faces)
+    toon = cartoon(head)
+    toon.part_names = list(source.part_names)
+    toon.vertex_part = source.vertex_part[used]
+    toon.colors = _colours(toon)
+    return toon
+
+
+def _colours(model) -> np.ndarray:
+    from render.renderer import CLAY
+
+    colours = np.tile(np.array([*np.multiply(CLAY, 255), 255], np.uint8), (model.n_vertices, 1))
+    for k, name in enumerate(model.part_names):
+        hit = next((c for prefix, c in COLOURS.items() if name.startswith(prefix)), None)
+        if hit is not None:
+            colours[model.vertex_part == k] = hit
+    for side in ("left", "right"):  # the iris: the front of the eyeball (ICT looks along +z), about half its width
+        ball = np.flatnonzero(model.vertex_part == model.part_names.index(f"eyeball_{side}"))
+        z = model.neutral[ball, 2]
+        colours[ball[z > z.max() - 0.08 * np.ptp(z)]] = IRIS
+    return colours
 
 
 def run_demo(output: Path = Path("demo-output"), frames: int = 90, say=print) -> dict:
@@ -41,7 +76,8 @@ def run_demo(output: Path = Path("demo-output"), frames: int = 90, say=print) ->
     timings["load source"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    rig_path = cache_dir() / f"demo-rig-{files_key(sorted(data.ict_dir().glob('*.obj')))}.glb"
+    # "cartoon2": the cartoon with eyeballs, teeth and lashes (a new name, so an older cached rig is not reused)
+    rig_path = cache_dir() / f"demo-rig-cartoon2-{files_key(sorted(data.ict_dir().glob('*.obj')))}.glb"
     if rig_path.is_file():
         rig = load_model(rig_path)
         say(f"rig: {rig_path} (cached)")

@@ -45,6 +45,9 @@ def save_glb(path, model: BlendshapeModel) -> None:
     attributes = g.Attributes(POSITION=add(model.neutral.astype(np.float32), _ARRAY_BUFFER, "VEC3", True))
     if model.uv is not None:
         attributes.TEXCOORD_0 = add((model.uv * [1, -1] + [0, 1]).astype(np.float32), _ARRAY_BUFFER, "VEC2")
+    if model.colors is not None:
+        rgba = np.c_[model.colors[:, :3], model.colors[:, 3] if model.colors.shape[1] == 4 else np.full(len(model.colors), 255)]
+        attributes.COLOR_0 = add((rgba / 255.0).astype(np.float32), _ARRAY_BUFFER, "VEC4")
     indices = add(model.faces.astype(np.uint32).ravel(), _ELEMENT_ARRAY_BUFFER, "SCALAR")
     targets = [
         g.Attributes(POSITION=add(d.astype(np.float32), _ARRAY_BUFFER, "VEC3", True)) for d in model.deltas

@@ -390,6 +390,7 @@ def scene_model(doc: Document):
                 names.append(str(name))
     deltas = np.zeros((len(names), n, 3))
     uv = np.zeros((n, 2)) if any("TEXCOORD_0" in _prim(gltf, p)["attributes"] for p in pieces) else None
+    colors = np.full((n, 4), 255.0) if any("COLOR_0" in _prim(gltf, p)["attributes"] for p in pieces) else None
     textures, landmarks = [], None
     for k, p in enumerate(pieces):
         prim, mesh = _prim(gltf, p), gltf["meshes"][p.mesh]
@@ -403,6 +404,9 @@ def scene_model(doc: Document):
                                                                       doc.read(target["POSITION"]))
         if uv is not None and "TEXCOORD_0" in prim["attributes"]:
             uv[rows] = doc.read(prim["attributes"]["TEXCOORD_0"])[:, :2] * [1, -1] + [0, 1]
+        if colors is not None and "COLOR_0" in prim["attributes"]:
+            c = doc.read(prim["attributes"]["COLOR_0"])
+            colors[rows, : c.shape[1]] = 255.0 * c  # glTF colours are floats or normalised integers: 0..1
         textures.append(_base_colour(doc, prim))
         marks = mesh.get("extras", {}).get("retarget_landmarks")
         if marks is not None and landmarks is None:
@@ -425,6 +429,7 @@ def scene_model(doc: Document):
     texture, uv = texture_atlas(textures, [p.faces.ravel() + o for p, o in zip(pieces, offsets)], uv)
     model = BlendshapeModel(np.concatenate([p.vertices for p in pieces]), faces, deltas, names,
                             landmarks=landmarks, uv=uv, texture=texture, part_names=part_names,
+                            colors=None if colors is None else np.round(colors).astype(np.uint8),
                             vertex_part=vertex_part)
     return model, pieces
 

@@ -43,10 +43,15 @@ SEE_THROUGH = ("lacrimal_fluid_left", "lacrimal_fluid_right", "eye_blend_left", 
                "eye_occlusion_left", "eye_occlusion_right")
 
 
-def opaque_faces(model: BlendshapeModel) -> np.ndarray:
-    """`(m',3)` the faces of `model` that are not on an ICT see-through part (all of them for other models)."""
+def opaque_mask(model: BlendshapeModel) -> np.ndarray:
+    """`(m,)` bool: the faces of `model` that are not on an ICT see-through part (all of them for other models)."""
     hidden = [model.part_names.index(name) for name in SEE_THROUGH if name in model.part_names]
-    return model.faces[~np.isin(model.vertex_part[model.faces], hidden).any(axis=1)]
+    return ~np.isin(model.vertex_part[model.faces], hidden).any(axis=1)
+
+
+def opaque_faces(model: BlendshapeModel) -> np.ndarray:
+    """`(m',3)` the faces of `model` that are not on an ICT see-through part."""
+    return model.faces[opaque_mask(model)]
 
 
 def load_ict(folder, cache: bool = True) -> BlendshapeModel:

@@ -4,7 +4,9 @@ slider moves the face, a VRM expression moves it through three-vrm, a track play
 plays in three.js's own animation mixer with the track's weights."""
 
 import json
+import subprocess
 import threading
+from pathlib import Path
 import urllib.error
 import urllib.request
 
@@ -18,6 +20,7 @@ from render.camera import MODEL_TO_CAMERA
 
 from avatar_files import validate
 
+HERE = Path(__file__).resolve().parent
 TIMES = np.linspace(0.0, 1.0, 21)
 JAW = TIMES.copy()  # jawOpen rises from 0 to 1
 BLINK = 0.5 + 0.5 * np.sin(2 * np.pi * TIMES)
@@ -143,6 +146,23 @@ def test_a_baked_performance_plays_in_three_js(browser, augmented, track, tmp_pa
     finally:
         page.close()
         server.shutdown()
+
+
+def test_blender_imports_a_baked_performance_as_a_shape_key_action(augmented, track, tmp_path):
+    """Blender's own glTF importer (Debian's Blender, run headless) makes an action on the shape keys, and its
+    animation system gives the track's weights back at three times."""
+    baked = tmp_path / "performance.glb"
+    assert main(["bake", str(track), str(augmented["glb"][0]), "-o", str(baked)]) == 0
+    times = (0.13, 0.5, 0.87)
+    done = subprocess.run(["blender", "-b", "--factory-startup", "--python", str(HERE / "blender_import.py"), "--",
+                           str(baked), *map(str, times)], capture_output=True, text=True, timeout=300)
+    line = next((x for x in done.stdout.splitlines() if x.startswith("BLENDER ")), None)
+    assert line, done.stdout[-2000:] + done.stderr[-2000:]
+    report = json.loads(line[len("BLENDER "):])
+    assert report["actions"] == {"performance_Head": 57}
+    for t, values in zip(times, report["values"]["Head"]):
+        assert values["jawOpen"] == pytest.approx(np.interp(t, TIMES, JAW), abs=2e-3), t
+        assert values["eyeBlink_L"] == pytest.approx(np.interp(t, TIMES, BLINK), abs=2e-3), t
 
 
 def test_the_head_turns_by_the_tracked_rotation(augmented, track, tmp_path):
