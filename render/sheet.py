@@ -81,10 +81,10 @@ def _face_region(model: BlendshapeModel) -> np.ndarray:
 
 
 def grid(tiles: list, columns: int) -> np.ndarray:
-    """Tiles row by row, `columns` a row (fewer when there are fewer tiles)."""
-    columns = max(1, min(columns, len(tiles)))
+    """Tiles row by row, at most `columns` a row, the rows as even as they can be (9 tiles: 5 + 4, not 8 + 1)."""
+    rows = -(-len(tiles) // max(1, columns))
+    columns = -(-len(tiles) // rows)
     h, w = tiles[0].shape[:2]
-    rows = -(-len(tiles) // columns)
     # cells past the last tile take the tiles' own background, so a short last row does not read as black holes
     sheet = np.empty((rows * h, columns * w, 3), dtype=np.uint8)
     sheet[:] = tiles[0][h // 2, 1]

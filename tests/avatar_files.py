@@ -181,3 +181,15 @@ def _png() -> bytes:
     image = np.stack([150 + 40 * ((x // 8 + y // 8) % 2), 170 + 0 * x, 220 + 0 * x], axis=2).astype(np.uint8)
     return cv2.imencode(".png", image)[1].tobytes()  # BGR: a warm skin tone with a faint check
 
+
+
+if __name__ == "__main__":  # python tests/avatar_files.py FOLDER: the test avatars, to try the commands on
+    import sys
+
+    from app.data import ict_dir
+    from keyshapes.ict import load_ict
+
+    out = Path(sys.argv[1] if len(sys.argv) > 1 else ".")
+    out.mkdir(parents=True, exist_ok=True)
+    for kind in ("glb", "vrm1", "vrm0"):
+        print(*build(load_ict(ict_dir()), out, kind))
