@@ -85,5 +85,5 @@ def test_keyshapes_verb_writes_a_rig_and_a_report(tmp_path, capsys, skin):
     assert "eyeBlink_L" in out
 
     code, _, err = run(capsys, "keyshapes", mesh, "--landmarks", marks, "-o", tmp_path / "rig.fbx")
-    assert code == 2 and ".glb or .npz" in err
+    assert code == 2 and ".glb, .vrm or .npz" in err
     assert not (tmp_path / "rig.fbx").exists()
