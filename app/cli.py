@@ -172,6 +172,10 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--osc", nargs="?", const="127.0.0.1:39539", metavar="HOST:PORT",
                        help="stream VMC over OSC/UDP (default 127.0.0.1:39539)")
         p.add_argument("--window", action="store_true", help="show the session in a window")
+        p.add_argument("--lod", choices=["auto", "full", "visible", "reduced"], default="auto",
+                       help="meshes drawn: full; visible (what a camera in front can see); reduced (that, decimated "
+                            "to ~10k triangles, shaded like the full mesh); auto (default): reduced on a CPU "
+                            "rasteriser such as llvmpipe, full on a GPU")
         _calibration_flags(p)
         p.set_defaults(run=cmd_session)
     return parser
@@ -613,7 +617,8 @@ def cmd_session(args) -> int:
         outputs.append(window)
         ctx = window.ctx  # one context: the views draw offscreen in the window's own
     needs_pictures = any(not isinstance(o, VmcOutput) for o in outputs)
-    views = Views(ctx or headless_context(), source_model, rig, frames.intrinsics) if needs_pictures else None
+    views = Views(ctx or headless_context(), source_model, rig, frames.intrinsics, lod=args.lod) \
+        if needs_pictures else None
     # a live session keeps tracking with the template while the user's model is made; an offline render waits
     tracker = TrackerProcess(source_model, calibration=_calibration(args), background=not every)
     try:

@@ -74,15 +74,21 @@ class Stats:
 class Views:
     """The session's pictures: the camera image with landmarks, the source model's fit over it, the avatar."""
 
-    def __init__(self, ctx, source_model, avatar, intrinsics: Intrinsics, size: int = 480):
+    def __init__(self, ctx, source_model, avatar, intrinsics: Intrinsics, size: int = 480, lod: str = "auto"):
+        """`lod`: the meshes drawn ("auto": lighter ones on a CPU rasteriser; see `render.lod`)."""
+        from render.lod import choose, level_of_detail
         from render.renderer import Renderer
 
-        self.ctx, self.intrinsics, self.size = ctx, intrinsics, size
-        self.source_model = self.fit_renderer = None
+        self.ctx, self.intrinsics, self.size, self.lod = ctx, intrinsics, size, lod
+        self.detail = choose(lod, ctx.info.get("GL_RENDERER", ""))
+        self.source_model = self.fit_renderer = self._fit_lod = None
         self.follow(source_model)
         k = Intrinsics.from_fov(size, size, 30.0)
-        self.avatar_renderer = Renderer(ctx, avatar, k)
         self.front = front_rotation(avatar)
+        lighter = level_of_detail(avatar, self.detail, self.front)
+        drawn = lighter(avatar) if lighter else None
+        self.avatar_renderer = Renderer(ctx, drawn.model, k, normals=drawn.normals) if drawn \
+            else Renderer(ctx, avatar, k)
         self.r0, self.t0 = look_at_model(avatar.neutral, k, self.front, margin=1.3)
         self.centre = avatar.neutral.mean(axis=0)
         self.avatar = avatar
@@ -90,12 +96,13 @@ class Views:
 
     def rebuilt(self, ctx) -> "Views":
         """The same views in a new GL context (after the old one was lost)."""
-        return Views(ctx, self.source_model, self.avatar, self.intrinsics, self.size)
+        return Views(ctx, self.source_model, self.avatar, self.intrinsics, self.size, self.lod)
 
     def follow(self, source_model) -> None:
         """Draw the fit with `source_model` from now on (the tracker's model: the user's once calibrated)."""
         if source_model is self.source_model:
             return
+        from render.lod import level_of_detail
         from render.renderer import Renderer
 
         # the fit is drawn as its skin only: the overlay needs the face, not the teeth and eyelashes behind it
@@ -103,7 +110,12 @@ class Views:
         skin, _ = source_model.restricted(source_model.surface_faces())
         if self.fit_renderer is not None:
             self.fit_renderer.release()
-        self.fit_renderer = Renderer(self.ctx, skin, self.intrinsics, background=(0.0, 0.0, 0.0))
+        # the calibrated model has the template's topology: its lighter mesh is carried, not made again
+        if self._fit_lod is None or not self._fit_lod.fits(skin):
+            self._fit_lod = level_of_detail(skin, self.detail, np.eye(3))  # ICT's skin faces +z
+        drawn = self._fit_lod(skin) if self._fit_lod else None
+        self.fit_renderer = Renderer(self.ctx, drawn.model if drawn else skin, self.intrinsics,
+                                     background=(0.0, 0.0, 0.0), normals=drawn.normals if drawn else None)
         self.source_model = source_model
 
     def avatar_pose(self, record: dict):

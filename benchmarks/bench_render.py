@@ -1,6 +1,7 @@
 """Renderer speed on this machine's llvmpipe (EGL headless): the ICT head (26,719 vertices, 57 shapes, every
 weight non-zero) at 640x480. GPU blending against uploading CPU-blended vertices every frame, in one run."""
 
+import sys
 import time
 
 import numpy as np
@@ -69,3 +70,35 @@ print(f"GPU frame {1e3 / results['gpu'][0]:.1f} ms; blend pass + copy alone {ble
       f"64x48 {floor_ms:.1f} ms (a 200 fps frame is 5 ms)")
 print(f"GPU / CPU blending: {results['gpu'][0] / results['cpu'][0]:.2f}x (render), "
       f"{results['gpu'][1] / results['cpu'][1]:.2f}x (with read-back)")
+
+# The level of detail a CPU rasteriser gets (render/lod.py): full, what a camera in front can see, and that
+# decimated to ~10k triangles, in this one run, with how far their pictures are from the full mesh's.
+from render.lod import level_of_detail  # noqa: E402
+from render.sheet import front_rotation  # noqa: E402
+
+mixed = weights[7]
+pictures, rates = {}, {}
+for lod in ("full", "visible", "reduced"):
+    t = time.perf_counter()
+    detail = level_of_detail(model, lod, front_rotation(model))
+    drawn = detail(model) if detail else None
+    made = time.perf_counter() - t
+    r = Renderer(ctx, drawn.model, k, normals=drawn.normals) if drawn else Renderer(ctx, model, k)
+    rates[lod] = (fps(r, pose, weights, False), fps(r, pose, weights, True))
+    r.draw(mixed, *pose)
+    pictures[lod] = r.read_color().astype(int)
+    print(f"lod {lod:8s} {len((drawn.model if drawn else model).faces):6d} triangles (made in {made:.1f} s): "
+          f"render+finish {rates[lod][0]:6.1f} fps ({rates[lod][0] / rates['full'][0]:.2f}x full), with read-back "
+          f"{rates[lod][1]:6.1f} fps ({rates[lod][1] / rates['full'][1]:.2f}x)")
+face = pictures["full"].sum(axis=2) > 150
+for lod in ("visible", "reduced"):
+    diff = np.abs(pictures[lod] - pictures["full"]).max(axis=2)[face]
+    print(f"lod {lod:8s} picture vs full where the face is ({face.sum()} px): median {np.median(diff):.0f}, "
+          f"95th percentile {np.percentile(diff, 95):.0f}, 99th {np.percentile(diff, 99):.0f} grey levels")
+if "--picture" in sys.argv:  # full | reduced | difference x4, for the README
+    from render.images import save_png
+
+    out = sys.argv[sys.argv.index("--picture") + 1]
+    diff = np.minimum(255, 4 * np.abs(pictures["reduced"] - pictures["full"]))
+    save_png(out, np.hstack([pictures["full"], pictures["reduced"], diff]).astype(np.uint8))
+    print(f"picture: {out}")

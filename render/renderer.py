@@ -20,7 +20,6 @@ from __future__ import annotations
 import moderngl
 import numpy as np
 
-from keyshapes.gradients import vertex_normals
 from keyshapes.model import BlendshapeModel
 
 from .camera import Intrinsics
@@ -172,7 +171,9 @@ class Renderer:
     """One model, one camera, one offscreen target. `draw(weights, R, t)` then `read_color()`/`read_depth()`."""
 
     def __init__(self, ctx, model: BlendshapeModel, intrinsics: Intrinsics, blend: str = "gpu",
-                 background=(0.13, 0.13, 0.15)):
+                 background=(0.13, 0.13, 0.15), normals: tuple | None = None):
+        """`normals`: shading normals `(n,3)` and their change in each key shape `(k,n,3)` where they should not
+        come from the model's own faces (a reduced mesh shaded like the full one, `lod.RenderMesh`)."""
         if blend not in ("gpu", "cpu"):
             raise ValueError("blend is 'gpu' or 'cpu'")
         self.ctx, self.model, self.intrinsics, self.blend = ctx, model, intrinsics, blend
@@ -181,9 +182,11 @@ class Renderer:
         self.centre = 0.5 * (model.neutral.min(axis=0) + model.neutral.max(axis=0))
         reach = np.abs(model.deltas).max() if model.n_shapes else 0.0
         self.radius = float(np.linalg.norm(model.neutral - self.centre, axis=1).max() + reach)
-        self.normals = vertex_normals(model.neutral, model.faces)
-        self._normal_deltas = np.stack([vertex_normals(model.neutral + d, model.faces) for d in model.deltas]) \
-            - self.normals if model.n_shapes else np.zeros((0, n, 3))
+        if normals is None:
+            from .lod import shading_normals
+
+            normals = shading_normals(model)
+        self.normals, self._normal_deltas = normals
         size = np.linalg.norm(np.ptp(model.neutral, axis=0))
         spans, entries = sparse_deltas(model, self._normal_deltas, 1e-5 * size)
         self.entries = len(entries)

@@ -160,3 +160,45 @@ def test_depth_needs_a_frame_and_release_frees_the_renderer(ctx):
     assert owned and not any(released)
     r.release()
     assert all(type(o.mglo).__name__ == "InvalidObject" for o in owned)
+
+
+def test_a_reduced_mesh_draws_like_the_full_one(ctx, ict, mixed):
+    """The lighter mesh a CPU rasteriser gets: a quarter of the triangles, the back of the skull gone, and the
+    same picture within a few grey levels where the face is (edges move by a pixel at most)."""
+    from render.lod import choose, level_of_detail
+    from render.sheet import front_rotation
+
+    lod = level_of_detail(ict, "reduced", front_rotation(ict))
+    light = lod(ict)
+    assert len(light.model.faces) <= 0.25 * len(ict.faces) and light.model.names == ict.names
+    k = Intrinsics.from_fov(320, 240, 40)
+    pose = look_at_model(ict.neutral[ict.surface], k)
+    full, reduced = Renderer(ctx, ict, k), Renderer(ctx, light.model, k, normals=light.normals)
+    pictures = []
+    for r in (full, reduced):
+        r.draw(mixed, *pose)
+        pictures.append(r.read_color().astype(int))
+    face = pictures[0].sum(axis=2) > 150
+    diff = np.abs(pictures[0] - pictures[1]).max(axis=2)[face]
+    assert face.sum() > 10_000 and np.median(diff) <= 2 and np.percentile(diff, 95) <= 12
+    # the back of the head, which no camera in front sees, is dropped; the visible level keeps every pixel
+    seen = level_of_detail(ict, "visible", front_rotation(ict))
+    assert len(seen.faces) < 0.8 * len(ict.faces)
+    visible = seen(ict)
+    r = Renderer(ctx, visible.model, k, normals=visible.normals)
+    r.draw(mixed, *pose)
+    assert np.percentile(np.abs(r.read_color().astype(int) - pictures[0]).max(axis=2)[face], 99) <= 2
+    assert choose("auto", "llvmpipe (LLVM 15.0.6, 256 bits)") == "reduced"
+    assert choose("auto", "NVIDIA H100/PCIe/SSE2") == "full" and choose("full", "llvmpipe") == "full"
+
+
+def test_a_calibrated_model_is_carried_onto_the_same_reduced_mesh(ict):
+    from render.lod import level_of_detail
+
+    skin, _ = ict.restricted(ict.surface_faces())
+    lod = level_of_detail(skin, "reduced", np.eye(3))
+    wider = BlendshapeModel(skin.neutral * [1.1, 1.0, 1.0], skin.faces, skin.deltas, skin.names)
+    assert lod.fits(wider) and not lod.fits(ict)
+    a, b = lod(skin).model, lod(wider).model
+    np.testing.assert_allclose(b.neutral, a.neutral * [1.1, 1.0, 1.0], atol=1e-9)  # the same points of the surface
+    np.testing.assert_array_equal(a.faces, b.faces)
