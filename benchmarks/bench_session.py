@@ -1,6 +1,11 @@
 """Replay of a 640x480 recording through tracker and renderer, headless: sustained output rate, end-to-end
-latency and the stage that bounds it. Paced at 30 fps like a camera (stale frames dropped), and every frame."""
+latency and the stage that bounds it. Paced at 30 fps like a camera (stale frames dropped), and every frame;
+with the meshes a CPU rasteriser gets by default (`--lod auto`: reduced on llvmpipe) beside the full meshes
+(the configuration before render/lod.py), and under a CPU load on every core (a machine about 2x slower)."""
 
+import contextlib
+import multiprocessing
+import os
 import shutil
 import tempfile
 import time
@@ -9,7 +14,6 @@ from pathlib import Path
 from common import private_cache, machine
 
 private_cache()
-machine()
 from app.demo import demo_avatar  # noqa: E402
 from app.outputs import VideoOutput  # noqa: E402
 from app.session import Session, Views  # noqa: E402
@@ -37,7 +41,29 @@ class Paced:
         self.rec.close()
 
 
+def _burn(stop):
+    while not stop.is_set():
+        sum(i * i for i in range(10_000))
+
+
+class Load:
+    """One busy process per core beside the session: each stage then gets about half a core's time."""
+
+    def __enter__(self):
+        self.stop = multiprocessing.Event()
+        self.procs = [multiprocessing.Process(target=_burn, args=(self.stop,), daemon=True)
+                      for _ in range(os.cpu_count() or 1)]
+        for p in self.procs:
+            p.start()
+
+    def __exit__(self, *exc):
+        self.stop.set()
+        for p in self.procs:
+            p.join()
+
+
 def main():
+    machine()  # here, not at import: the tracker process imports this module again
     N = 150
     source = load_source()
     rig, _ = generate(demo_avatar(source), source)
@@ -45,28 +71,39 @@ def main():
     write_synthetic(root / "rec", Synthetic(source, frames=N, seed=11))
     ctx = headless_context()
     paced, whole = (lambda: Paced(Recording(root / "rec"))), (lambda: Recording(root / "rec"))
-    runs = [("paced at 30 fps", paced, False, "process", "side_by_side"),
-            ("every frame", whole, True, "process", "side_by_side"),
-            ("paced, thread", paced, False, "thread", "side_by_side"),
-            ("paced, avatar", paced, False, "process", "avatar"),
-            ("every, avatar", whole, True, "process", "avatar")]
-    print("side-by-side MP4 (camera | source-model fit | avatar) or the avatar's MP4 alone")
-    for label, frames, every, where, picture in runs:
+    runs = [("paced, full", paced, False, "process", "side_by_side", "full", False),
+            ("paced", paced, False, "process", "side_by_side", "auto", False),
+            ("every frame", whole, True, "process", "side_by_side", "auto", False),
+            ("paced, thread", paced, False, "thread", "side_by_side", "auto", False),
+            ("avatar, full", paced, False, "process", "avatar", "full", False),
+            ("avatar", paced, False, "process", "avatar", "auto", False),
+            ("every, avatar", whole, True, "process", "avatar", "auto", False),
+            ("avatar, loaded", paced, False, "process", "avatar", "auto", True),
+            ("paced, loaded", paced, False, "process", "side_by_side", "auto", True)]
+    print(f"side-by-side MP4 (camera | source-model fit | avatar) or the avatar's MP4 alone; meshes: "
+          f"{Views(ctx, source, rig, Recording(root / 'rec').intrinsics).detail} by default here")
+    work = {}
+    for label, frames, every, where, picture, lod, loaded in runs:
         src = frames()
-        views = Views(ctx, source, rig, src.intrinsics)
+        views = Views(ctx, source, rig, src.intrinsics, lod=lod)
         tracker = TrackerProcess(source) if where == "process" else Tracker(source)
         if where == "thread":
             tracker.prepare()  # as the process does before it says it is ready
         output = VideoOutput(root / "out.mp4", picture=picture)
-        stats = Session(src, tracker, [output], views, every_frame=every, report=None).run()
+        with Load() if loaded else contextlib.nullcontext():
+            stats = Session(src, tracker, [output], views, every_frame=every, report=None).run()
         if where == "process":
             tracker.close()
         s = stats.summary()
         bound = max(s["stages"], key=lambda k: s["stages"][k]["median_ms"])
+        work[label] = sum(v["median_ms"] for v in s["stages"].values())
         print(f"{label:16s} out {s['out']}/{s['frames_in']} frames at {s['fps_out']:.1f} fps, dropped {s['dropped']}; "
-              f"latency median {s['latency']['median_ms']:.0f} ms, p95 {s['latency']['p95_ms']:.0f} ms")
+              f"latency median {s['latency']['median_ms']:.0f} ms, p95 {s['latency']['p95_ms']:.0f} ms; work a frame "
+              f"(stages summed) {work[label]:.1f} ms")
         print(" " * 17 + "stages median/p95 ms: " + ", ".join(f"{k} {v['median_ms']:.1f}/{v['p95_ms']:.1f}"
                                                                for k, v in s["stages"].items()) + f"; bound by {bound}")
+    print(f"work a frame, default / full meshes: side by side {work['paced'] / work['paced, full']:.2f}x, "
+          f"avatar alone {work['avatar'] / work['avatar, full']:.2f}x (target <= 0.5x)")
     shutil.rmtree(root)
 
 
