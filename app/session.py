@@ -17,6 +17,7 @@ import cv2
 import moderngl
 import numpy as np
 
+from keyshapes.arkit import to_arkit
 from render.camera import MODEL_TO_CAMERA, Intrinsics, look_at_model
 from render.sheet import front_rotation
 
@@ -71,6 +72,15 @@ class Stats:
                 f"/{s['latency']['p95_ms']:.1f} ms")
 
 
+def _moving(model) -> np.ndarray:
+    """The vertices some key shape moves (more than 1e-4 of the model's size), or all of them if none does."""
+    if model.n_shapes == 0:
+        return model.neutral
+    size = np.linalg.norm(np.ptp(model.neutral, axis=0))
+    moved = np.abs(model.deltas).max(axis=(0, 2)) > 1e-4 * size
+    return model.neutral[moved] if moved.sum() >= 3 else model.neutral
+
+
 class Views:
     """The session's pictures: the camera image with landmarks, the source model's fit over it, the avatar."""
 
@@ -89,8 +99,9 @@ class Views:
         drawn = lighter(avatar) if lighter else None
         self.avatar_renderer = Renderer(ctx, drawn.model, k, normals=drawn.normals) if drawn \
             else Renderer(ctx, avatar, k)
-        self.r0, self.t0 = look_at_model(avatar.neutral, k, self.front, margin=1.3)
-        self.centre = avatar.neutral.mean(axis=0)
+        head = _moving(avatar)  # a whole body, a room: the camera frames and turns the head, what the shapes move
+        self.r0, self.t0 = look_at_model(head, k, self.front, margin=1.3)
+        self.centre = head.mean(axis=0)
         self.avatar = avatar
         self.avatar_names = set(avatar.names)
 
@@ -138,7 +149,9 @@ class Views:
         if tracked and "fit" in wanted:
             self.fit_renderer.draw(record["weights"], np.asarray(record["pose"]["R"]), record["pose"]["t"])
         if "avatar" in wanted:
-            weights = {n: v for n, v in record["weights"].items() if n in self.avatar_names}
+            # an avatar with ARKit's names (--names arkit, a VRM's perfect sync) gets the same weights under those
+            named = {**to_arkit(record["weights"]), **record["weights"]}
+            weights = {n: v for n, v in named.items() if n in self.avatar_names}
             self.avatar_renderer.draw(weights, *self.avatar_pose(record))
         pictures = {"record": record}
         if "camera" in wanted:
