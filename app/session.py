@@ -73,11 +73,12 @@ class Stats:
 
 
 def _moving(model) -> np.ndarray:
-    """The vertices some key shape moves (more than 1e-4 of the model's size), or all of them if none does."""
+    """The vertices some key shape moves (by more than 1 % of the largest motion: still parts do not count), or all
+    of them if none does."""
     if model.n_shapes == 0:
         return model.neutral
-    size = np.linalg.norm(np.ptp(model.neutral, axis=0))
-    moved = np.abs(model.deltas).max(axis=(0, 2)) > 1e-4 * size
+    reach = np.abs(model.deltas).max(axis=(0, 2))
+    moved = reach > 0.01 * reach.max()
     return model.neutral[moved] if moved.sum() >= 3 else model.neutral
 
 

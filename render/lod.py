@@ -15,6 +15,7 @@ from typing import NamedTuple
 import numpy as np
 
 from keyshapes.closest import Surface, barycentric
+from keyshapes.gradients import vertex_components
 from keyshapes.model import BlendshapeModel
 
 VIEW_YAW, VIEW_PITCH = 70.0, 45.0  # degrees either way from the front: head turns a camera shows
@@ -23,6 +24,7 @@ OPENING = ("jawOpen", "mouthFunnel", "mouthPucker", "eyeWide_L", "eyeWide_R", "m
            "mouthStretch_R", "mouthUpperUp_L", "mouthUpperUp_R", "mouthLowerDown_L", "mouthLowerDown_R",
            "eyeWideLeft", "eyeWideRight", "mouthStretchLeft", "mouthStretchRight")
 LODS = ("auto", "full", "visible", "reduced")
+MIN_PIECE = 48  # triangles: a small piece (a tooth, a lash strip) is not decimated below this
 
 
 def _turn(yaw: float, pitch: float) -> np.ndarray:
@@ -90,19 +92,32 @@ class LevelOfDetail:
         self.faces_in = model.faces
         seen = np.flatnonzero(visible_faces(model, front))
         part, used = model.restricted(seen)
-        if decimate and triangles < len(part.faces):
-            mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(part.neutral),
-                                             o3d.utility.Vector3iVector(part.faces.astype(np.int32)))
-            simple = mesh.simplify_quadric_decimation(int(triangles))
-            simple.remove_unreferenced_vertices()
-            v, self.faces = np.asarray(simple.vertices), np.asarray(simple.triangles).astype(np.int64)
-            closest, face = Surface(part.neutral, part.faces).closest(v)
-            self.corners = used[part.faces[face]]
-            self.bary = barycentric(closest, part.neutral[part.faces[face]])
-        else:  # every seen vertex as it is: one corner, weight 1
+        if not decimate or triangles >= len(part.faces):  # every seen vertex as it is: one corner, weight 1
             self.faces = part.faces
             self.corners = np.repeat(used[:, None], 3, axis=1)
             self.bary = np.tile([1.0, 0.0, 0.0], (len(used), 1))
+            return
+        # each connected piece (skin, an eyeball, a tooth, a lash) decimated on its own and carried from its own
+        # surface only: a lash vertex must not take the skin's colour or motion because the skin is closer
+        share = triangles / len(part.faces)
+        label = vertex_components(part.faces, part.n_vertices)[part.faces[:, 0]]
+        faces, corners, bary, count = [], [], [], 0
+        for c in np.unique(label):
+            own = part.faces[label == c]
+            mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(part.neutral),
+                                             o3d.utility.Vector3iVector(own.astype(np.int32)))
+            mesh.remove_unreferenced_vertices()
+            target = max(int(share * len(own)), min(len(own), MIN_PIECE))
+            if target < len(own):
+                mesh = mesh.simplify_quadric_decimation(target)
+                mesh.remove_unreferenced_vertices()
+            v, f = np.asarray(mesh.vertices), np.asarray(mesh.triangles).astype(np.int64)
+            closest, face = Surface(part.neutral, own).closest(v)
+            corners.append(used[own[face]])
+            bary.append(barycentric(closest, part.neutral[own[face]]))
+            faces.append(f + count)
+            count += len(v)
+        self.faces, self.corners, self.bary = np.concatenate(faces), np.concatenate(corners), np.concatenate(bary)
 
     def fits(self, model: BlendshapeModel) -> bool:
         return model.faces.shape == self.faces_in.shape and np.array_equal(model.faces, self.faces_in)

@@ -336,3 +336,31 @@ def test_a_lost_gl_context_is_made_anew(ict, rig, recording, tmp_path):
     assert any("GL context was lost" in line for line in lines)
     first, last = (cv2.imread(str(p)) for p in sorted((tmp_path / "frames").glob("*.png"))[::7])
     assert last.std() > 5 and last.shape == first.shape  # the new context draws the avatar, not a blank
+
+
+def test_an_arkit_named_whole_body_avatar_is_driven_and_framed_on_its_head(ict, rig, recording):
+    """A rig with ARKit's names (a VRM's perfect sync) moves with the tracked ICT-named weights, and a body
+    below the head (a still part) does not pull the camera back from the face."""
+    from keyshapes import BlendshapeModel
+    from keyshapes.arkit import ict_name
+    from tracking.recording import Recording
+
+    arkit = {ict_name(n): n for n in ARKIT_52}
+    named = rig.with_shapes(rig.deltas, [arkit[n] for n in rig.names])
+    assert "jawOpen" in named.names and "eyeBlinkLeft" in named.names
+    body = np.array([[x, y, z] for x in (-0.3, 0.3) for y in (-1.5, -0.3) for z in (-0.1, 0.1)])
+    box = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1], [2, 3, 7], [2, 7, 6],
+                    [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]]) + named.n_vertices
+    whole = BlendshapeModel(np.r_[named.neutral, body], np.r_[named.faces, box],
+                            np.concatenate([named.deltas, np.zeros((named.n_shapes, 8, 3))], axis=1), named.names,
+                            landmarks=named.landmarks)
+    frame = next(iter(Recording(recording)))
+    views = Views(headless_context(), ict, whole, frame.intrinsics)
+    head_only = Views(headless_context(), ict, named, frame.intrinsics)
+    np.testing.assert_allclose(views.t0, head_only.t0, atol=1e-9)  # the same framing: the body is ignored
+    rest = {"status": "lost", "weights": {}}
+    still = views.make(frame, rest, [], wanted={"avatar"})["avatar"]
+    record = {"status": "tracked", "pose": {"R": np.diag([1.0, -1, -1]).tolist(), "t": [0, 0, 0.5]},
+              "weights": {"jawOpen": 1.0}}
+    opened = views.make(frame, record, [], wanted={"avatar"})["avatar"]
+    assert (np.abs(opened.astype(int) - still.astype(int)).sum(axis=2) > 30).sum() > 500
