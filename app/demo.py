@@ -1,11 +1,13 @@
 """`retarget demo`: the whole product on the sample data, with no arguments.
 
-Makes (or reuses from the cache) the rig of the demo avatar, synthesises a short performance (or replays a
-recording from `recordings/`), tracks it, and writes a side-by-side video and a key-shape sheet.
+Makes (or reuses from the cache) the rig of the demo avatar, synthesises a short performance into a recording
+(or takes one from `recordings/`), plays it at a camera's 30 fps through the tracker and renderer, and writes a
+side-by-side video and a key-shape sheet.
 """
 
 from __future__ import annotations
 
+import shutil
 import time
 from pathlib import Path
 
@@ -63,9 +65,9 @@ def run_demo(output: Path = Path("demo-output"), frames: int = 90, say=print) ->
     from render.context import headless_context
     from render.images import save_png
     from render.sheet import contact_sheet
-    from tracking.sources import open_recording
-    from tracking.synthetic import Synthetic
-    from tracking.tracker import Tracker
+    from tracking.sources import Paced, open_recording
+    from tracking.synthetic import Synthetic, write_synthetic
+    from tracking.process import TrackerProcess
 
     from .outputs import VideoOutput
     from .session import Session, Views
@@ -98,18 +100,28 @@ def run_demo(output: Path = Path("demo-output"), frames: int = 90, say=print) ->
     recordings = sorted(p.parent for p in shipped.glob("*/meta.json"))
     t = time.perf_counter()
     if recordings:
-        frames_source = open_recording(recordings[0])
-        say(f"performance: {recordings[0]} ({len(frames_source)} frames)")
-    else:
-        frames_source = Synthetic(source, frames=frames, seed=7).frames()  # renders on the capture thread
-        say(f"performance: synthetic, {frames} frames")
+        performance = recordings[0]
+    else:  # rendered to a recording first, so the session sees frames as a camera gives them, for free
+        performance = output / "performance"
+        shutil.rmtree(performance, ignore_errors=True)
+        write_synthetic(performance, Synthetic(source, frames=frames, seed=7))
+    timings["performance"] = time.perf_counter() - t
+    # paced at 30 fps like a camera: the figures below mean what they mean in benchmarks/bench_session.py
+    frames_source = Paced(open_recording(performance))
+    say(f"performance: {performance} ({len(frames_source)} frames, played at 30 fps like a camera)")
+    t = time.perf_counter()
     video = output / "demo.mp4"
     views = Views(ctx, source, rig, frames_source.intrinsics)
-    session = Session(frames_source, Tracker(source), [VideoOutput(video)], views, every_frame=True, report=None)
-    stats = session.run()
+    tracker = TrackerProcess(source)  # as `retarget replay` and `live` run it: on the other core
+    try:
+        stats = Session(frames_source, tracker, [VideoOutput(video)], views, report=None).run()
+    finally:
+        tracker.close()
     timings["track and render"] = time.perf_counter() - t
     summary = stats.summary()
-    say(f"video: {video} ({summary['out']} frames, camera | source fit | avatar)")
+    say(f"video: {video} ({summary['out']} of {summary['frames_in']} frames, camera | source fit | avatar; "
+        f"{summary['fps_out']:.1f} fps out, latency median {summary['latency']['median_ms']:.0f} ms, "
+        f"{views.detail} meshes)")
     say(f"sheet: {sheet}")
     say("timings: " + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()))
     say("per frame: " + ", ".join(f"{k} {v['median_ms']:.1f} ms" for k, v in summary["stages"].items()))

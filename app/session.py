@@ -39,27 +39,38 @@ class Stats:
     contexts: int = 0  # GL contexts lost and made anew
     stages: dict = field(default_factory=lambda: {"track": [], "render": [], "output": []})
     latency: list = field(default_factory=list)
-    started: float = field(default_factory=time.perf_counter)
+    # the output rate is the sustained one: from the first frame out, so the tracker's start and the first
+    # render's set-up do not count against it (a camera's rate is what a viewer sees once it shows anything)
+    first_out: float | None = None
+    last_out: float | None = None
+
+    def note_out(self, now: float) -> None:
+        self.out += 1
+        self.first_out = now if self.first_out is None else self.first_out
+        self.last_out = now
+
+    def fps(self) -> float:
+        if self.out < 2 or self.last_out <= self.first_out:
+            return 0.0
+        return (self.out - 1) / (self.last_out - self.first_out)
 
     def summary(self) -> dict:
         def stat(values):
             v = np.asarray(values[-1000:]) if values else np.zeros(1)
             return {"median_ms": round(float(np.median(v)) * 1000, 2), "p95_ms": round(float(np.quantile(v, 0.95)) * 1000, 2)}
 
-        elapsed = time.perf_counter() - self.started
         return {"frames_in": self.frames_in, "tracked": self.tracked, "dropped": self.dropped, "out": self.out,
                 "damaged": len(self.damaged), "damaged_frames": {str(i): r for i, r in sorted(self.damaged.items())},
                 "failed_outputs": dict(self.failed_outputs), "restarts": self.restarts,
                 "reconnects": self.reconnects, "contexts": self.contexts,
-                "fps_out": round(self.out / elapsed, 2) if elapsed > 0 else 0.0,
+                "fps_out": round(self.fps(), 2),
                 "stages": {k: stat(v) for k, v in self.stages.items()}, "latency": stat(self.latency)}
 
     def overlay(self) -> str:
         """The per-frame caption: output rate and the recent latency (cheap: no full summary each frame)."""
-        elapsed = time.perf_counter() - self.started
         recent = self.latency[-30:]
         latency = 1000 * float(np.median(recent)) if recent else 0.0
-        return f"{self.out / elapsed if elapsed > 0 else 0.0:.1f} fps  latency {latency:.0f} ms"
+        return f"{self.fps():.1f} fps  latency {latency:.0f} ms"
 
     def line(self) -> str:
         s = self.summary()
@@ -306,7 +317,7 @@ class Session:
                 now = time.perf_counter()
                 self.stats.stages["output"].append(now - t)
                 self.stats.latency.append(now - captured)
-                self.stats.out += 1
+                self.stats.note_out(now)
                 if self.report and now - last_report >= self.report_every_s:
                     self.report(self.stats.line())
                     last_report = now

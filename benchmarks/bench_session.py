@@ -8,7 +8,6 @@ import multiprocessing
 import os
 import shutil
 import tempfile
-import time
 from pathlib import Path
 
 from common import private_cache, machine
@@ -21,25 +20,10 @@ from app.sources import load_source  # noqa: E402
 from keyshapes.pipeline import generate  # noqa: E402
 from render.context import headless_context  # noqa: E402
 from tracking.recording import Recording  # noqa: E402
+from tracking.sources import Paced  # noqa: E402
 from tracking.synthetic import Synthetic, write_synthetic  # noqa: E402
 from tracking.process import TrackerProcess  # noqa: E402
 from tracking.tracker import Tracker  # noqa: E402
-
-class Paced:
-    """The recording delivered at 30 fps, as a camera would."""
-
-    def __init__(self, rec):
-        self.rec, self.intrinsics = rec, rec.intrinsics
-
-    def __iter__(self):
-        start = time.perf_counter()
-        for i, frame in enumerate(self.rec):
-            time.sleep(max(0.0, start + i / 30 - time.perf_counter()))
-            yield frame
-
-    def close(self):
-        self.rec.close()
-
 
 def _burn(stop):
     while not stop.is_set():

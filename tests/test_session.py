@@ -171,7 +171,9 @@ def test_demo_writes_a_video_and_a_sheet(tmp_path):
     sheet = cv2.imread(str(result["sheet"]))
     assert sheet.shape[1] == 8 * 192
     assert any(l.startswith("video:") for l in lines) and any(l.startswith("timings:") for l in lines)
-    assert result["stats"]["out"] == 6
+    stats = result["stats"]  # played at a camera's rate: a frame that comes while one is drawn is dropped
+    assert stats["frames_in"] == 6 and stats["out"] >= 1 and stats["out"] + stats["dropped"] == 6
+    assert (tmp_path / "demo" / "performance" / "meta.json").is_file()  # the performance, as a recording
 
 
 def test_the_fit_is_drawn_with_the_calibrated_model(ict, rig, recording):

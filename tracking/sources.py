@@ -35,3 +35,27 @@ def open_recording(path, strict: bool = False):
     if (path / "rgb.txt").is_file() and not (path / "meta.json").exists():
         return TumSequence(path)
     return Recording(path, strict=strict)
+
+
+class Paced:
+    """Any frame source delivered at a camera's rate (`fps`), as a live camera would: a replay or the demo then
+    measures what a live session shows (frames that come while the last is still being worked on are dropped
+    by the session, not queued)."""
+
+    def __init__(self, source, fps: float = 30.0):
+        self.source, self.fps, self.intrinsics = source, fps, source.intrinsics
+        self.damaged = getattr(source, "damaged", {})
+
+    def __len__(self):
+        return len(self.source)
+
+    def __iter__(self):
+        import time
+
+        start = time.perf_counter()
+        for i, frame in enumerate(self.source):
+            time.sleep(max(0.0, start + i / self.fps - time.perf_counter()))
+            yield frame
+
+    def close(self):
+        self.source.close()
