@@ -135,3 +135,58 @@ def test_bad_avatar_files_get_one_line(tmp_path, capsys):
     plain.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3\nf 2 4 3\n")
     assert main(["keyshapes", str(plain), "--landmarks", str(lm), "-o", str(tmp_path / "o.vrm")]) == 2
     assert not (tmp_path / "o.vrm").exists() and not (tmp_path / "o.glb").exists()
+
+
+def _as_gltf(glb, folder):
+    """The GLB as a .gltf with its binary and its image in files beside it, as many exporters write it."""
+    doc = Document.load(glb)
+    gltf = json.loads(json.dumps(doc.json))
+    for image in gltf.get("images", []):
+        view = gltf["bufferViews"][image.pop("bufferView")]
+        data = bytes(doc.blob[view.get("byteOffset", 0): view.get("byteOffset", 0) + view["byteLength"]])
+        (folder / "skin texture.png").write_bytes(data)
+        image["uri"] = "skin%20texture.png"
+    (folder / "avatar.bin").write_bytes(bytes(doc.blob))
+    gltf["buffers"] = [{"uri": "avatar.bin", "byteLength": len(doc.blob)}]
+    (folder / "avatar.gltf").write_text(json.dumps(gltf))
+    return folder / "avatar.gltf"
+
+
+def test_a_gltf_with_separate_files_and_its_own_morph_animation(files, tmp_path):
+    """A .gltf with its .bin and texture beside it, whose head already has one morph target animated by the
+    file: it comes back as one valid GLB, the file's own target first and its animation padded with zeros."""
+    from keyshapes.gltf_document import ARRAY_BUFFER
+
+    avatar, marks = files["glb"]
+    doc = Document.load(avatar)
+    gltf = doc.json
+    head = gltf["meshes"][0]
+    for prim in head["primitives"]:  # the artist's own "smirk": every vertex 1 mm forward
+        n = gltf["accessors"][prim["attributes"]["POSITION"]]["count"]
+        prim["targets"] = [{"POSITION": doc.add_accessor(np.tile(np.float32([0, 0, 0.001]), (n, 1)), "VEC3",
+                                                         ARRAY_BUFFER, bounds=True)}]
+    head["extras"]["targetNames"] = ["smirk"]
+    face = next(i for i, n in enumerate(gltf["nodes"]) if n.get("name") == "Face")
+    times = doc.add_accessor(np.float32([0, 1]), "SCALAR", None, bounds=True)
+    gltf["animations"].append({"name": "smirking", "samplers": [
+        {"input": times, "output": doc.add_accessor(np.float32([0, 1]), "SCALAR", None)}],
+        "channels": [{"sampler": 0, "target": {"node": face, "path": "weights"}}]})
+    own = tmp_path / "own.glb"
+    doc.save(own)
+    folder = tmp_path / "exported"
+    folder.mkdir()
+    source = _as_gltf(own, folder)
+    out = tmp_path / "back.glb"
+    assert main(["keyshapes", str(source), "--landmarks", str(marks), "-o", str(out)]) == 0
+    report = validate(out)[0]
+    assert report["errors"] == 0, report
+    back = Document.load(out).json
+    names = back["meshes"][0]["extras"]["targetNames"]
+    assert names[0] == "smirk" and len(names) == 58
+    sampler = back["animations"][-1]["samplers"][0]
+    values = Document.load(out).read(sampler["output"]).reshape(2, 58)
+    np.testing.assert_array_equal(values[:, 0], [0, 1])
+    assert not values[:, 1:].any()
+    assert "uri" not in back["images"][0] and back["buffers"] == [{"byteLength": back["buffers"][0]["byteLength"]}]
+    model = load_model(out)
+    assert model.texture is not None and model.n_shapes == 58

@@ -212,3 +212,20 @@ def test_the_viewer_serves_only_its_own_files(augmented):
         assert status("/", {"Host": "evil.example"}) == 403
     finally:
         server.shutdown()
+
+
+def test_bad_tracks_and_avatars_get_one_line(augmented, track, tmp_path, capsys):
+    broken = tmp_path / "broken.jsonl"
+    broken.write_text(track.read_text().splitlines()[0] + "\n{not json\n")
+    out = tmp_path / "p.glb"
+    assert main(["bake", str(broken), str(augmented["glb"][0]), "-o", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "broken.jsonl:2: not a tracking record" in err and len(err.splitlines()) == 1 and not out.exists()
+    plain = tmp_path / "plain.obj"
+    plain.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3\nf 2 4 3\n")
+    assert main(["bake", str(track), str(plain), "-o", str(out)]) == 2
+    assert "no mesh in it has named key shapes" in capsys.readouterr().err and not out.exists()
+    assert main(["bake", str(track), str(augmented["glb"][0]), "-o", str(tmp_path / "p.vrm")]) == 2
+    assert "not a VRM" in capsys.readouterr().err
+    assert main(["view", str(tmp_path / "missing.vrm")]) == 2
+    assert "missing.vrm: no such file" in capsys.readouterr().err
