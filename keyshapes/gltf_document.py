@@ -415,6 +415,7 @@ def scene_model(doc: Document):
             landmarks = parse_landmarks(json.dumps(marks), p.faces, doc.path)
             landmarks.face = landmarks.face + face_offsets[k]
             landmarks.vertex = np.where(landmarks.vertex >= 0, landmarks.vertex + offsets[k], -1)
+    _plain_colours(gltf, pieces, offsets, textures, uv)
     faces = np.concatenate([p.faces + o for p, o in zip(pieces, offsets)])
     marks = gltf.get("extras", {}).get("retarget_landmarks")
     if landmarks is None and marks is not None and marks.get("scene_faces") == len(faces):
@@ -436,6 +437,27 @@ def scene_model(doc: Document):
 
 def _prim(gltf: dict, piece: Piece) -> dict:
     return gltf["meshes"][piece.mesh]["primitives"][piece.primitive]
+
+
+def _plain_colours(gltf: dict, pieces: list, offsets: np.ndarray, textures: list, uv: np.ndarray | None) -> None:
+    """Where some pieces are textured, each untextured one gets a small image of its material's base colour
+    factor and UVs in its middle, so the one atlas shows white eyeballs white rather than a corner of the skin's
+    image (`textures` and `uv` are changed in place)."""
+    if uv is None or not any(t is not None for t in textures):
+        return
+    for k, p in enumerate(pieces):
+        if textures[k] is not None:
+            continue
+        prim = _prim(gltf, p)
+        try:
+            factor = gltf["materials"][prim["material"]].get("pbrMetallicRoughness", {}).get("baseColorFactor")
+        except (KeyError, IndexError, TypeError):
+            factor = None
+        rgba = np.asarray(factor if factor else [1, 1, 1, 1], dtype=np.float64)
+        # glTF's factors are linear; images are sRGB
+        srgb = np.where(rgba[:3] <= 0.0031308, 12.92 * rgba[:3], 1.055 * rgba[:3] ** (1 / 2.4) - 0.055)
+        textures[k] = np.tile(np.round(255 * np.r_[srgb, rgba[3]]).astype(np.uint8), (4, 4, 1))
+        uv[offsets[k]: offsets[k + 1]] = 0.5
 
 
 def _base_colour(doc: Document, prim: dict) -> np.ndarray | None:

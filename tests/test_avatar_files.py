@@ -36,6 +36,10 @@ def test_the_scene_is_read_posed_by_its_skin(files):
     np.testing.assert_allclose(model.neutral[on_head], (bind[on_head] - neck) @ turn.T + neck, atol=2e-6)
     np.testing.assert_allclose(model.neutral[model.vertex_part == 3], bind[model.vertex_part == 3], atol=1e-6)
     assert model.part_names == ["Skin", "Eyes", "Teeth", "Body"] and model.texture is not None
+    # untextured parts keep their material's colour in the one atlas: the eyes' texel is (nearly) white
+    h, w = model.texture.shape[:2]
+    u, v = model.uv[model.vertex_part == 1][0]
+    assert model.texture[int((1 - v) * (h - 1)), int(u * (w - 1)), :3].min() > 240
     assert np.abs(model.neutral - LIFT).max() < 1.5  # metres, standing
 
 
