@@ -366,6 +366,16 @@ def _piece_name(gltf, node, mesh, prim, p) -> str:
 
 
 def scene_model(doc: Document):
+    """The scene as one model (`_scene_model`); a document that names what it does not have (a missing
+    accessor, skin or material, a wrong type) is refused in one line instead of a traceback."""
+    try:
+        return _scene_model(doc)
+    except (KeyError, IndexError, TypeError, ValueError) as exc:
+        raise InputError(f"{doc.path}: the glTF is malformed ({exc.__class__.__name__}: {str(exc)[:100]}); "
+                         "the Khronos glTF validator says where") from None
+
+
+def _scene_model(doc: Document):
     """The scene as one `BlendshapeModel` and its `Piece`s: the pieces' vertices one after another in scene
     order (so a landmark file's face indices mean the same faces to every tool), a part per piece, UVs (v up)
     with the base-colour images in one atlas, the file's morph targets as deltas in the scene's frame (names from

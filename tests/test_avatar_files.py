@@ -135,6 +135,13 @@ def test_bad_avatar_files_get_one_line(tmp_path, capsys):
     assert main(["keyshapes", str(bad), "--landmarks", str(lm), "-o", str(tmp_path / "o.glb")]) == 2
     err = capsys.readouterr().err
     assert "bad.glb: not a glTF file" in err and len(err.strip().splitlines()) == 1
+    dangling = tmp_path / "dangling.gltf"  # a node naming a skin and an accessor the file does not have
+    dangling.write_text(json.dumps({"asset": {"version": "2.0"}, "scenes": [{"nodes": [0]}],
+                                    "nodes": [{"mesh": 0, "skin": 3}],
+                                    "meshes": [{"primitives": [{"attributes": {"POSITION": 7}}]}]}))
+    assert main(["keyshapes", str(dangling), "--landmarks", str(lm), "-o", str(tmp_path / "o.glb")]) == 2
+    err = capsys.readouterr().err
+    assert "dangling.gltf: the glTF is malformed" in err and len(err.strip().splitlines()) == 1
     plain = tmp_path / "m.obj"
     plain.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf 1 2 3\nf 2 4 3\n")
     assert main(["keyshapes", str(plain), "--landmarks", str(lm), "-o", str(tmp_path / "o.vrm")]) == 2
