@@ -28,6 +28,7 @@ MIN_PIECE = 48  # triangles: a small piece (a tooth, a lash strip) is not decima
 
 
 def _turn(yaw: float, pitch: float) -> np.ndarray:
+    """The rotation `(3,3)` that turns a view by `yaw` (about y) then `pitch` (about x), in degrees."""
     a, b = np.radians(yaw), np.radians(pitch)
     ry = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
     rx = np.array([[1, 0, 0], [0, np.cos(b), -np.sin(b)], [0, np.sin(b), np.cos(b)]])
