@@ -57,19 +57,24 @@ def build(ict, folder, kind: str = "glb"):
     """Write the avatar (`kind`: "glb", "vrm1" or "vrm0") and its landmark file into `folder`; return both
     paths."""
     parts, landmarks = head_parts(ict)
+    # VRM 0.x avatars face -z (VRM 1.0 and glTF: +z): the same avatar turned half round about y
+    turn = np.diag([-1.0, 1.0, -1.0]) if kind == "vrm0" else np.eye(3)
+    sign = -1.0 if kind == "vrm0" else 1.0  # a turn about x, seen from behind, is the opposite turn
+    parts = [(name, v @ turn, f) for name, v, f in parts]
+    bones = [(name, parent, tuple(np.asarray(at) @ turn)) for name, parent, at in BONES]
     doc = Document({"asset": {"version": "2.0", "generator": "rgbd-retarget tests"}, "scene": 0,
                     "extensionsUsed": [UNKNOWN]}, path="test avatar")
     gltf = doc.json
     bone = {name: i for i, (name, _, _) in enumerate(BONES)}
     nodes = []
-    for name, parent, at in BONES:
-        offset = np.subtract(at, BONES[bone[parent]][2]) if parent else np.asarray(at)
+    for name, parent, at in bones:
+        offset = np.subtract(at, bones[bone[parent]][2]) if parent else np.asarray(at)
         nodes.append({"name": name, "translation": [float(x) for x in offset]})
         if parent:
             nodes[bone[parent]].setdefault("children", []).append(bone[name])
-    nodes[bone["neck"]]["rotation"] = _quat_x(NOD)
+    nodes[bone["neck"]]["rotation"] = _quat_x(sign * NOD)
     bind_world = {name: np.eye(4) for name, _, _ in BONES}
-    for name, _, at in BONES:
+    for name, _, at in bones:
         bind_world[name][:3, 3] = at
     ibm = np.stack([np.linalg.inv(bind_world[name]).T for name, _, _ in BONES]).astype(np.float32)
 
@@ -122,7 +127,7 @@ def build(ict, folder, kind: str = "glb"):
     gltf["nodes"] = nodes
     gltf["scenes"] = [{"name": "Scene", "nodes": [root, root + 1, root + 2]}]
     times = np.array([0.0, 0.5, 1.0], np.float32)
-    turns = np.array([_quat_x(0), _quat_x(-12), _quat_x(0)], np.float32)
+    turns = np.array([_quat_x(0), _quat_x(-12 * sign), _quat_x(0)], np.float32)
     gltf["animations"] = [{"name": "nod", "channels": [{"sampler": 0, "target": {"node": bone["head"],
                                                                                    "path": "rotation"}}],
                            "samplers": [{"input": doc.add_accessor(times, "SCALAR", None, bounds=True),

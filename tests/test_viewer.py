@@ -109,16 +109,24 @@ def test_a_slider_moves_the_face_and_a_track_plays(browser, augmented, track, tm
         server.shutdown()
 
 
-def test_a_vrm_expression_moves_the_mesh_in_three_vrm(browser, augmented):
-    page, server, _, outside = open_viewer(browser, augmented["vrm1"][0])
+@pytest.mark.parametrize("kind", ["vrm1", "vrm0"])
+def test_a_vrm_expression_moves_the_mesh_in_three_vrm(browser, augmented, kind):
+    """VRM 1.0 and VRM 0.x (which faces -z; three-vrm turns it round): "aa" opens the mouth, seen from the
+    front, through three-vrm's own expression binds."""
+    page, server, _, outside = open_viewer(browser, augmented[kind][0])
     try:
         assert page.evaluate("window.viewer.vrm") is True
         names = page.evaluate("window.viewer.names")
-        assert {"blink", "aa", "happy", "lookLeft", "jawOpen", "eyeBlinkLeft"} <= set(names)
+        assert {"blink", "aa", "happy", "lookLeft"} <= set(names)
+        if kind == "vrm1":
+            assert {"jawOpen", "eyeBlinkLeft"} <= set(names)  # ARKit's shapes as custom expressions
         before = picture(page)
         page.locator('input[data-name="aa"]').fill("1")
         after = picture(page)
-        assert changed(before, after).sum() > 2000
+        moved = changed(before, after)
+        rows, cols = np.nonzero(moved)
+        h, w = moved.shape
+        assert moved.sum() > 2000 and h * 0.4 < rows.mean() < h * 0.85 and w * 0.3 < cols.mean() < w * 0.7
         # three-vrm applied the expression's bind: jawOpen at the recipe's weight
         assert page.evaluate("window.viewer.influences()")["jawOpen"] == pytest.approx(0.7, abs=1e-3)
         assert not outside
