@@ -182,6 +182,9 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
         raise InputError("the avatar has no landmarks; give a landmark file with --landmarks")
     avatar.check_finite("avatar")
     avatar.landmarks.validate(avatar.n_vertices, len(avatar.faces), "avatar landmarks")
+    unknown = sorted(set(options.parts) - set(avatar.part_names))
+    if unknown:
+        raise InputError(f"no part named {unknown[0]!r} in the avatar; its parts are: {', '.join(avatar.part_names)}")
 
     # The face's part only: other parts (eyeballs, teeth, a hat) carry no landmarks; they move by kind below.
     comp_faces = face_component(avatar)
@@ -228,9 +231,6 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
     everything = sim.apply(avatar.neutral)
     skin = np.zeros(avatar.n_vertices, dtype=bool)
     skin[used] = True
-    unknown = sorted(set(options.parts) - set(avatar.part_names))
-    if unknown:
-        raise InputError(f"no part named {unknown[0]!r} in the avatar; its parts are: {', '.join(avatar.part_names)}")
     kind = part_kinds(everything, avatar.faces, skin, aligned_points, avatar.part_names, avatar.vertex_part,
                       options.parts)
     aligned = np.zeros((k, avatar.n_vertices, 3))

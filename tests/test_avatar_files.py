@@ -201,3 +201,22 @@ def test_a_gltf_with_separate_files_and_its_own_morph_animation(files, tmp_path)
     assert "uri" not in back["images"][0] and back["buffers"] == [{"byteLength": back["buffers"][0]["byteLength"]}]
     model = load_model(out)
     assert model.texture is not None and model.n_shapes == 58
+
+
+def test_parts_can_be_named_on_the_command_line(files, tmp_path, capsys):
+    """`--part Teeth=still` keeps the teeth out of the head: their targets hold no motion at all; a part the
+    avatar does not have is refused in one line that lists the ones it has."""
+    avatar, marks = files["glb"]
+    out = tmp_path / "still-teeth.glb"
+    assert main(["keyshapes", str(avatar), "--landmarks", str(marks), "-o", str(out), "--part", "Teeth=still",
+                 "--report", str(tmp_path / "r.json")]) == 0
+    assert json.loads((tmp_path / "r.json").read_text())["parts"]["Teeth"] == {"still": 4412}
+    back = load_model(out)
+    assert np.abs(back.deltas[back.index("jawOpen"), back.vertex_part == 2]).max() == 0
+    assert np.abs(back.deltas[back.index("jawOpen"), back.vertex_part == 0]).max() > 0.005
+    capsys.readouterr()
+    assert main(["keyshapes", str(avatar), "--landmarks", str(marks), "-o", str(out), "--part", "Horns=eye"]) == 2
+    err = capsys.readouterr().err
+    assert "no part named 'Horns'" in err and "Skin, Eyes, Teeth, Body" in err
+    assert main(["keyshapes", str(avatar), "--landmarks", str(marks), "-o", str(out), "--part", "Teeth"]) == 2
+    assert "write NAME=KIND" in capsys.readouterr().err
