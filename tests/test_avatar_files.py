@@ -220,3 +220,17 @@ def test_parts_can_be_named_on_the_command_line(files, tmp_path, capsys):
     assert "no part named 'Horns'" in err and "Skin, Eyes, Teeth, Body" in err
     assert main(["keyshapes", str(avatar), "--landmarks", str(marks), "-o", str(out), "--part", "Teeth"]) == 2
     assert "write NAME=KIND" in capsys.readouterr().err
+
+
+def test_new_rigs_pass_the_validator_too(skin, tmp_path):
+    """A rig the project writes from scratch (a mesh avatar's key shapes): with UVs, a texture and vertex
+    colours, it is valid glTF as well."""
+    from keyshapes.model_io import save_model
+
+    rig = skin.with_shapes(skin.deltas[:3], skin.names[:3])
+    rig.uv = (rig.neutral[:, :2] - rig.neutral[:, :2].min(0)) / np.ptp(rig.neutral[:, :2], axis=0)
+    rig.texture = np.full((8, 8, 3), 200, np.uint8)
+    rig.colors = np.full((rig.n_vertices, 4), 180, np.uint8)
+    save_model(tmp_path / "rig.glb", rig)
+    report = validate(tmp_path / "rig.glb")[0]
+    assert report["errors"] == 0, report
