@@ -39,6 +39,7 @@ class Stats:
     contexts: int = 0  # GL contexts lost and made anew
     stages: dict = field(default_factory=lambda: {"track": [], "render": [], "output": []})
     latency: list = field(default_factory=list)
+    tracker_ms: dict = field(default_factory=dict)  # the tracker's own timings (detect, landmarks, fit, ...)
     # the output rate is the sustained one: from the first frame out, so the tracker's start and the first
     # render's set-up do not count against it (a camera's rate is what a viewer sees once it shows anything)
     first_out: float | None = None
@@ -64,7 +65,8 @@ class Stats:
                 "failed_outputs": dict(self.failed_outputs), "restarts": self.restarts,
                 "reconnects": self.reconnects, "contexts": self.contexts,
                 "fps_out": round(self.fps(), 2),
-                "stages": {k: stat(v) for k, v in self.stages.items()}, "latency": stat(self.latency)}
+                "stages": {k: stat(v) for k, v in self.stages.items()}, "latency": stat(self.latency),
+                "tracker_ms": {k: round(float(np.median(v[-1000:])), 2) for k, v in self.tracker_ms.items()}}
 
     def overlay(self) -> str:
         """The per-frame caption: output rate and the recent latency (cheap: no full summary each frame)."""
@@ -245,6 +247,8 @@ class Session:
                 t = time.perf_counter()
                 record = self.tracker.track(frame)
                 self.stats.stages["track"].append(time.perf_counter() - t)
+                for part, ms in record.get("timings_ms", {}).items():  # where the tracker's own time went
+                    self.stats.tracker_ms.setdefault(part, []).append(ms)
                 self.stats.tracked += record["status"] == "tracked"
                 self.stats.restarts = getattr(self.tracker, "restarts", 0)
                 self._put(out, (frame, record, captured))

@@ -86,6 +86,7 @@ def main():
               f"(stages summed) {work[label]:.1f} ms")
         print(" " * 17 + "stages median/p95 ms: " + ", ".join(f"{k} {v['median_ms']:.1f}/{v['p95_ms']:.1f}"
                                                                for k, v in s["stages"].items()) + f"; bound by {bound}")
+        print(" " * 17 + "inside the tracker, median ms: " + ", ".join(f"{k} {v:.1f}" for k, v in s["tracker_ms"].items()))
     print(f"work a frame, default / full meshes: side by side {work['paced'] / work['paced, full']:.2f}x, "
           f"avatar alone {work['avatar'] / work['avatar, full']:.2f}x (target <= 0.5x)")
     shutil.rmtree(root)

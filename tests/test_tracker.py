@@ -242,8 +242,11 @@ def test_a_tracker_process_gives_the_same_records(ict, sequence):
             assert a["status"] == b["status"] == "tracked"
             assert a["weights"] == pytest.approx(b["weights"], abs=1e-9)
             np.testing.assert_allclose(a["pose"]["t"], b["pose"]["t"], atol=1e-12)
+        broken = sequence[0][0]
+        broken = type(broken)(broken.color, broken.depth, broken.intrinsics, broken.timestamp_ns, broken.index)
+        broken.depth = broken.depth[:10]  # changed after its checks: the child's own check refuses it
         with pytest.raises(RuntimeError, match="in the tracker process"):
-            remote.track("not a frame")
+            remote.track(broken)
     finally:
         remote.close()
     assert not remote._process.is_alive()

@@ -14,6 +14,9 @@ import multiprocessing
 import os
 import time
 
+import cv2
+import numpy as np
+
 from keyshapes.model import BlendshapeModel
 
 from .frames import RGBDFrame
@@ -36,9 +39,12 @@ def _serve(conn, model, kwargs, calibrated=None) -> None:
         message = conn.recv()
         if message is None:
             break
-        frame, landmarks = message
+        gray, depth, intrinsics, timestamp_ns, index, landmarks = message
         try:
-            record = tracker.track(frame, landmarks)
+            # the colour the frame must have, as a view of the grey (no copy): the tracker reads only `gray`
+            frame = RGBDFrame(np.broadcast_to(gray[..., None], gray.shape + (3,)), depth, intrinsics, timestamp_ns,
+                              index)
+            record = tracker.track(frame, landmarks, gray=gray)
             if tracker.model is not model:  # calibrated: the parent draws the user's model from now on,
                 model = tracker.model        # and keeps the calibration for a restarted child
                 conn.send(("model", tracker.calibrated))
@@ -92,9 +98,10 @@ class TrackerProcess:
             self.model = payload[0]
 
     def track(self, frame: RGBDFrame, landmarks=None) -> dict:
+        gray = cv2.cvtColor(frame.color, cv2.COLOR_RGB2GRAY)
         for attempt in range(2):
             try:
-                self._conn.send((frame, landmarks))
+                self._conn.send((gray, frame.depth, frame.intrinsics, frame.timestamp_ns, frame.index, landmarks))
                 return self._receive()
             except (ChildDied, BrokenPipeError, ConnectionResetError):
                 if attempt:

@@ -163,9 +163,10 @@ class Tracker:
         lo, hi = points.min(axis=0), points.max(axis=0)
         return tuple(np.r_[lo, hi] + self.box_offset * np.tile(hi - lo, 2))
 
-    def track(self, frame: RGBDFrame, landmarks: np.ndarray | None = None) -> dict:
+    def track(self, frame: RGBDFrame, landmarks: np.ndarray | None = None, gray: np.ndarray | None = None) -> dict:
         """One record: {"frame", "timestamp_ns", "status", "pose": {"R", "t"}, "weights", "landmarks2d",
-        "timings_ms"}. `landmarks` (68 or 51 points) skips the detector (for ground-truth tests)."""
+        "timings_ms"}. `landmarks` (68 or 51 points) skips the detector (for ground-truth tests); `gray`, the
+        colour image already made grey (all the detector reads of it), saves making it again."""
         start = time.perf_counter()
         if self.last is not None and frame.timestamp_ns == self.last["timestamp_ns"]:
             return {**self.last, "frame": frame.index, "timings_ms": {"total": 0.0}}
@@ -173,7 +174,7 @@ class Tracker:
         timings = {}
         spread = None
         if landmarks is None:
-            found = self._landmarks(cv2.cvtColor(frame.color, cv2.COLOR_RGB2GRAY), timings)
+            found = self._landmarks(cv2.cvtColor(frame.color, cv2.COLOR_RGB2GRAY) if gray is None else gray, timings)
             if found is None:
                 return self._lost(frame, timings, start, stale)
             points, spread = found
