@@ -77,8 +77,18 @@ def picture(page) -> np.ndarray:
     return cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR).astype(int)
 
 
-def changed(a, b) -> np.ndarray:
-    return np.abs(a - b).sum(axis=2) > 30
+def slide_and_look(page, name: str, at_least: int):
+    """Move slider `name` to 1 and check that the picture changed, by `at_least` pixels, where a mouth is (the
+    lower middle of the view); the pictures before and after."""
+    before = picture(page)
+    page.locator(f'input[data-name="{name}"]').fill("1")
+    after = picture(page)
+    moved = np.abs(before - after).sum(axis=2) > 30
+    rows, cols = np.nonzero(moved)
+    h, w = moved.shape
+    assert moved.sum() > at_least
+    assert h * 0.4 < rows.mean() < h * 0.85 and w * 0.3 < cols.mean() < w * 0.7
+    return before, after
 
 
 def test_a_slider_moves_the_face_and_a_track_plays(browser, augmented, track, tmp_path):
@@ -86,14 +96,7 @@ def test_a_slider_moves_the_face_and_a_track_plays(browser, augmented, track, tm
     try:
         assert page.evaluate("window.viewer.vrm") is False
         assert len(page.evaluate("window.viewer.names")) == 57
-        before = picture(page)
-        page.locator('input[data-name="jawOpen"]').fill("1")
-        after = picture(page)
-        moved = changed(before, after)
-        rows, cols = np.nonzero(moved)
-        h, w = moved.shape
-        assert moved.sum() > 3000  # the mouth opened: thousands of pixels
-        assert h * 0.4 < rows.mean() < h * 0.85 and w * 0.3 < cols.mean() < w * 0.7  # where the mouth is
+        before, after = slide_and_look(page, "jawOpen", 3000)  # the mouth opened: thousands of pixels
         cv2.imwrite(str(tmp_path / "viewer.png"), np.hstack([before, after]).astype(np.uint8))
         page.click("#reset")
         page.click("#play")
@@ -120,13 +123,7 @@ def test_a_vrm_expression_moves_the_mesh_in_three_vrm(browser, augmented, kind):
         assert {"blink", "aa", "happy", "lookLeft"} <= set(names)
         if kind == "vrm1":
             assert {"jawOpen", "eyeBlinkLeft"} <= set(names)  # ARKit's shapes as custom expressions
-        before = picture(page)
-        page.locator('input[data-name="aa"]').fill("1")
-        after = picture(page)
-        moved = changed(before, after)
-        rows, cols = np.nonzero(moved)
-        h, w = moved.shape
-        assert moved.sum() > 2000 and h * 0.4 < rows.mean() < h * 0.85 and w * 0.3 < cols.mean() < w * 0.7
+        slide_and_look(page, "aa", 2000)
         # three-vrm applied the expression's bind: jawOpen at the recipe's weight
         assert page.evaluate("window.viewer.influences()")["jawOpen"] == pytest.approx(0.7, abs=1e-3)
         assert not outside
