@@ -101,10 +101,17 @@ def run_demo(output: Path = Path("demo-output"), frames: int = 90, say=print) ->
     t = time.perf_counter()
     if recordings:
         performance = recordings[0]
-    else:  # rendered to a recording first, so the session sees frames as a camera gives them, for free
-        performance = output / "performance"
+    else:  # rendered to a recording first (once; cached), so the session gets frames as a camera gives them
+        made = cache_dir() / f"demo-performance-{files_key(sorted(data.ict_dir().glob('*.obj')))}-{frames}"
+        if not (made / "meta.json").is_file():
+            shutil.rmtree(made, ignore_errors=True)
+            partial = made.with_name(made.name + ".partial")
+            shutil.rmtree(partial, ignore_errors=True)
+            write_synthetic(partial, Synthetic(source, frames=frames, seed=7))
+            partial.rename(made)
+        performance = output / "performance"  # the user's copy, to replay on other rigs
         shutil.rmtree(performance, ignore_errors=True)
-        write_synthetic(performance, Synthetic(source, frames=frames, seed=7))
+        shutil.copytree(made, performance)
     timings["performance"] = time.perf_counter() - t
     # paced at 30 fps like a camera: the figures below mean what they mean in benchmarks/bench_session.py
     frames_source = Paced(open_recording(performance))
