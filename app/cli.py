@@ -282,9 +282,11 @@ def cmd_keyshapes(args) -> int:
 
 
 def _part_kind(text: str) -> tuple[str, str]:
+    from keyshapes.parts import NAMED_KINDS
+
     name, _, kind = text.rpartition("=")
-    if not name or kind not in ("eye", "teeth", "follow", "still"):
-        raise InputError(f"--part {text}: write NAME=KIND with KIND one of eye, teeth, follow, still")
+    if not name or kind not in NAMED_KINDS:
+        raise InputError(f"--part {text}: write NAME=KIND with KIND one of {', '.join(NAMED_KINDS)}")
     return name, kind
 
 
@@ -543,6 +545,7 @@ def _serve(server, what: str, note: str, open_page: bool) -> int:
 def cmd_bake(args) -> int:
     from keyshapes.avatar_file import document_of
     from keyshapes.gltf_animation import add_performance
+    from keyshapes.vrm import is_vrm
 
     from .tracks import load_track
 
@@ -551,7 +554,7 @@ def cmd_bake(args) -> int:
         raise InputError(f"{args.output}: name the performance .glb (or .vrm for a VRM avatar)")
     curves = load_track(args.track)
     doc = document_of(args.avatar)
-    if suffix == ".vrm" and not {"VRM", "VRMC_vrm"} & set(doc.json.get("extensions", {})):
+    if suffix == ".vrm" and not is_vrm(doc.json):
         raise InputError(f"{args.avatar}: not a VRM, so {args.output.name} would not be one; name it .glb")
     done = add_performance(doc, curves.times, curves.weights, curves.rotations, name=args.name)
     doc.save(args.output)

@@ -78,8 +78,9 @@ def run_demo(output: Path = Path("demo-output"), frames: int = 90, say=print) ->
     timings["load source"] = time.perf_counter() - t
 
     t = time.perf_counter()
+    ict_key = files_key(sorted(data.ict_dir().glob("*.obj")))
     # "cartoon2": the cartoon with eyeballs, teeth and lashes (a new name, so an older cached rig is not reused)
-    rig_path = cache_dir() / f"demo-rig-cartoon2-{files_key(sorted(data.ict_dir().glob('*.obj')))}.glb"
+    rig_path = cache_dir() / f"demo-rig-cartoon2-{ict_key}.glb"
     if rig_path.is_file():
         rig = load_model(rig_path)
         say(f"rig: {rig_path} (cached)")
@@ -102,7 +103,7 @@ def run_demo(output: Path = Path("demo-output"), frames: int = 90, say=print) ->
     if recordings:
         performance = recordings[0]
     else:  # rendered to a recording first (once; cached), so the session gets frames as a camera gives them
-        made = cache_dir() / f"demo-performance-{files_key(sorted(data.ict_dir().glob('*.obj')))}-{frames}"
+        made = cache_dir() / f"demo-performance-{ict_key}-{frames}"
         if not (made / "meta.json").is_file():
             shutil.rmtree(made, ignore_errors=True)
             partial = made.with_name(made.name + ".partial")

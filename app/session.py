@@ -17,7 +17,7 @@ import cv2
 import moderngl
 import numpy as np
 
-from keyshapes.arkit import to_arkit
+from keyshapes.arkit import ARKIT_52, ict_name, to_arkit
 from render.camera import MODEL_TO_CAMERA, Intrinsics, look_at_model
 from render.sheet import front_rotation
 
@@ -85,6 +85,9 @@ class Stats:
                 f"/{s['latency']['p95_ms']:.1f} ms")
 
 
+ARKIT_ONLY = {n for n in ARKIT_52 if ict_name(n) != n}  # the names only an ARKit-named rig has
+
+
 def _moving(model) -> np.ndarray:
     """The vertices some key shape moves (by more than 1 % of the largest motion: still parts do not count), or all
     of them if none does."""
@@ -100,7 +103,7 @@ class Views:
 
     def __init__(self, ctx, source_model, avatar, intrinsics: Intrinsics, size: int = 480, lod: str = "auto"):
         """`lod`: the meshes drawn ("auto": lighter ones on a CPU rasteriser; see `render.lod`)."""
-        from render.lod import choose, level_of_detail
+        from render.lod import choose, drawn, level_of_detail
         from render.renderer import Renderer
 
         self.ctx, self.intrinsics, self.size, self.lod = ctx, intrinsics, size, lod
@@ -109,15 +112,15 @@ class Views:
         self.follow(source_model)
         k = Intrinsics.from_fov(size, size, 30.0)
         self.front = front_rotation(avatar)
-        lighter = level_of_detail(avatar, self.detail, self.front)
-        drawn = lighter(avatar) if lighter else None
-        self.avatar_renderer = Renderer(ctx, drawn.model, k, normals=drawn.normals) if drawn \
-            else Renderer(ctx, avatar, k)
+        mesh = drawn(level_of_detail(avatar, self.detail, self.front), avatar)
+        self.avatar_renderer = Renderer(ctx, mesh.model, k, normals=mesh.normals)
         head = _moving(avatar)  # a whole body, a room: the camera frames and turns the head, what the shapes move
         self.r0, self.t0 = look_at_model(head, k, self.front, margin=1.3)
         self.centre = head.mean(axis=0)
         self.avatar = avatar
         self.avatar_names = set(avatar.names)
+        # an avatar with ARKit's names (--names arkit, a VRM's perfect sync) gets the weights under those too
+        self.arkit = bool(self.avatar_names & ARKIT_ONLY)
 
     def rebuilt(self, ctx) -> "Views":
         """The same views in a new GL context (after the old one was lost)."""
@@ -127,7 +130,7 @@ class Views:
         """Draw the fit with `source_model` from now on (the tracker's model: the user's once calibrated)."""
         if source_model is self.source_model:
             return
-        from render.lod import level_of_detail
+        from render.lod import drawn, level_of_detail
         from render.renderer import Renderer
 
         # the fit is drawn as its skin only: the overlay needs the face, not the teeth and eyelashes behind it
@@ -138,9 +141,9 @@ class Views:
         # the calibrated model has the template's topology: its lighter mesh is carried, not made again
         if self._fit_lod is None or not self._fit_lod.fits(skin):
             self._fit_lod = level_of_detail(skin, self.detail, np.eye(3))  # ICT's skin faces +z
-        drawn = self._fit_lod(skin) if self._fit_lod else None
-        self.fit_renderer = Renderer(self.ctx, drawn.model if drawn else skin, self.intrinsics,
-                                     background=(0.0, 0.0, 0.0), normals=drawn.normals if drawn else None)
+        mesh = drawn(self._fit_lod, skin)
+        self.fit_renderer = Renderer(self.ctx, mesh.model, self.intrinsics, background=(0.0, 0.0, 0.0),
+                                     normals=mesh.normals)
         self.source_model = source_model
 
     def avatar_pose(self, record: dict):
@@ -163,8 +166,7 @@ class Views:
         if tracked and "fit" in wanted:
             self.fit_renderer.draw(record["weights"], np.asarray(record["pose"]["R"]), record["pose"]["t"])
         if "avatar" in wanted:
-            # an avatar with ARKit's names (--names arkit, a VRM's perfect sync) gets the same weights under those
-            named = {**to_arkit(record["weights"]), **record["weights"]}
+            named = {**to_arkit(record["weights"]), **record["weights"]} if self.arkit else record["weights"]
             weights = {n: v for n, v in named.items() if n in self.avatar_names}
             self.avatar_renderer.draw(weights, *self.avatar_pose(record))
         pictures = {"record": record}

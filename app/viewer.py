@@ -15,6 +15,7 @@ from pathlib import Path
 
 from keyshapes.avatar_file import document_of
 from keyshapes.errors import InputError
+from keyshapes.vrm import is_vrm
 
 from .local_server import LocalHandler
 
@@ -26,7 +27,7 @@ LIBRARIES = {"three": WEB / "node_modules" / "three", "three-vrm": WEB / "node_m
 def avatar_glb(path) -> tuple[bytes, bool]:
     """The avatar as GLB bytes for the page, and whether it is a VRM."""
     doc = document_of(path)
-    return doc.to_bytes(), bool({"VRM", "VRMC_vrm"} & set(doc.json.get("extensions", {})))
+    return doc.to_bytes(), is_vrm(doc.json)
 
 
 def library_file(path: str) -> Path | None:

@@ -73,21 +73,20 @@ print(f"GPU / CPU blending: {results['gpu'][0] / results['cpu'][0]:.2f}x (render
 
 # The level of detail a CPU rasteriser gets (render/lod.py): full, what a camera in front can see, and that
 # decimated to ~10k triangles, in this one run, with how far their pictures are from the full mesh's.
-from render.lod import level_of_detail  # noqa: E402
+from render.lod import drawn, level_of_detail  # noqa: E402
 from render.sheet import front_rotation  # noqa: E402
 
 mixed = weights[7]
 pictures, rates = {}, {}
 for lod in ("full", "visible", "reduced"):
     t = time.perf_counter()
-    detail = level_of_detail(model, lod, front_rotation(model))
-    drawn = detail(model) if detail else None
+    mesh = drawn(level_of_detail(model, lod, front_rotation(model)), model)
     made = time.perf_counter() - t
-    r = Renderer(ctx, drawn.model, k, normals=drawn.normals) if drawn else Renderer(ctx, model, k)
+    r = Renderer(ctx, mesh.model, k, normals=mesh.normals)
     rates[lod] = (fps(r, pose, weights, False), fps(r, pose, weights, True))
     r.draw(mixed, *pose)
     pictures[lod] = r.read_color().astype(int)
-    print(f"lod {lod:8s} {len((drawn.model if drawn else model).faces):6d} triangles (made in {made:.1f} s): "
+    print(f"lod {lod:8s} {len(mesh.model.faces):6d} triangles (made in {made:.1f} s): "
           f"render+finish {rates[lod][0]:6.1f} fps ({rates[lod][0] / rates['full'][0]:.2f}x full), with read-back "
           f"{rates[lod][1]:6.1f} fps ({rates[lod][1] / rates['full'][1]:.2f}x)")
 face = pictures["full"].sum(axis=2) > 150

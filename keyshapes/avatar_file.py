@@ -14,7 +14,7 @@ from .gltf_document import Document, scene_model
 from .mesh_io import GLTF_SUFFIXES
 from .model import BlendshapeModel
 from .model_io import save_model
-from .vrm import add_expressions
+from .vrm import add_expressions, is_vrm
 
 OUTPUTS = (".glb", ".vrm", ".npz")
 
@@ -33,7 +33,7 @@ def check_output(output, avatar=None) -> None:
         return
     if avatar is None or Path(avatar).suffix.lower() not in GLTF_SUFFIXES:
         raise InputError(f"{output}: a .vrm output needs a VRM avatar to add the key shapes to; name it .glb")
-    if not {"VRM", "VRMC_vrm"} & set(Document.load(avatar).json.get("extensions", {})):
+    if not is_vrm(Document.load(avatar).json):
         raise InputError(f"{avatar}: not a VRM (no VRMC_vrm or VRM extension), so {output.name} would not be one; "
                          "name the output .glb")
 

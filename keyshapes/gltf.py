@@ -1,6 +1,7 @@
 """New rigs as GLB: one mesh, one primitive, key shapes as morph targets named in ``mesh.extras.targetNames``
-(the convention Blender and three.js read); they are read back, like any glTF, by `gltf_document.scene_model`. Landmarks ride along in ``mesh.extras.retarget_landmarks``; a
-texture is embedded as PNG, the base colour of the primitive's material.
+(the convention Blender and three.js read); they are read back, like any glTF, by `gltf_document.scene_model`.
+Landmarks ride along in ``mesh.extras.retarget_landmarks``; a texture is embedded as PNG, the base colour of
+the primitive's material; vertex colours as COLOR_0.
 
 glTF's texture coordinates start at the image's top-left (v down); the model's follow OpenGL (v up, as
 trimesh reads OBJ and PLY), so v is flipped on the way out and back.
@@ -46,7 +47,8 @@ def save_glb(path, model: BlendshapeModel) -> None:
     if model.uv is not None:
         attributes.TEXCOORD_0 = add((model.uv * [1, -1] + [0, 1]).astype(np.float32), _ARRAY_BUFFER, "VEC2")
     if model.colors is not None:
-        rgba = np.c_[model.colors[:, :3], model.colors[:, 3] if model.colors.shape[1] == 4 else np.full(len(model.colors), 255)]
+        alpha = model.colors[:, 3] if model.colors.shape[1] == 4 else np.full(len(model.colors), 255)
+        rgba = np.c_[model.colors[:, :3], alpha]
         attributes.COLOR_0 = add((rgba / 255.0).astype(np.float32), _ARRAY_BUFFER, "VEC4")
     indices = add(model.faces.astype(np.uint32).ravel(), _ELEMENT_ARRAY_BUFFER, "SCALAR")
     targets = [

@@ -63,15 +63,15 @@ def add_key_shapes(doc: Document, pieces: list[Piece], deltas: np.ndarray, names
                 targets[slot] = target
             prim["targets"] = [t or {"POSITION": doc.add_sparse(np.zeros((n, 3)), threshold)} for t in targets]
         extras["targetNames"] = own
-        for holder in [mesh] + [node for node in gltf.get("nodes", []) if node.get("mesh") == m]:
+        showing = [i for i, node in enumerate(gltf.get("nodes", [])) if node.get("mesh") == m]
+        for holder in [mesh] + [gltf["nodes"][i] for i in showing]:
             if "weights" in holder or holder is mesh:
                 holder["weights"] = (list(holder.get("weights", [])) + [0.0] * len(own))[: len(own)]
-        _pad_weight_animations(doc, m, old_count, len(own), padded)
+        _pad_weight_animations(doc, set(showing), old_count, len(own), padded)
         report["meshes"][mesh.get("name", f"mesh{m}")] = len(mesh["primitives"])
-        for i, node in enumerate(gltf.get("nodes", [])):
-            if node.get("mesh") == m:
-                for name, slot in zip(names, slots):
-                    report["binds"][name].append((i, slot))
+        for i in showing:
+            for name, slot in zip(names, slots):
+                report["binds"][name].append((i, slot))
     return report
 
 
@@ -84,10 +84,8 @@ def _normal_deltas(pieces, first, deltas, offsets, moved_meshes, gltf) -> dict:
         prim = gltf["meshes"][key[0]]["primitives"][key[1]]
         if key[0] not in moved_meshes or "NORMAL" not in prim["attributes"]:
             continue
-        linear = np.linalg.inv(p.to_local)
-
         def local_normals(v):
-            n = np.einsum("nji,nj->ni", linear, vertex_normals(v, p.faces))
+            n = np.einsum("nji,nj->ni", p.linear, vertex_normals(v, p.faces))
             return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
 
         base = local_normals(p.vertices)
@@ -95,12 +93,12 @@ def _normal_deltas(pieces, first, deltas, offsets, moved_meshes, gltf) -> dict:
     return out
 
 
-def _pad_weight_animations(doc: Document, mesh: int, old: int, new: int, done: set) -> None:
-    """Animations of the weights of nodes showing `mesh` keep their values, with zeros for the new targets."""
+def _pad_weight_animations(doc: Document, nodes: set, old: int, new: int, done: set) -> None:
+    """Animations of the weights of `nodes` (those showing a mesh that went from `old` to `new` targets) keep
+    their values, with zeros for the new targets."""
     gltf = doc.json
     if new == old:
         return
-    nodes = {i for i, node in enumerate(gltf.get("nodes", [])) if node.get("mesh") == mesh}
     for animation in gltf.get("animations", []):
         for channel in animation.get("channels", []):
             target = channel.get("target", {})

@@ -21,6 +21,7 @@ import numpy as np
 
 from .atomic import atomic_path
 from .errors import InputError
+from .landmarks import parse_landmarks
 
 COMPONENTS = {5120: np.int8, 5121: np.uint8, 5122: np.int16, 5123: np.uint16, 5125: np.uint32, 5126: np.float32}
 WIDTHS = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
@@ -252,8 +253,9 @@ def _fetch(uri: str | None, folder: Path, where: str) -> bytes:
 @dataclass
 class Piece:
     """One triangle primitive as the scene places it: `vertices (n,3)` in the scene's frame, `faces (m,3)`,
-    and `to_local (n,3,3)`, the matrix that takes a displacement in the scene's frame back into the
-    primitive's own (morph targets live there, before skinning)."""
+    `linear (n,3,3)`, each vertex's (blended) transform without its translation, which takes a displacement in
+    the primitive's own space (where morph targets live, before skinning) into the scene's, and `to_local`, its
+    inverse, which takes one back."""
 
     node: int
     mesh: int
@@ -261,6 +263,7 @@ class Piece:
     name: str
     vertices: np.ndarray
     faces: np.ndarray
+    linear: np.ndarray
     to_local: np.ndarray
 
 
@@ -268,10 +271,9 @@ def node_matrix(node: dict) -> np.ndarray:
     """The node's local 4x4 transform (its `matrix`, column-major, or translation · rotation · scale)."""
     if "matrix" in node:
         return np.array(node["matrix"], dtype=np.float64).reshape(4, 4).T
-    x, y, z, w = node.get("rotation", [0, 0, 0, 1])
-    r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                  [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    from scipy.spatial.transform import Rotation
+
+    r = Rotation.from_quat(node.get("rotation", [0, 0, 0, 1])).as_matrix()  # glTF's (x, y, z, w), as scipy's
     m = np.eye(4)
     m[:3, :3] = r * np.asarray(node.get("scale", [1, 1, 1]), dtype=np.float64)
     m[:3, 3] = node.get("translation", [0, 0, 0])
@@ -329,7 +331,7 @@ def scene_pieces(doc: Document) -> list[Piece]:
                 raise InputError(f"{doc.path}: node {node.get('name', i)} places some vertices with a zero scale; "
                                  "fix its transform or skin weights")
             pieces.append(Piece(i, node["mesh"], p, _piece_name(gltf, node, mesh, prim, p), vertices, faces,
-                                np.linalg.inv(linear)))
+                                linear, np.linalg.inv(linear)))
     return pieces
 
 
@@ -406,12 +408,10 @@ def _scene_model(doc: Document):
         prim, mesh = _prim(gltf, p), gltf["meshes"][p.mesh]
         rows = slice(offsets[k], offsets[k + 1])
         own = list(mesh.get("extras", {}).get("targetNames", []))
-        if prim.get("targets"):
-            linear = np.linalg.inv(p.to_local)
-            for t, target in enumerate(prim["targets"][: len(own)]):
-                if "POSITION" in target:
-                    deltas[names.index(str(own[t])), rows] = np.einsum("nij,nj->ni", linear,
-                                                                      doc.read(target["POSITION"]))
+        for t, target in enumerate(prim.get("targets", [])[: len(own)]):
+            if "POSITION" in target:
+                moved = doc.read(target["POSITION"])
+                deltas[names.index(str(own[t])), rows] = np.einsum("nij,nj->ni", p.linear, moved)
         if uv is not None and "TEXCOORD_0" in prim["attributes"]:
             uv[rows] = doc.read(prim["attributes"]["TEXCOORD_0"])[:, :2] * [1, -1] + [0, 1]
         if colors is not None and "COLOR_0" in prim["attributes"]:
@@ -420,8 +420,6 @@ def _scene_model(doc: Document):
         textures.append(_base_colour(doc, prim))
         marks = mesh.get("extras", {}).get("retarget_landmarks")
         if marks is not None and landmarks is None:
-            from .landmarks import parse_landmarks
-
             landmarks = parse_landmarks(json.dumps(marks), p.faces, doc.path)
             landmarks.face = landmarks.face + face_offsets[k]
             landmarks.vertex = np.where(landmarks.vertex >= 0, landmarks.vertex + offsets[k], -1)
@@ -429,8 +427,6 @@ def _scene_model(doc: Document):
     faces = np.concatenate([p.faces + o for p, o in zip(pieces, offsets)])
     marks = gltf.get("extras", {}).get("retarget_landmarks")
     if landmarks is None and marks is not None and marks.get("scene_faces") == len(faces):
-        from .landmarks import parse_landmarks
-
         landmarks = parse_landmarks(json.dumps(marks), faces, doc.path)
     part_names = []
     for p in pieces:  # unique names, so the report can say which part moved how

@@ -33,6 +33,7 @@ HINTS = [
     ("eye", re.compile(r"eye|iris|sclera|cornea|pupil")),
     ("teeth", re.compile(r"teeth|tooth|tongue|gum|jaw")),
 ]
+NAMED_KINDS = ("eye", "teeth", "follow", "still")  # what a user may call a part (`part_kinds`' `named`)
 TOUCH = 0.3  # eye widths: a piece this close to the skin follows it
 
 

@@ -37,7 +37,7 @@ class Options:
     pair_distance: float = 5.0  # correspondences farther apart than this many source edge lengths are dropped
     min_edges_per_eye: float = 4.0  # up-sample until an eye is at least this many avatar edges wide
     max_upsample: int = 1  # each level quadruples the faces: one is enough for the landmarks to find a place
-    parts: dict = field(default_factory=dict)  # part name -> "eye", "teeth", "follow" or "still": overrides the guess
+    parts: dict = field(default_factory=dict)  # part name -> one of parts.NAMED_KINDS: overrides the guess
 
     def __post_init__(self):
         if self.method not in METHODS:

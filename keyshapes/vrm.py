@@ -43,6 +43,11 @@ PRESETS_0 = {"happy": "joy", "angry": "angry", "sad": "sorrow", "relaxed": "fun"
              "lookRight": "lookright"}
 
 
+def is_vrm(gltf: dict) -> bool:
+    """Whether a glTF document is a VRM (1.0's `VRMC_vrm` or 0.x's `VRM` extension)."""
+    return bool({"VRMC_vrm", "VRM"} & set(gltf.get("extensions", {})))
+
+
 def _shapes(arkit: str, binds: dict) -> list:
     """The file's shapes that make ARKit shape `arkit`: itself, or its ICT name, or ICT's two halves."""
     if arkit in binds:

@@ -157,6 +157,11 @@ def choose(lod: str, gl_renderer: str) -> str:
     return "reduced" if any(cpu in gl_renderer.lower() for cpu in ("llvmpipe", "softpipe", "swiftshader")) else "full"
 
 
+def drawn(lod: LevelOfDetail | None, model: BlendshapeModel) -> RenderMesh:
+    """What to give a `Renderer` for `model`: carried onto `lod`'s mesh, or the model itself where there is none."""
+    return lod(model) if lod is not None else RenderMesh(model)
+
+
 def level_of_detail(model: BlendshapeModel, lod: str, front: np.ndarray | None = None,
                     triangles: int = 10_000) -> LevelOfDetail | None:
     """The `LevelOfDetail` for "visible" or "reduced" (see `choose`), None for "full" or a model already light."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 from keyshapes.errors import InputError
@@ -50,8 +51,6 @@ class Paced:
         return len(self.source)
 
     def __iter__(self):
-        import time
-
         start = time.perf_counter()
         for i, frame in enumerate(self.source):
             time.sleep(max(0.0, start + i / self.fps - time.perf_counter()))
