@@ -205,7 +205,8 @@ def run(items: list[Item], source_model, workers: int, address: str | None = Non
             for ref in pending:
                 ray.cancel(ref, force=True)
             for i, item in enumerate(items):
-                rows.setdefault(i, item.row("cancelled"))
+                # a task can finish its rig between the last result read and the Ctrl-C: that rig is done
+                rows.setdefault(i, item.row("done" if item.up_to_date() else "cancelled"))
             raise Interrupted([rows[i] for i in range(len(items))]) from None
         finally:
             if not address:
