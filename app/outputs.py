@@ -96,9 +96,25 @@ def head_pose_unity(record: dict) -> tuple[list, list]:
     return [float(t[0]), float(t[1]), float(-t[2])], [float(-qx), float(-qy), float(qz), float(qw)]
 
 
+def eye_rotations_unity(record: dict) -> dict:
+    """Each eye bone's rotation relative to the head, `{"LeftEye": [qx, qy, qz, qw], "RightEye": ...}` in Unity's
+    frame: the turn that takes the head's forward to the eye's gaze (yaw about the head's up, then pitch), so an
+    eye does not roll."""
+    from scipy.spatial.transform import Rotation
+
+    out = {}
+    for side, bone in (("left", "LeftEye"), ("right", "RightEye")):
+        x, y, z = record["gaze"][side]
+        yaw, pitch = math.atan2(x, z), math.asin(max(-1.0, min(1.0, y)))
+        qx, qy, qz, qw = Rotation.from_euler("YX", [yaw, -pitch]).as_quat()
+        out[bone] = [float(-qx), float(-qy), float(qz), float(qw)]
+    return out
+
+
 class VmcOutput:
     """The VMC protocol: `/VMC/Ext/Blend/Val name value` for the 52 ARKit shapes, `/VMC/Ext/Blend/Apply`, and
-    `/VMC/Ext/Bone/Pos Head px py pz qx qy qz qw`, in one OSC bundle per frame, to HOST:PORT only."""
+    `/VMC/Ext/Bone/Pos Head px py pz qx qy qz qw` (with `LeftEye` and `RightEye`, rotations only, where the tracker
+    gives gaze), in one OSC bundle per frame, to HOST:PORT only."""
 
     def __init__(self, address: str = f"127.0.0.1:{VMC_PORT}"):
         from pythonosc.udp_client import SimpleUDPClient
@@ -129,6 +145,9 @@ class VmcOutput:
         if record["status"] == "tracked":
             pos, quat = head_pose_unity(record)
             message("/VMC/Ext/Bone/Pos", "Head", *[float(v) for v in pos + quat])
+            if "gaze" in record:
+                for bone, q in eye_rotations_unity(record).items():
+                    message("/VMC/Ext/Bone/Pos", bone, 0.0, 0.0, 0.0, *q)
         self.client.send(bundle.build())
 
     def close(self) -> None:
@@ -143,12 +162,20 @@ def side_by_side(pictures: list, height: int = 480) -> np.ndarray:
 
 
 def annotate(image: np.ndarray, record: dict, lines: list) -> np.ndarray:
-    """The camera image with the tracked landmarks and a few lines of text (fps, latency)."""
+    """The camera image with the tracked landmarks, the pupils and their gaze, and a few lines of text (fps,
+    latency)."""
     out = image.copy()
     if record.get("landmarks2d"):
         for p in record["landmarks2d"]:
             if p is not None and all(math.isfinite(c) for c in p):
                 cv2.circle(out, (int(round(p[0])), int(round(p[1]))), 2, (60, 230, 90), -1, cv2.LINE_AA)
+    if record.get("pupils2d") and record.get("gaze") and record["status"] == "tracked":
+        rotation = np.asarray(record["pose"]["R"])
+        for (u, v), side in zip(record["pupils2d"], ("left", "right")):
+            look = rotation @ np.asarray(record["gaze"][side])  # in the camera: x right, y down, z away
+            tip = (int(round(u + 60 * look[0])), int(round(v + 60 * look[1])))
+            cv2.line(out, (int(round(u)), int(round(v))), tip, (255, 200, 40), 1, cv2.LINE_AA)
+            cv2.circle(out, (int(round(u)), int(round(v))), 2, (255, 200, 40), -1, cv2.LINE_AA)
     for i, text in enumerate(lines):
         cv2.putText(out, text, (8, 20 + 18 * i), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
     return out

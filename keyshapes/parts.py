@@ -162,26 +162,33 @@ def part_motion(vertices: np.ndarray, faces: np.ndarray, kind: np.ndarray, skin_
             out[i, lower] = vertices[lower] @ r.T + t - vertices[lower]
     for side in ("left", "right"):
         eye = np.flatnonzero(kind == f"eye_{side}")
-        if not len(eye):
-            continue
-        centre = _sphere_centre(vertices[eye])
-        x, y, _ = eye_frames[side]
-        suffix = "_L" if side == "left" else "_R"
-        # right-handed turns that take the gaze z up, down, and out (the subject's left eye looks out toward +x)
-        turns = {"Up": (x, -1), "Down": (x, 1), "Out": (y, 1 if side == "left" else -1),
-                 "In": (y, -1 if side == "left" else 1)}
-        for i, name in enumerate(names):
-            if name.startswith("eyeLook") and name.endswith(suffix):
-                direction = name[len("eyeLook"):-2]
-                axis, sign = turns[direction]
-                r = _turn(axis, sign * EYE_LOOK_DEGREES[direction])
-                out[i, eye] = (vertices[eye] - centre) @ r.T + centre - vertices[eye]
-            else:
-                out[i, eye] = 0.0
+        if len(eye):
+            out[:, eye] = eye_turns(vertices[eye], names, eye_frames[side], side)
     return out
 
 
-def _sphere_centre(points: np.ndarray) -> np.ndarray:
+def eye_turns(eyeball: np.ndarray, names: list, frame: np.ndarray, side: str,
+              centre: np.ndarray | None = None) -> np.ndarray:
+    """Deltas `(k, m, 3)` of `m` eyeball points in each of the shapes `names`: a rigid turn about `centre` (by
+    default the centre of the sphere through them) by `EYE_LOOK_DEGREES` for the eyeLook shapes of its `side`
+    ("left" or "right"), nothing for the others. `frame` `(3,3)` rows: the eye's x, y, z axes (z the way it
+    looks)."""
+    out = np.zeros((len(names), len(eyeball), 3))
+    centre = sphere_centre(eyeball) if centre is None else centre
+    x, y, _ = frame
+    suffix = "_L" if side == "left" else "_R"
+    # right-handed turns that take the gaze z up, down, and out (the subject's left eye looks out toward +x)
+    turns = {"Up": (x, -1), "Down": (x, 1), "Out": (y, 1 if side == "left" else -1),
+             "In": (y, -1 if side == "left" else 1)}
+    for i, name in enumerate(names):
+        if name.startswith("eyeLook") and name.endswith(suffix):
+            axis, sign = turns[name[len("eyeLook"):-2]]
+            r = _turn(axis, sign * EYE_LOOK_DEGREES[name[len("eyeLook"):-2]])
+            out[i] = (eyeball - centre) @ r.T + centre - eyeball
+    return out
+
+
+def sphere_centre(points: np.ndarray) -> np.ndarray:
     """Centre of the least-squares sphere through `points` (``|x|² = 2 c·x + k``, linear in c and k): an eyeball's
     pivot, which the mean of its vertices is not when the iris is meshed more finely than the white."""
     a = np.c_[2 * points, np.ones(len(points))]

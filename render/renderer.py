@@ -26,6 +26,7 @@ from .camera import Intrinsics
 
 TEX_WIDTH = 1024
 CLAY = (0.78, 0.72, 0.66)
+KEY_LIGHT = (-0.5, -0.6, -0.65)  # toward the key light, in camera space: from the camera's upper left
 
 QUAD_SHADER = """
 #version 330
@@ -102,20 +103,21 @@ in vec3 v_color;
 in vec2 v_uv;
 uniform sampler2D albedo;
 uniform bool textured;
+uniform vec3 key;             // camera-space direction toward the key light (OpenCV axes: y down)
+uniform vec3 light;           // the lights' colour and strength
 out vec4 out_color;
 void main() {
     vec3 n = normalize(v_normal);
     vec3 view = normalize(-v_pos);
     if (dot(n, view) < 0.0) n = -n;  // a normal interpolated across a silhouette can face away: light it anyway
     vec3 base = textured ? texture(albedo, v_uv).rgb : v_color;
-    // camera-space lights (OpenCV axes: y down): a key from the upper left, a fill from the right, a rim
-    vec3 key = normalize(vec3(-0.5, -0.6, -0.65));
+    // camera-space lights: the key (by default from the upper left), a fill from the right, a rim
     vec3 fill = normalize(vec3(0.7, -0.1, -0.7));
     float diffuse = 0.75 * max(dot(n, key), 0.0) + 0.25 * max(dot(n, fill), 0.0);
     float s = max(dot(reflect(-key, n), view), 0.0);
     s *= s; s *= s; s *= s; s *= s;  // ^16, cheaper than pow() per fragment on a software rasteriser
     float r = 1.0 - max(dot(n, view), 0.0);
-    vec3 rgb = base * (0.2 + 0.95 * diffuse) + vec3(0.12 * s + 0.15 * r * r * r);
+    vec3 rgb = light * (base * (0.2 + 0.95 * diffuse) + vec3(0.12 * s + 0.15 * r * r * r));
     out_color = vec4(clamp(rgb, 0.0, 1.0), 1.0);
 }
 """
@@ -224,6 +226,7 @@ class Renderer:
         ) if textured else ctx.texture((1, 1), 3, bytes([255, 255, 255]))
         albedo.build_mipmaps()
         self.prog["textured"].value = textured
+        self.lighting()
         self._draw_inputs = [("albedo", albedo)]
         w, h = intrinsics.width, intrinsics.height
         picture, depth = ctx.renderbuffer((w, h), 4), ctx.depth_renderbuffer((w, h))
@@ -235,6 +238,13 @@ class Renderer:
         self._owned = [self._blend_fbo, *targets, self._blend_prog, quad, self._quad,
                        *(tex for _, tex in self._blend_inputs), self.prog, self.positions, self.vertex_normals,
                        self._ibo, attributes, self.vao, albedo, self.fbo, picture, depth]
+
+    def lighting(self, key=KEY_LIGHT, color=(1.0, 1.0, 1.0)) -> None:
+        """Light the next draws: `key` the direction toward the key light in camera space (x right, y down,
+        z forward, so toward the camera is -z), `color` the lights' RGB colour times strength."""
+        key = np.asarray(key, dtype=np.float64)
+        self.prog["key"].value = tuple(float(v) for v in key / np.linalg.norm(key))
+        self.prog["light"].value = tuple(float(v) for v in color)
 
     def release(self) -> None:
         """Free this renderer's buffers, textures and programs now (a renderer replaced in a long session)."""

@@ -99,10 +99,31 @@ def test_vmc_packets_reach_a_local_receiver(ict, rig, recording):
     values = [args for a, args in got if a == "/VMC/Ext/Blend/Val"]
     assert len(values) == 8 * 52 and {v[0] for v in values} == set(ARKIT_52)
     assert all(0.0 <= v[1] <= 1.0 for v in values)
-    heads = [args for a, args in got if a == "/VMC/Ext/Bone/Pos"]
-    assert heads and all(h[0] == "Head" and len(h) == 8 for h in heads)
-    q = np.array(heads[0][4:])
-    assert np.linalg.norm(q) == pytest.approx(1.0, abs=1e-5)
+    bones = [args for a, args in got if a == "/VMC/Ext/Bone/Pos"]
+    assert bones and all(len(b) == 8 for b in bones)
+    assert {b[0] for b in bones} == {"Head", "LeftEye", "RightEye"}
+    assert sum(b[0] == "Head" for b in bones) == sum(b[0] == "LeftEye" for b in bones) > 0
+    assert all(np.linalg.norm(b[4:]) == pytest.approx(1.0, abs=1e-5) for b in bones)
+
+
+def test_eye_bones_turn_the_way_the_eyes_look():
+    """An eye bone's turn takes the forward to the gaze as the head's positions go to Unity (x and y kept, z
+    flipped): a look to the subject's left (+x in the model's frame), a look up (+y)."""
+    from scipy.spatial.transform import Rotation
+
+    from app.outputs import eye_rotations_unity
+
+    def forward(gaze):
+        q = eye_rotations_unity({"gaze": {"left": gaze, "right": gaze}})["LeftEye"]
+        # undo Unity's handedness (z flips) to apply the turn to the model's forward, then flip back
+        qx, qy, qz, qw = q
+        v = Rotation.from_quat([-qx, -qy, qz, qw]).apply([0, 0, 1])
+        return np.array([v[0], v[1], -v[2]])
+
+    left = np.array([np.sin(0.3), 0, np.cos(0.3)])
+    np.testing.assert_allclose(forward(left), [left[0], 0, -left[2]], atol=1e-9)
+    up = np.array([0, np.sin(0.2), np.cos(0.2)])
+    np.testing.assert_allclose(forward(up), [0, up[1], -up[2]], atol=1e-9)
 
 
 class Slow:

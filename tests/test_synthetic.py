@@ -98,6 +98,7 @@ def test_synth_verb_writes_a_recording_with_truth(tmp_path, capsys):
     lines = (tmp_path / "s" / "truth.jsonl").read_text().splitlines()
     assert len(rec) == 4 and len(lines) == 4
     truth = json.loads(lines[2])
-    assert set(truth) == {"frame", "timestamp_ns", "pose", "weights"} and truth["frame"] == 2
+    assert set(truth) == {"frame", "timestamp_ns", "pose", "weights", "gaze"} and truth["frame"] == 2
+    assert all(np.linalg.norm(truth["gaze"][e]) == pytest.approx(1.0) for e in ("left", "right"))
     assert rec[2].timestamp_ns == truth["timestamp_ns"] and rec[2].has_depth
     assert main(["synth", "-o", str(tmp_path / "s"), "--frames", "2"]) == 2  # never over an existing one

@@ -17,10 +17,12 @@ def evaluate(tracker, model: BlendshapeModel, sequence: list, region: np.ndarray
     """Track `sequence` ((frame, truth) pairs of a performer whose rig is `model`) and compare with the truth:
     weight MAE, correlation per shape, rotation (degrees), translation (metres), RMS of the fitted `region`
     vertices (metres, camera space; the fit's vertices are those of the tracker's model at that frame, which may
-    be another identity, or a calibrated one), the timings of each frame. `landmark_noise` (pixels) feeds true
+    be another identity, or a calibrated one), the timings of each frame; where the truth and the tracker give
+    gaze, the angle between them per eye and frame (`gaze_deg`, degrees) and the eyeLookDown weights' error in
+    frames where the eyes are more than half shut (`look_down_in_blinks`). `landmark_noise` (pixels) feeds true
     landmarks plus noise instead of the detector. Frames before `skip` are tracked but not scored."""
     rng = np.random.default_rng(seed)
-    fitted_w, true_w, rot, trans, rms, timings, lost = [], [], [], [], [], [], []
+    fitted_w, true_w, rot, trans, rms, timings, lost, gaze = [], [], [], [], [], [], [], []
     for frame, truth in sequence:
         r, t = np.array(truth["pose"]["R"]), np.array(truth["pose"]["t"])
         wt = model.weight_vector(truth["weights"])
@@ -42,8 +44,16 @@ def evaluate(tracker, model: BlendshapeModel, sequence: list, region: np.ndarray
         trans.append(np.linalg.norm(tf - t))
         diff = (tracker.model.evaluate(w)[region] @ rf.T + tf) - (model.evaluate(wt)[region] @ r.T + t)
         rms.append(np.sqrt((diff**2).sum(axis=1).mean()))
+        if "gaze" in truth and "gaze" in rec:
+            cos = [np.dot(rec["gaze"][e], truth["gaze"][e]) for e in ("left", "right")]
+            gaze.append(np.degrees(np.arccos(np.clip(cos, -1, 1))))
     w, wt = np.array(fitted_w), np.array(true_w)
+    down = [model.index(n) for n in ("eyeLookDown_L", "eyeLookDown_R") if n in model.names]
+    shut = [model.index(n) for n in ("eyeBlink_L", "eyeBlink_R") if n in model.names]
+    in_blinks = (wt[:, shut] > 0.5) if len(shut) == 2 and len(w) else np.zeros((len(w), 2), bool)
     return {
+        "gaze_deg": np.array(gaze).reshape(-1, 2),
+        "look_down_in_blinks": np.abs(w[:, down] - wt[:, down])[in_blinks] if len(down) == 2 else np.zeros(0),
         "tracked": len(fitted_w), "lost": lost, "mae": float(np.abs(w - wt).mean()),
         "corr": {n: float(np.corrcoef(w[:, model.index(n)], wt[:, model.index(n)])[0, 1]) for n in correlate},
         "rot": float(np.mean(rot)), "trans": float(np.mean(trans)), "rms": float(np.mean(rms)), "timings": timings,

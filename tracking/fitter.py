@@ -1,8 +1,9 @@
 """Fitting the source model to one RGB-D frame: rigid head pose (6 DOF) and blendshape weights in [0, 1].
 
 Terms: 2D landmark reprojection; 3D landmarks lifted from depth where it is valid; point-to-plane residuals
-between sampled front-facing face vertices and the depth map (projective association); a temporal prior and a
-small sparsity prior on the weights. Pose and weights alternate: Gauss-Newton on the pose, then a bounded
+between sampled front-facing face vertices and the depth map (projective association); the pupils, where an eye
+is open enough to show its pupil (`eyes.py`: the eyeLook shapes turn the eyeballs); a temporal prior and a small
+sparsity prior on the weights. Pose and weights alternate: Gauss-Newton on the pose, then a bounded
 linear least-squares problem over the precomputed deltas of the sampled points only (no full-mesh work).
 """
 
@@ -19,12 +20,14 @@ from keyshapes.gradients import vertex_normals
 from keyshapes.ict import opaque_faces
 from keyshapes.model import BlendshapeModel
 
+from .eyes import Eyes
 from .frames import Intrinsics
 
 # Directions toward the camera in the model's frame (+z: the face looks at it), for the head straight, turned
 # 20° either way and tilted 15° up and down: the poses a tracked face mostly holds.
 VIEWS = Rotation.from_euler("yx", [[0, 0], [20, 0], [-20, 0], [0, 15], [0, -15]], degrees=True).apply([0, 0, 1])
 PATCH = np.mgrid[-1:2, -1:2].reshape(2, 9)  # row and column offsets of a 3x3 patch
+CORNERS = np.array([[42, 45], [36, 39]]) - 17  # each eye's corners (left, right) among the 51 landmarks
 
 
 @dataclass(frozen=True)
@@ -39,11 +42,16 @@ class FitWeights:
     fast: tuple = ("eyeBlink_L", "eyeBlink_R", "jawOpen")  # a blink is over in 150 ms, speech opens the jaw at 4 Hz
     sparsity: float = 24.0         # L1 pull toward 0 (per weight): a face uses a few shapes at a time, and
                                    # the landmarks' noise must not come out as a flutter of small weights
-    # Shapes these measurements cannot see, held at 0: the 68 landmarks have no pupil, so gaze and pupil size
-    # show only through the lids they also move, where fitting them takes the place of a blink or a squint.
-    # A detector that finds the pupils would fit them again.
-    unobserved: tuple = ("PupilDilate_L", "PupilDilate_R", "eyeLookDown_L", "eyeLookDown_R", "eyeLookIn_L",
-                         "eyeLookIn_R", "eyeLookOut_L", "eyeLookOut_R", "eyeLookUp_L", "eyeLookUp_R")
+    # Shapes these measurements cannot see, held at 0: pupil size. Gaze shows in the pupils; where a frame has
+    # none (no finder, an eye shut) the eyeLook shapes hold their last values, since seen through the lids
+    # alone, which they also move, they would take the place of a blink or a squint.
+    unobserved: tuple = ("PupilDilate_L", "PupilDilate_R")
+    pupil_px: float = 1.5          # pupil noise, pixels
+    temporal_gaze: float = 2.0     # gaze jumps in 40 ms saccades: the eyeLook shapes' pull of the last frame
+    hold_gaze: float = 1e4         # ... and where the pupil is hidden (the eye shuts), their pull toward it
+    sparsity_gaze: float = 3.0     # the eyeLook shapes' L1 pull: enough that a look up and a look down (which
+                                   # move the lids apart and together) do not both come on, no more: at the
+                                   # others' 24 a 10° look would read as 0
     outlier_m: float = 0.012       # depth associations farther than this are ignored
     samples: int = 300             # face vertices used by the depth term
 
@@ -128,10 +136,18 @@ class Fitter:
         """`landmark_offsets` `(51,3)` (metres, model frame): where the detector's landmarks sit relative to the
         model's on this face (`calibration.landmark_offsets`); they move with the head, not the expression."""
         self.model, self.w = model, weights
-        self.active = np.flatnonzero(~np.isin(model.names, weights.unobserved))  # the shapes fitted
+        self.eyes = Eyes.of(model)
+        look = np.char.startswith(np.asarray(model.names, dtype=str), "eyeLook")
+        unseen = np.isin(model.names, weights.unobserved) | (look if self.eyes is None else False)
+        self.active = np.flatnonzero(~unseen)  # the shapes fitted
         self.k = len(self.active)
         names = np.asarray(model.names)[self.active]
         self.temporal = np.where(np.isin(names, weights.fast), weights.temporal_fast, weights.temporal)
+        # which eye each fitted shape turns (0 left, 1 right, -1 neither)
+        self.gaze_eye = np.where(look[self.active], np.char.endswith(names.astype(str), "_R").astype(int), -1)
+        self.sparsity = np.where(self.gaze_eye >= 0, weights.sparsity_gaze, weights.sparsity)
+        if self.eyes is not None:
+            self.pb = np.moveaxis(self.eyes.pupil_deltas[self.active], 0, 2)  # (2,3,k)
         self.l0 = model.landmark_positions() + (0.0 if landmark_offsets is None else landmark_offsets)
         self.lb = np.moveaxis(model.landmark_deltas()[self.active], 0, 2)  # (51,3,k)
         region = np.flatnonzero(model.surface) if face_region is None else face_region
@@ -241,12 +257,18 @@ class Fitter:
         return cv2.Rodrigues(rvec)[0], tvec.ravel()
 
     def fit(self, uv: np.ndarray, depth: np.ndarray | None, k: Intrinsics, rotation=None, translation=None,
-            previous=None, outer: int = 2, pose_steps: int = 2, spread: np.ndarray | None = None) -> Fit:
+            previous=None, outer: int = 2, pose_steps: int = 2, spread: np.ndarray | None = None,
+            pupils: tuple | None = None) -> Fit:
         """Fit pose and weights to 51 landmarks `uv (51,2)` (dlib 17-67) and a depth map (or None). `previous`
         and the result's weights are the model's `(n_shapes,)`; the unobserved shapes come back 0. `spread`
         `(51,)` (pixels): the detector's doubt about each landmark, added to `landmark_px` in quadrature (a
-        point the predictor puts in different places from different framings of the face is worth less)."""
+        point the predictor puts in different places from different framings of the face is worth less).
+        `pupils`: (pupils `(2,2)` pixels, how much each shows `(2,)` in [0, 1]), eyes left and right."""
         cfg = self.w
+        shown = np.zeros(2) if pupils is None or self.eyes is None else np.clip(pupils[1], 0, 1)
+        temporal = self.temporal.copy()
+        for e in (0, 1):
+            temporal[self.gaze_eye == e] = cfg.temporal_gaze + cfg.hold_gaze * (1 - shown[e])
         spread = np.zeros(len(uv)) if spread is None else np.asarray(spread, dtype=np.float64)
         px = np.repeat(np.hypot(cfg.landmark_px, spread), 2)  # per coordinate (u0, v0, u1, ...)
         w_prev = np.zeros(self.k) if previous is None else np.asarray(previous, dtype=np.float64)[self.active]
@@ -305,10 +327,21 @@ class Fitter:
             if len(idx):
                 blocks_a.append(((n @ r)[:, None, :] @ self.vb[idx])[:, 0] / cfg.plane_m)  # nᵀ R VB
                 blocks_b.append(((q - (self.v0[idx] @ r.T + t)) * n).sum(axis=1) / cfg.plane_m)
+            if shown.any():
+                # each pupil against its eye's corners, seen and fitted: the rest of the head's pose and shape
+                # errors cancel (a pixel of them is 3° of gaze at half a metre)
+                xp = self.eyes.pupils @ r.T + t + (r @ self.pb) @ w
+                uvq, jq = self._project(xp, k)
+                ap = (jq @ (r @ self.pb)).reshape(-1, self.k) / cfg.pupil_px
+                seen_mid = uv[CORNERS].mean(axis=1)
+                fitted_mid = uvp[CORNERS].mean(axis=1)
+                seen = np.repeat(shown, 2)
+                blocks_a.append(seen[:, None] * ap)
+                blocks_b.append(seen * (((pupils[0] - seen_mid) - (uvq - fitted_mid)).ravel() / cfg.pupil_px + ap @ w))
             a = np.concatenate(blocks_a)
             b = np.concatenate(blocks_b)
-            h = a.T @ a + np.diag(self.temporal)
-            g = a.T @ b + self.temporal * w_prev - 0.5 * cfg.sparsity
+            h = a.T @ a + np.diag(temporal)
+            g = a.T @ b + temporal * w_prev - 0.5 * self.sparsity
             w = box_qp(h, g, w)
         x = self.landmarks3d(w) @ r.T + t
         uvp, _ = self._project(x, k)

@@ -21,6 +21,7 @@ from keyshapes.landmarks import dlib
 from keyshapes.model import BlendshapeModel
 from render.camera import Intrinsics, model_to_camera
 
+from .eyes import Eyes, eyeballs, look_weights, turning_eyes
 from .frames import RGBDFrame
 
 SKIN, LIPS, BROWS = (0.80, 0.60, 0.50), (0.66, 0.33, 0.33), (0.24, 0.17, 0.13)
@@ -30,21 +31,23 @@ PART_COLORS = {
     "eyelashes_left": (0.10, 0.08, 0.07), "eyelashes_right": (0.10, 0.08, 0.07),
     "eye_socket_left": (0.30, 0.20, 0.18), "eye_socket_right": (0.30, 0.20, 0.18),
 }
-IRIS_RANGES = ((22221, 23020), (23791, 24590))  # ICT README: iris vertices of the left and right eyeball
+SKIN_TONES = ((0.80, 0.60, 0.50), (0.92, 0.74, 0.64), (0.62, 0.44, 0.34), (0.45, 0.30, 0.22), (0.86, 0.66, 0.52))
+IRIS_COLORS = ((0.33, 0.20, 0.11), (0.42, 0.31, 0.16), (0.33, 0.45, 0.58), (0.32, 0.42, 0.27), (0.47, 0.49, 0.52))
+# seen from the eyeball's centre, 15 mm behind the cornea: a 4 mm pupil and a 12 mm iris
+PUPIL_DEG, IRIS_DEG = 8.0, 23.0
 
 
-def painted(model: BlendshapeModel) -> BlendshapeModel:
-    """The ICT model with vertex colours (skin, lips, brows, eyes, teeth), without its see-through meshes."""
-    colors = np.tile(np.float64(SKIN), (model.n_vertices, 1))
+def painted(model: BlendshapeModel, seed: int | None = None) -> BlendshapeModel:
+    """The ICT model with vertex colours (skin, lips, brows, eyes, teeth), without its see-through meshes.
+    With a `seed`, a person: one of a few skin tones with blotches and pores, darker lid margins, an iris of one of
+    a few colours with a limbus and a black pupil; without, the plain painting of earlier sequences (white
+    eyeballs), kept to compare with."""
+    rng = None if seed is None else np.random.default_rng(seed)
+    skin_tone = SKIN if rng is None else SKIN_TONES[rng.integers(len(SKIN_TONES))]
+    colors = np.tile(np.float64(skin_tone), (model.n_vertices, 1))
     for k, name in enumerate(model.part_names):
         if name in PART_COLORS:
             colors[model.vertex_part == k] = PART_COLORS[name]
-    for first, last in IRIS_RANGES:
-        if last < model.n_vertices:
-            iris = np.arange(first, last + 1)
-            centre = model.neutral[iris].mean(axis=0)
-            r = np.linalg.norm(model.neutral[iris, :2] - centre[:2], axis=1)
-            colors[iris] = np.where((r < 0.45 * r.max())[:, None], (0.05, 0.04, 0.04), (0.32, 0.22, 0.14))
     p = model.landmark_positions()
     skin = model.surface
     xy = model.neutral[:, :2].astype(np.float32)
@@ -58,7 +61,43 @@ def painted(model: BlendshapeModel) -> BlendshapeModel:
         d = _distance_to_polyline(model.neutral[:, :2], line[:, :2])
         above = model.neutral[:, 2] > line[:, 2].min() - 0.015
         colors[skin & above & (d < 0.0045)] = BROWS
-    return replace(model, faces=opaque_faces(model), colors=(255 * colors).astype(np.uint8))
+    if rng is not None:
+        colors = _person(model, colors, skin & front, rng)
+    return replace(model, faces=opaque_faces(model), colors=(255 * np.clip(colors, 0, 1)).astype(np.uint8))
+
+
+def _person(model: BlendshapeModel, colors: np.ndarray, front_skin: np.ndarray, rng) -> np.ndarray:
+    """Skin blotches and pores, lid margins, irises and pupils over the plain painting."""
+    v = model.neutral
+    blotch = sum(np.sin(v @ rng.normal(0, 2 * np.pi / 0.03, 3) + rng.uniform(0, 2 * np.pi)) for _ in range(4)) / 4
+    skin = model.surface
+    colors[skin] *= (1 + 0.07 * blotch[skin] + 0.035 * rng.normal(size=skin.sum()))[:, None]
+    colors[skin, 0] *= 1 + 0.04 * np.clip(blotch[skin], 0, None)  # redder where blotched
+    p = model.landmark_positions()
+    for k, name in enumerate(model.part_names):
+        if name.startswith("eye_socket"):  # the lids' inner rims: wet and pink, not a dark hole
+            colors[model.vertex_part == k] = (0.62, 0.40, 0.38)
+        if name.startswith("eyelashes"):  # lower lashes are sparse: a shadow on the lid more than a line
+            lower = (model.vertex_part == k) & (v[:, 1] < p[dlib(36):dlib(48), 1].mean())
+            colors[lower] = 0.5 * colors[lower] + 0.5 * np.array(colors[skin].mean(axis=0))
+    for eye in (range(36, 42), range(42, 48)):
+        contour = np.array([p[dlib(i), :2] for i in (*eye, eye[0])])
+        margin = front_skin & (_distance_to_polyline(v[:, :2], contour) < 0.0012)
+        colors[margin] = 0.55 * colors[margin] + 0.45 * np.array((0.42, 0.26, 0.24))
+    eyes = Eyes.of(model)
+    iris_color = np.array(IRIS_COLORS[rng.integers(len(IRIS_COLORS))])
+    for k, idx in enumerate(eyeballs(model).values()):
+        toward = v[idx] - eyes.centres[k]
+        toward /= np.linalg.norm(toward, axis=1, keepdims=True)
+        axis = eyes.pupils[k] - eyes.centres[k]
+        axis /= np.linalg.norm(axis)
+        angle = np.degrees(np.arccos(np.clip(toward @ axis, -1, 1)))
+        around = np.arctan2(toward[:, 1], toward[:, 0])
+        streaks = 1 + 0.25 * sum(np.sin(f * around + rng.uniform(0, 6.3)) for f in rng.integers(7, 40, 5)) / 5
+        iris = iris_color * streaks[:, None] * np.where(angle > IRIS_DEG - 2.5, 0.55, 1.0)[:, None]  # limbus
+        sclera = np.array((0.90, 0.86, 0.84)) - 0.12 * np.clip((angle - 50) / 40, 0, 1)[:, None] * (0, 1, 1)
+        colors[idx] = np.where((angle < PUPIL_DEG)[:, None], 0.03, np.where((angle < IRIS_DEG)[:, None], iris, sclera))
+    return colors
 
 
 def _distance_to_polyline(points: np.ndarray, line: np.ndarray) -> np.ndarray:
@@ -116,11 +155,33 @@ def _smooth_noise(rng: np.random.Generator, t: np.ndarray, scale: float, octaves
     return out / sum(1 / (1.6**o) for o in range(octaves))
 
 
-def performance(names: list, frames: int, fps: float = 30.0, seed: int = 0, lead_in: float = 0.0
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def gaze_path(rng: np.random.Generator, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where both eyes look, yaw (toward the subject's left) and pitch (up) in degrees `(frames,)`: fixations of
+    0.3-1.2 s joined by 40 ms saccades, now and then a smooth pursuit at 10-25°/s to the next target."""
+    yaw, pitch = np.zeros_like(t), np.zeros_like(t)
+    at, here = 0.0, np.zeros(2)
+    end = t[-1] if len(t) else 0.0
+    while at <= end:
+        near_centre = rng.random() < 0.4
+        target = rng.normal(0, 4, 2) if near_centre else np.array([rng.uniform(-22, 22), rng.uniform(-15, 12)])
+        pursuit = rng.random() < 0.25
+        move = np.linalg.norm(target - here) / rng.uniform(10, 25) if pursuit else 0.04
+        s = np.clip((t - at) / move, 0, 1)
+        s = s if pursuit else 0.5 - 0.5 * np.cos(np.pi * s)
+        after = t >= at
+        yaw[after] = (here[0] + s * (target[0] - here[0]))[after]
+        pitch[after] = (here[1] + s * (target[1] - here[1]))[after]
+        at, here = at + move + rng.uniform(0.3, 1.2), target
+    return yaw, pitch
+
+
+def performance(names: list, frames: int, fps: float = 30.0, seed: int = 0, lead_in: float = 0.0,
+                gaze: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """A scripted performance: weights `(frames, k)` in [0,1], head rotations `(frames,3,3)` (model space) and
     head positions `(frames,3)` (camera space, metres). The first `lead_in` seconds are a neutral face that
-    expressions then fade into over half a second (the calibration second of a live session)."""
+    expressions then fade into over half a second (the calibration second of a live session). With `gaze`, the
+    eyeLook weights follow `gaze_path` (drawn after everything else, so the rest of the performance is the same
+    with or without)."""
     rng = np.random.default_rng(seed)
     t = np.arange(frames) / fps
     w = np.zeros((frames, len(names)))
@@ -157,29 +218,39 @@ def performance(names: list, frames: int, fps: float = 30.0, seed: int = 0, lead
     put("browOuterUp_R", 0.6 * brows)
     put("browDown_L", -0.7 * brows)
     put("browDown_R", -0.7 * brows)
-    if lead_in > 0:
-        w *= np.clip((t - lead_in) / 0.5, 0, 1)[:, None]
     euler = np.stack([15 * _smooth_noise(rng, t, 0.12), 30 * _smooth_noise(rng, t, 0.08),
                       8 * _smooth_noise(rng, t, 0.1)], axis=1)
     rotations = Rotation.from_euler("xyz", euler, degrees=True).as_matrix()
     positions = np.stack([0.03 * _smooth_noise(rng, t, 0.1), 0.02 * _smooth_noise(rng, t, 0.1),
                           0.5 + 0.05 * _smooth_noise(rng, t, 0.07)], axis=1)
+    if gaze:
+        w += look_weights(names, *gaze_path(rng, t))
+    if lead_in > 0:
+        w *= np.clip((t - lead_in) / 0.5, 0, 1)[:, None]
     return w, rotations, positions
 
 
 class Synthetic:
-    """A synthetic frame source: `for frame, truth in Synthetic(model, ...)`, where truth is the tracker's schema.
+    """A synthetic frame source: `for frame, truth in Synthetic(model, ...)`, where truth is the tracker's schema
+    plus each eye's gaze direction in the model's frame (`"gaze": {"left": [x, y, z], "right": ...}`).
 
     The head pivots about its neck (the centroid of its landmarks), which sits at `positions[i]` in camera space.
+    `person` (the default) paints a person (`painted` with the seed), looks about (`gaze_path`), and films it as a
+    camera would: a lit room behind, light that changes direction, strength and colour, shot noise and motion
+    blur. `person=False` gives the plain sequences of earlier versions (white eyes, fixed light, a flat grey
+    background, no gaze), to compare with.
     """
 
     def __init__(self, model: BlendshapeModel, frames: int = 150, seed: int = 0, intrinsics: Intrinsics | None = None,
-                 fps: float = 30.0, noise: DepthNoise | None = DepthNoise(), ctx=None, lead_in: float = 1.0):
+                 fps: float = 30.0, noise: DepthNoise | None = DepthNoise(), ctx=None, lead_in: float = 1.0,
+                 person: bool = True):
         self.model = model
         self.intrinsics = intrinsics or Intrinsics.from_fov(640, 480, 57.0)  # a Kinect's field of view
-        self.weights, self.rotations, self.positions = performance(model.names, frames, fps, seed, lead_in)
-        self.fps, self.noise, self.seed = fps, noise, seed
+        self.weights, self.rotations, self.positions = performance(model.names, frames, fps, seed, lead_in,
+                                                                   gaze=person)
+        self.fps, self.noise, self.seed, self.person = fps, noise, seed, person
         self.pivot = model.landmark_positions().mean(axis=0)
+        self.eyes = Eyes.of(model)
         self.ctx = ctx
         self.renderer = None  # made on first use, in the thread that iterates (GL contexts belong to one thread)
 
@@ -193,28 +264,50 @@ class Synthetic:
 
     def truth(self, i: int) -> dict:
         r, t = self.pose(i)
-        return {"frame": i, "timestamp_ns": self.timestamp(i), "pose": {"R": r.tolist(), "t": t.tolist()},
-                "weights": {n: float(v) for n, v in zip(self.model.names, self.weights[i])}}
+        out = {"frame": i, "timestamp_ns": self.timestamp(i), "pose": {"R": r.tolist(), "t": t.tolist()},
+               "weights": {n: float(v) for n, v in zip(self.model.names, self.weights[i])}}
+        if self.eyes is not None:
+            out["gaze"] = dict(zip(("left", "right"), self.eyes.directions(self.weights[i]).tolist()))
+        return out
 
     def timestamp(self, i: int) -> int:
         return int(round(i * 1e9 / self.fps))
 
     def __iter__(self):
+        k = self.intrinsics
         if self.renderer is None:
             from render.context import headless_context
             from render.renderer import Renderer
 
-            self.renderer = Renderer(self.ctx or headless_context(), painted(self.model), self.intrinsics,
-                                     background=(0.42, 0.44, 0.47))
+            shown = painted(turning_eyes(self.model), self.seed) if self.person else painted(self.model)
+            self.renderer = Renderer(self.ctx or headless_context(), shown, k, background=(0.42, 0.44, 0.47))
         rng = np.random.default_rng(self.seed + 1)
+        if self.person:
+            room = _room(np.random.default_rng(self.seed + 2), k.width, k.height)
+            light = _light_path(np.random.default_rng(self.seed + 3), np.arange(len(self)) / self.fps)
         for i in range(len(self)):
+            if self.person:
+                self.renderer.lighting(*light[i])
             self.renderer.draw(self.weights[i], *self.pose(i))
-            color = self.renderer.read_color().copy()
+            color = self.renderer.read_color().astype(np.float64)
             depth = self.renderer.read_depth()
-            color = np.clip(color + rng.normal(0, 2.0, color.shape), 0, 255).astype(np.uint8)  # sensor noise
+            if self.person:
+                color = _filmed(color, depth > 0, room, self._image_motion(i), rng)
+            else:
+                color = color + rng.normal(0, 2.0, color.shape)  # sensor noise
+            color = np.clip(color, 0, 255).astype(np.uint8)
             if self.noise is not None:
-                depth = self.noise.apply(depth, self.intrinsics, rng)
-            yield RGBDFrame(color, depth, self.intrinsics, self.timestamp(i), i), self.truth(i)
+                depth = self.noise.apply(depth, k, rng)
+            yield RGBDFrame(color, depth, k, self.timestamp(i), i), self.truth(i)
+
+    def _image_motion(self, i: int) -> np.ndarray:
+        """How far the face moves in the image while the shutter is open, pixels `(2,)`: half the way from the
+        last frame's place of the eyes (a 1/60 s exposure at 30 fps)."""
+        if i == 0:
+            return np.zeros(2)
+        eyes = self.model.landmark_positions()[[dlib(36), dlib(45)]]
+        at = [self.intrinsics.project(eyes @ r.T + t).mean(axis=0) for r, t in (self.pose(i - 1), self.pose(i))]
+        return 0.5 * (at[1] - at[0])
 
     def close(self) -> None:
         pass
@@ -222,6 +315,55 @@ class Synthetic:
     def frames(self) -> "SyntheticFrames":
         """The same sequence as a plain frame source (frames only, no truth)."""
         return SyntheticFrames(self)
+
+
+def _room(rng: np.random.Generator, width: int, height: int) -> np.ndarray:
+    """A background `(h, w, 3)` float RGB 0-255: a wall lit unevenly, a door or shelf or picture or two, some
+    texture; out of focus, as a room behind a face at half a metre is."""
+    y, x = np.mgrid[0:height, 0:width] / max(width, height)
+    wall = rng.uniform(90, 200) * np.array(rng.uniform(0.8, 1.1, 3))
+    glow = 1 + 0.35 * (rng.uniform(-1, 1) * (x - 0.5) + rng.uniform(-1, 1) * (y - 0.4))
+    room = wall * glow[..., None]
+    for _ in range(rng.integers(2, 5)):
+        x0, y0 = rng.uniform(0, 0.9), rng.uniform(0, 0.7)
+        box = (x > x0) & (x < x0 + rng.uniform(0.08, 0.4)) & (y > y0) & (y < y0 + rng.uniform(0.1, 0.6))
+        room[box] = np.clip(wall * rng.uniform(0.3, 1.4) + rng.uniform(-40, 40, 3), 10, 240)
+    room += rng.normal(0, 6, room.shape)
+    return cv2.GaussianBlur(room, (0, 0), 3.0)
+
+
+def _light_path(rng: np.random.Generator, t: np.ndarray) -> list:
+    """Per frame (key light direction in camera space, light colour): the key wanders over the upper half in
+    front of the face, its strength over 0.75-1.2, its colour temperature over 3000-6500 K."""
+    azimuth = rng.uniform(-50, 50) + 25 * _smooth_noise(rng, t, 0.05)
+    elevation = rng.uniform(15, 50) + 10 * _smooth_noise(rng, t, 0.05)
+    strength = np.clip(rng.uniform(0.8, 1.1) + 0.15 * _smooth_noise(rng, t, 0.08), 0.75, 1.2)
+    kelvin = np.clip(rng.uniform(3500, 6000) + 800 * _smooth_noise(rng, t, 0.03), 3000, 6500)
+    a, e = np.radians(azimuth), np.radians(elevation)
+    keys = np.stack([np.sin(a) * np.cos(e), -np.sin(e), -np.cos(a) * np.cos(e)], axis=1)
+    # warm to neutral: a fit of black-body white points, normalised to green
+    warm = np.clip((6500 - kelvin) / 3500, 0, 1)
+    colors = np.stack([1 + 0.0 * warm, 1 - 0.17 * warm, 1 - 0.45 * warm], axis=1) * strength[:, None]
+    return list(zip(keys, colors))
+
+
+def _filmed(color: np.ndarray, head: np.ndarray, room: np.ndarray, motion: np.ndarray, rng) -> np.ndarray:
+    """The render as a camera gives it: the head blurred along its motion over the exposure, over the room,
+    with shot noise (growing with the light) and read noise."""
+    length = float(np.linalg.norm(motion))
+    if length >= 1.0:
+        size = int(np.ceil(length)) | 1
+        kernel = np.zeros((size, size))
+        c = size // 2
+        d = motion / length
+        for s in np.linspace(-length / 2, length / 2, 2 * size):
+            kernel[int(round(c + s * d[1])), int(round(c + s * d[0]))] += 1
+        color = cv2.filter2D(color, -1, kernel / kernel.sum())
+        head = cv2.filter2D(head.astype(np.float64), -1, kernel / kernel.sum())
+    else:
+        head = head.astype(np.float64)
+    out = head[..., None] * color + (1 - head[..., None]) * room
+    return out + rng.normal(size=out.shape) * np.sqrt(1.5 + 0.04 * np.clip(out, 0, None))
 
 
 class SyntheticFrames:

@@ -27,6 +27,7 @@ from .detector import Dlib68
 from .filters import OneEuro
 from .fitter import FitWeights, Fitter
 from .frames import RGBDFrame
+from .pupils import DarkestDisc, PupilFinder
 
 
 @dataclass(frozen=True)
@@ -46,11 +47,13 @@ class TrackerOptions:
 class Tracker:
     def __init__(self, model: BlendshapeModel, detector=None, fit_weights: FitWeights = FitWeights(),
                  options: TrackerOptions = TrackerOptions(), face_region: np.ndarray | None = None,
-                 calibration: CalibrationOptions | None = None, background: bool = False):
+                 calibration: CalibrationOptions | None = None, background: bool = False,
+                 pupils: PupilFinder | None = DarkestDisc()):
         """`calibration` None tracks with `model` as it is; otherwise the user's own model is made from the first
-        `calibration.seconds` of tracked frames (`background`: in a thread, for live sessions)."""
+        `calibration.seconds` of tracked frames (`background`: in a thread, for live sessions). `pupils` finds
+        the pupils for the gaze (None: no gaze, the eyeLook shapes stay 0)."""
         self.template = model
-        self.detector = detector
+        self.detector, self.pupils = detector, pupils
         self.fit_weights, self.face_region = fit_weights, face_region
         self._use(model)
         self.options = options
@@ -172,24 +175,29 @@ class Tracker:
             return {**self.last, "frame": frame.index, "timings_ms": {"total": 0.0}}
         stale = self.last is not None and frame.timestamp_ns < self.last["timestamp_ns"]
         timings = {}
-        spread = None
+        spread = pupils = None
         if landmarks is None:
-            found = self._landmarks(cv2.cvtColor(frame.color, cv2.COLOR_RGB2GRAY) if gray is None else gray, timings)
+            gray = cv2.cvtColor(frame.color, cv2.COLOR_RGB2GRAY) if gray is None else gray
+            found = self._landmarks(gray, timings)
             if found is None:
                 return self._lost(frame, timings, start, stale)
             points, spread = found
             spread = spread[17:]
+            if self.pupils is not None:
+                t = time.perf_counter()
+                pupils = self.pupils.find(gray, points)
+                timings["pupils"] = 1000 * (time.perf_counter() - t)
         else:
             points = np.asarray(landmarks, dtype=np.float64)
             points = np.vstack([np.full((17, 2), np.nan), points]) if len(points) == 51 else points
         t = time.perf_counter()
         fit = self.fitter.fit(points[17:], frame.depth, frame.intrinsics, self.rotation, self.translation,
-                              self.weights, spread=spread)
+                              self.weights, spread=spread, pupils=pupils)
         timings["fit"] = 1000 * (time.perf_counter() - t)
         if fit.residual_px > self.options.max_residual_px and self.rotation is not None:
             # the warm start led astray (a sudden turn): fit again from the landmarks alone
             fit = self.fitter.fit(points[17:], frame.depth, frame.intrinsics, None, None, np.zeros(self.model.n_shapes),
-                                  spread=spread)
+                                  spread=spread, pupils=pupils)
         if fit.residual_px > self.options.max_residual_px:
             return self._lost(frame, timings, start, stale)
         seconds = frame.timestamp_ns * 1e-9
@@ -209,7 +217,8 @@ class Tracker:
             pose = self.f_pose(np.r_[cv2.Rodrigues(fit.rotation)[0].ravel(), fit.translation], seconds)
             rotation, translation = cv2.Rodrigues(pose[:3])[0], pose[3:]
         timings["filter"] = 1000 * (time.perf_counter() - t)
-        return self._record(frame, "tracked", rotation, translation, weights, points, timings, start, stale)
+        return self._record(frame, "tracked", rotation, translation, weights, points, timings, start, stale,
+                            None if pupils is None else pupils[0])
 
     def _lost(self, frame, timings, start, stale):
         if not stale:
@@ -222,8 +231,9 @@ class Tracker:
         translation = np.zeros(3) if self.last is None else np.array(self.last["pose"]["t"])
         return self._record(frame, "lost", rotation, translation, self.weights, None, timings, start, stale)
 
-    def _record(self, frame, status, rotation, translation, weights, points, timings, start, stale):
+    def _record(self, frame, status, rotation, translation, weights, points, timings, start, stale, pupils=None):
         timings["total"] = 1000 * (time.perf_counter() - start)
+        eyes = self.fitter.eyes
         record = {
             "frame": frame.index, "timestamp_ns": frame.timestamp_ns, "status": status,
             "pose": {"R": np.asarray(rotation).tolist(), "t": np.asarray(translation).tolist()},
@@ -232,6 +242,10 @@ class Tracker:
                                                          for p in points],
             "timings_ms": {k: round(v, 3) for k, v in timings.items()},
         }
+        if eyes is not None:  # each eye's gaze in the head's (the model's) frame, +z ahead
+            record["gaze"] = dict(zip(("left", "right"), np.round(eyes.directions(weights), 5).tolist()))
+        if pupils is not None:
+            record["pupils2d"] = np.round(pupils, 2).tolist()
         if not stale:
             self.last = record
         return record

@@ -1,0 +1,157 @@
+"""Pupils in the image: where each eye's pupil is, found in a crop framed by the eye's corners.
+
+`PupilFinder` is the interface (`find(gray, points68)` -> pupils `(2,2)` in pixels and how much each shows `(2,)`
+in [0, 1], eyes in the order left, right of the subject). How much a pupil shows is the same measure for both:
+how much darker than the eye's opening a disc the iris's size is there (a shut lid is skin, no darker where the
+iris would be). The eye's aspect ratio from its contour points was tried first and read a look down (the lid
+follows the eye) as the eye half shut; the network's confidence does not tell a shut eye from an open one.
+Two implement it:
+
+- `GazeNet`: OpenSeeFace's pupil network (`mnv3_gaze32_split_opt.onnx`, BSD-2-Clause, trained on real eyes),
+  run with onnxruntime on both eyes in one call;
+- `DarkestDisc`: the classical answer, the place inside the eye's contour where a disc the size of the iris is
+  darkest, refined to the centroid of the darkness in it.
+
+Both use the same crop (OpenSeeFace's): the image turned about the outer corner so the corners are level, a box
+centred between them 2.8 corner half-distances wide and 2.4 high, the subject's left eye mirrored so both look
+alike.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import cv2
+import numpy as np
+
+# dlib's eye points: the subject's left eye is 42-47 (on the image's right), outer corner first
+EYES = {"left": (45, 42, range(42, 48)), "right": (36, 39, range(36, 42))}
+CROP = 32
+MEAN, STD = np.array([0.485, 0.456, 0.406]), np.array([0.229, 0.224, 0.225])
+
+
+SHOWN_CONTRAST = 0.12  # an iris disc this much darker than the opening's median (or more) shows wholly
+
+
+class PupilFinder(Protocol):
+    def find(self, gray: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pupils `(2,2)` in image pixels (left eye, right eye) and how much each shows `(2,)` in [0, 1]."""
+
+
+class _Opening:
+    """One eye's crop with its opening (the contour filled), and the iris-sized disc's mean brightness."""
+
+    def __init__(self, piece: np.ndarray, frame: np.ndarray, contour: np.ndarray):
+        self.piece = piece.astype(np.float32)
+        self.inside = np.zeros((CROP, CROP), np.uint8)
+        cv2.fillPoly(self.inside, [np.round(8 * (contour @ frame[:, :2].T + frame[:, 2])).astype(np.int32)], 1, shift=3)
+        self.radius = int(round(0.45 * CROP / (2 * 1.4)))  # an iris is about 0.45 of the corners' half-distance
+        disc = np.zeros((2 * self.radius + 1,) * 2, np.float32)
+        cv2.circle(disc, (self.radius, self.radius), self.radius, 1.0, -1)
+        self.mean = cv2.filter2D(self.piece, -1, disc / disc.sum(), borderType=cv2.BORDER_REPLICATE)
+        self.level = float(np.median(self.piece[self.inside > 0])) if self.inside.any() else 0.0
+
+    def shown(self, at: np.ndarray) -> float:
+        """How much a pupil at crop pixel `at` shows, in [0, 1]."""
+        x, y = np.clip(np.round(at).astype(int), 0, CROP - 1)
+        if not self.inside.any():
+            return 0.0
+        return float(np.clip((self.level - self.mean[y, x]) / max(self.level, 1.0) / SHOWN_CONTRAST, 0, 1))
+
+
+def _openings(gray: np.ndarray, points: np.ndarray):
+    """Both eyes' crops as `_Opening`s, with their affine maps."""
+    if gray.ndim == 3:
+        gray = cv2.cvtColor(gray, cv2.COLOR_RGB2GRAY)
+    pieces, frames = crops(gray, points)
+    return [_Opening(p, f, points[list(c)]) for p, f, (_, _, c) in zip(pieces, frames, EYES.values())], frames
+
+
+def crop_frames(points: np.ndarray) -> list[np.ndarray]:
+    """Per eye (left, right), the affine map `(2,3)` from the image to its `CROP`x`CROP` crop, mirrored for the
+    left eye, from the 68 points `(68,2)`."""
+    out = []
+    for side, (outer, inner, _) in EYES.items():
+        a, b = points[outer], points[inner]
+        if side == "left":  # mirrored: its outer corner on the crop's left, as the right eye's is
+            a, b = b, a
+        centre = (a + b) / 2
+        half = np.linalg.norm(b - a) / 2
+        angle = np.arctan2(*(b - a)[::-1])
+        c, s = np.cos(angle), np.sin(angle)
+        sx, sy = CROP / (2 * 1.4 * half), CROP / (2 * 1.2 * half)
+        # crop = S · Rᵀ · (x - centre) + CROP/2, then x mirrored for the left eye
+        m = np.array([[sx * c, sx * s], [-sy * s, sy * c]])
+        if side == "left":
+            m[0] *= -1
+        out.append(np.c_[m, CROP / 2 - m @ centre])
+    return out
+
+
+def to_image(frame: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Crop pixels `(2,)` back into the image through the inverse of the crop's affine `frame` `(2,3)`."""
+    return np.linalg.solve(frame[:, :2], xy - frame[:, 2])
+
+
+def crops(image: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Both eyes' crops `(2, CROP, CROP[, c])` from a grey or colour image, and their affine maps."""
+    frames = crop_frames(points)
+    out = np.stack([cv2.warpAffine(image, f, (CROP, CROP), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+                    for f in frames])
+    return out, frames
+
+
+class GazeNet:
+    """OpenSeeFace's pupil network (the models folder's README holds its contract, checked here on rendered
+    eyes: the decoded pupils land on the drawn ones). It was trained on colour crops; the tracker hands it grey
+    ones (the tracker process gets the grey image only), which it reads as well on our frames."""
+
+    def __init__(self, path):
+        import onnxruntime
+
+        options = onnxruntime.SessionOptions()
+        options.intra_op_num_threads = 1  # one eye pair is a few milliseconds; threads would fight the renderer
+        options.inter_op_num_threads = 1
+        self.session = onnxruntime.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+
+    def find(self, gray: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pieces, frames = crops(gray, points)
+        openings, _ = _openings(gray, points)
+        rgb = np.repeat(pieces[..., None], 3, axis=3) if pieces.ndim == 3 else pieces
+        x = ((rgb / 255.0 - MEAN) / STD).astype(np.float32).transpose(0, 3, 2, 1)  # (eye, channel, x, y)
+        out = self.session.run(["output"], {"input": np.ascontiguousarray(x)})[0]  # (2, 3, 8, 8)
+        pupils, shown = np.zeros((2, 2)), np.zeros(2)
+        for e in range(2):
+            cell = int(np.argmax(out[e, 0]))
+            i, j = divmod(cell, 8)  # the map's first index is x
+            p = np.clip(out[e, 1:, i, j], 1e-6, 1 - 1e-6)
+            offset = CROP * np.log(p / (1 - p)) / 8
+            at = np.array([CROP * i / 8, CROP * j / 8]) + offset
+            pupils[e] = to_image(frames[e], at)
+            shown[e] = openings[e].shown(at)
+        return pupils, shown
+
+
+class DarkestDisc:
+    """Where a disc the size of the iris centred inside the eye's contour is darkest, refined to the centroid of
+    what is darker than the opening's median in the disc and inside the contour. (Letting the centre reach beyond
+    the contour, for an iris half under a lid, or scoring only the disc's part inside it, found the lashes and
+    lids instead: 3-5x the median error on our frames.)"""
+
+    def find(self, gray: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        openings, frames = _openings(gray, points)
+        pupils, shown = np.zeros((2, 2)), np.zeros(2)
+        yy, xx = np.mgrid[0:CROP, 0:CROP]
+        for e, (eye, frame) in enumerate(zip(openings, frames)):
+            if eye.inside.sum() < 4:
+                continue
+            mean = np.where(eye.inside > 0, eye.mean, np.inf)
+            y, x = np.unravel_index(int(np.argmin(mean)), mean.shape)
+            near = ((xx - x) ** 2 + (yy - y) ** 2 <= eye.radius**2) & (eye.inside > 0)
+            dark = np.clip(eye.level - eye.piece, 0, None) * near
+            at = np.array([x, y], dtype=np.float64)
+            if dark.sum() > 0:
+                at = np.array([(dark * xx).sum(), (dark * yy).sum()]) / dark.sum()
+            pupils[e] = to_image(frame, at)
+            shown[e] = eye.shown(np.array([x, y]))
+        return pupils, shown
