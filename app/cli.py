@@ -135,7 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", type=Path, required=True, help="track.jsonl")
     p.add_argument("--source", type=Path, help="source model (default: the sample ICT-FaceKit)")
     p.add_argument("--strict", action="store_true", help="refuse a recording with damaged frames (default: skip them)")
-    _calibration_flags(p)
+    _tracker_flags(p)
     p.set_defaults(run=cmd_track)
 
     p = verbs.add_parser("demo", help="run the whole product on the sample data (writes demo-output/)")
@@ -176,7 +176,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help="meshes drawn: full; visible (what a camera in front can see); reduced (that, decimated "
                             "to ~10k triangles, shaded like the full mesh); auto (default): reduced on a CPU "
                             "rasteriser such as llvmpipe, full on a GPU")
-        _calibration_flags(p)
+        _tracker_flags(p)
         p.set_defaults(run=cmd_session)
     return parser
 
@@ -433,11 +433,14 @@ def cmd_synth(args) -> int:
     return 0
 
 
-def _calibration_flags(p) -> None:
+def _tracker_flags(p) -> None:
     p.add_argument("--no-calibrate", dest="calibrate", action="store_false",
                    help="track with the source model as it is, not fitted to the user's face")
     p.add_argument("--calibrate-seconds", type=float, default=1.0, metavar="S",
                    help="seconds of neutral face at the start that calibration learns from (default 1)")
+    p.add_argument("--pupils", choices=("disc", "net", "off"), default="disc",
+                   help="how the gaze's pupils are found: the darkest iris-sized disc in each eye (default), "
+                        "OpenSeeFace's pupil network from the data folder, or not at all (no gaze)")
 
 
 def _calibration(args):
@@ -446,6 +449,13 @@ def _calibration(args):
     if args.calibrate_seconds <= 0:
         raise InputError(f"--calibrate-seconds {args.calibrate_seconds}: give a positive number of seconds")
     return CalibrationOptions(seconds=args.calibrate_seconds) if args.calibrate else None
+
+
+def _tracker_options(args) -> dict:
+    """The Tracker's calibration and pupil finder as the flags give them (the finder as a spec: it may go to a
+    tracker process)."""
+    pupils = {"disc": "disc", "off": None}.get(args.pupils) or data.gaze_model()
+    return {"calibration": _calibration(args), "pupils": pupils}
 
 
 def cmd_track(args) -> int:
@@ -457,7 +467,7 @@ def cmd_track(args) -> int:
     from .sources import load_source
 
     recording = open_recording(args.recording, strict=args.strict)
-    tracker = Tracker(load_source(args.source), calibration=_calibration(args))
+    tracker = Tracker(load_source(args.source), **_tracker_options(args))
     bar = Progress()
     tracked = 0
     frame_ms = []
@@ -623,7 +633,7 @@ def cmd_session(args) -> int:
     views = Views(ctx or headless_context(), source_model, rig, frames.intrinsics, lod=args.lod) \
         if needs_pictures else None
     # a live session keeps tracking with the template while the user's model is made; an offline render waits
-    tracker = TrackerProcess(source_model, calibration=_calibration(args), background=not every)
+    tracker = TrackerProcess(source_model, background=not every, **_tracker_options(args))
     try:
         stats = Session(frames, tracker, outputs, views, every_frame=every,
                         new_context=None if ctx else headless_context).run()

@@ -44,6 +44,15 @@ def ict_dir() -> Path:
     return path
 
 
+def gaze_model() -> Path:
+    """OpenSeeFace's pupil network (BSD-2-Clause), or a clear error saying how to get it."""
+    path = data_dir() / "models" / "openseeface" / "mnv3_gaze32_split_opt.onnx"
+    if not path.is_file():
+        raise InputError(f"no pupil network at {path}; set RETARGET_DATA to the sample-data folder or run "
+                         "'retarget data fetch' (or use --pupils disc)")
+    return path
+
+
 def avatar_path(name: str) -> Path:
     """The mesh of a sample avatar (demosthenes, goathead, nefertiti)."""
     folder = data_dir() / "avatars" / name

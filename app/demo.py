@@ -66,7 +66,7 @@ def run_demo(output: Path = Path("demo-output"), frames: int = 90, say=print) ->
     from render.images import save_png
     from render.sheet import contact_sheet
     from tracking.sources import Paced, open_recording
-    from tracking.synthetic import Synthetic, write_synthetic
+    from tracking.synthetic import PERFORMER, Synthetic, write_synthetic
     from tracking.process import TrackerProcess
 
     from .outputs import VideoOutput
@@ -103,7 +103,7 @@ def run_demo(output: Path = Path("demo-output"), frames: int = 90, say=print) ->
     if recordings:
         performance = recordings[0]
     else:  # rendered to a recording first (once; cached), so the session gets frames as a camera gives them
-        made = cache_dir() / f"demo-performance-{ict_key}-{frames}"
+        made = cache_dir() / f"demo-performance-{ict_key}-{frames}-{PERFORMER}"
         if not (made / "meta.json").is_file():
             shutil.rmtree(made, ignore_errors=True)
             partial = made.with_name(made.name + ".partial")

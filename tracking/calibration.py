@@ -147,19 +147,31 @@ def fit_neutral(model: BlendshapeModel, observations: NeutralObservations) -> np
     return neutral
 
 
-def landmark_offsets(model: BlendshapeModel, observations: NeutralObservations) -> np.ndarray:
+def landmark_offsets(model: BlendshapeModel, observations: NeutralObservations, facing_deg: float = 20.0,
+                     most_m: float = 0.005) -> np.ndarray:
     """Where the detector's landmarks sit on this face relative to `model`'s, `(51,3)` metres in the model's
     frame: per frame, the detected point is taken to the depth of the model's neutral landmark X = R ℓ + t
     along its ray, P = z_X K⁻¹(u, v, 1), and the offset is Rᵀ(P − X), across the image plane (depth at the
-    landmarks is left to the neutral fit); the median over the frames, zero for a landmark never seen."""
+    landmarks is left to the neutral fit); the median over the frames, zero for a landmark never seen.
+
+    Only frames whose face turns at most `facing_deg` from the camera count (if any do), and an offset over
+    `most_m` is taken for a detection gone wrong, not the detector's habit, and left out: on a performance that
+    turns its head 30° in the neutral second, in side light, an eye's points came out 8-11 mm off, and the
+    fitter read them as a blink held for the rest of the session (r(eyeBlink) 0.16)."""
     marks = model.landmark_positions()
-    offsets = []
+    offsets, facing = [], []
     for uv, r, t, k in observations.views:
         x = marks @ r.T + t
         offsets.append((k.unproject(uv[:, 0], uv[:, 1], x[:, 2]) - x) @ r)  # Rᵀ(P − X), row-wise
+        toward = -(r @ marks.mean(axis=0) + t)
+        facing.append(np.degrees(np.arccos(np.clip(r[:, 2] @ toward / np.linalg.norm(toward), -1, 1))))
     if not offsets:
         return np.zeros_like(marks)
-    return np.nan_to_num(np.nanmedian(np.array(offsets), axis=0))
+    offsets, facing = np.array(offsets), np.array(facing)
+    if (facing <= facing_deg).any():
+        offsets = offsets[facing <= facing_deg]
+    median = np.nan_to_num(np.nanmedian(offsets, axis=0))
+    return np.where((np.linalg.norm(median, axis=1) <= most_m)[:, None], median, 0.0)
 
 
 def calibrated_model(template: BlendshapeModel, neutral: np.ndarray) -> BlendshapeModel:

@@ -52,6 +52,7 @@ def evaluate(tracker, model: BlendshapeModel, sequence: list, region: np.ndarray
     shut = [model.index(n) for n in ("eyeBlink_L", "eyeBlink_R") if n in model.names]
     in_blinks = (wt[:, shut] > 0.5) if len(shut) == 2 and len(w) else np.zeros((len(w), 2), bool)
     return {
+        "fitted": w, "true": wt,  # (scored frames, k) each
         "gaze_deg": np.array(gaze).reshape(-1, 2),
         "look_down_in_blinks": np.abs(w[:, down] - wt[:, down])[in_blinks] if len(down) == 2 else np.zeros(0),
         "tracked": len(fitted_w), "lost": lost, "mae": float(np.abs(w - wt).mean()),

@@ -49,6 +49,8 @@ class FitWeights:
     pupil_px: float = 1.5          # pupil noise, pixels
     temporal_gaze: float = 2.0     # gaze jumps in 40 ms saccades: the eyeLook shapes' pull of the last frame
     hold_gaze: float = 1e4         # ... and where the pupil is hidden (the eye shuts), their pull toward it
+    conjugate: float = 20.0        # the eyes look the same way (a pull between the two eyes' weights for each
+                                   # direction): each eye's pupil is a pixel or two of noise, together less
     sparsity_gaze: float = 3.0     # the eyeLook shapes' L1 pull: enough that a look up and a look down (which
                                    # move the lids apart and together) do not both come on, no more: at the
                                    # others' 24 a 10° look would read as 0
@@ -132,11 +134,12 @@ class Fitter:
     """State-free fitting against a model: precomputes the landmark and sample-point bases once."""
 
     def __init__(self, model: BlendshapeModel, weights: FitWeights = FitWeights(), face_region: np.ndarray | None = None,
-                 seed: int = 0, landmark_offsets: np.ndarray | None = None):
+                 seed: int = 0, landmark_offsets: np.ndarray | None = None, gaze: bool = True):
         """`landmark_offsets` `(51,3)` (metres, model frame): where the detector's landmarks sit relative to the
-        model's on this face (`calibration.landmark_offsets`); they move with the head, not the expression."""
+        model's on this face (`calibration.landmark_offsets`); they move with the head, not the expression.
+        `gaze` False: no pupils will come, the eyeLook shapes are held at 0."""
         self.model, self.w = model, weights
-        self.eyes = Eyes.of(model)
+        self.eyes = Eyes.of(model) if gaze else None
         look = np.char.startswith(np.asarray(model.names, dtype=str), "eyeLook")
         unseen = np.isin(model.names, weights.unobserved) | (look if self.eyes is None else False)
         self.active = np.flatnonzero(~unseen)  # the shapes fitted
@@ -146,6 +149,16 @@ class Fitter:
         # which eye each fitted shape turns (0 left, 1 right, -1 neither)
         self.gaze_eye = np.where(look[self.active], np.char.endswith(names.astype(str), "_R").astype(int), -1)
         self.sparsity = np.where(self.gaze_eye >= 0, weights.sparsity_gaze, weights.sparsity)
+        # the eyes' pairs of shapes that turn them the same way: up with up, the left eye out with the right in
+        pairs = [(f"eyeLook{a}_L", f"eyeLook{b}_R") for a, b in (("Up", "Up"), ("Down", "Down"), ("Out", "In"),
+                                                                   ("In", "Out"))]
+        where = {n: i for i, n in enumerate(names)}
+        self.tie = np.zeros((self.k, self.k))
+        for a, b in pairs:
+            if a in where and b in where and self.eyes is not None:
+                i, j = where[a], where[b]
+                self.tie[[i, j], [i, j]] += weights.conjugate
+                self.tie[[i, j], [j, i]] -= weights.conjugate
         if self.eyes is not None:
             self.pb = np.moveaxis(self.eyes.pupil_deltas[self.active], 0, 2)  # (2,3,k)
         self.l0 = model.landmark_positions() + (0.0 if landmark_offsets is None else landmark_offsets)
@@ -239,6 +252,29 @@ class Fitter:
 
     # --- the fit ----------------------------------------------------------------------------------------
 
+    def _gaze(self, w, w_prev, temporal, shown, pupils, uv, uvp, r, t, k) -> np.ndarray:
+        """The eyeLook weights `(g,)` from the pupils alone, the two eyes pulled to look the same way; where a
+        pupil does not show, its eye's weights hold their last values (`temporal`).
+
+        A pixel of error under the pupil is 3° of gaze at half a metre. Each pupil is taken where it is seen,
+        less half of how far its eye's corners sit from where the fit puts them: the corners alone carry the
+        detector's errors (up to 5 px on a smile), the fitted head alone its pose's. On the benchmark's eight
+        performances (ad hoc): gaze 4.7° median / 15.8° p95 so, 4.8° / 15.1° against the fitted head alone,
+        4.8° / 18.5° against the corners alone."""
+        gaze = self.gaze_eye >= 0
+        h = np.diag(temporal[gaze]) + self.tie[np.ix_(gaze, gaze)]
+        g = temporal[gaze] * w_prev[gaze] - 0.5 * self.sparsity[gaze]
+        if shown.any():
+            pb = r @ self.pb[..., gaze]  # (2,3,g) camera-space pupil motion
+            xp = self.eyes.pupils @ r.T + t + pb @ w[gaze]
+            uvq, jq = self._project(xp, k)
+            seen = np.repeat(shown, 2)
+            ap = seen[:, None] * (jq @ pb).reshape(-1, gaze.sum()) / self.w.pupil_px
+            moved = (pupils[0] - uvq) - 0.5 * (uv[CORNERS].mean(axis=1) - uvp[CORNERS].mean(axis=1))
+            bp = seen * moved.ravel() / self.w.pupil_px + ap @ w[gaze]
+            h, g = h + ap.T @ ap, g + ap.T @ bp
+        return box_qp(h, g, w[gaze])
+
     def initial_pose(self, uv: np.ndarray, k: Intrinsics, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pose from the 2D landmarks alone (PnP on the current shape), with the model's face toward the camera."""
         from render.camera import MODEL_TO_CAMERA
@@ -327,22 +363,21 @@ class Fitter:
             if len(idx):
                 blocks_a.append(((n @ r)[:, None, :] @ self.vb[idx])[:, 0] / cfg.plane_m)  # nᵀ R VB
                 blocks_b.append(((q - (self.v0[idx] @ r.T + t)) * n).sum(axis=1) / cfg.plane_m)
-            if shown.any():
-                # each pupil against its eye's corners, seen and fitted: the rest of the head's pose and shape
-                # errors cancel (a pixel of them is 3° of gaze at half a metre)
-                xp = self.eyes.pupils @ r.T + t + (r @ self.pb) @ w
-                uvq, jq = self._project(xp, k)
-                ap = (jq @ (r @ self.pb)).reshape(-1, self.k) / cfg.pupil_px
-                seen_mid = uv[CORNERS].mean(axis=1)
-                fitted_mid = uvp[CORNERS].mean(axis=1)
-                seen = np.repeat(shown, 2)
-                blocks_a.append(seen[:, None] * ap)
-                blocks_b.append(seen * (((pupils[0] - seen_mid) - (uvq - fitted_mid)).ravel() / cfg.pupil_px + ap @ w))
             a = np.concatenate(blocks_a)
             b = np.concatenate(blocks_b)
-            h = a.T @ a + np.diag(temporal)
-            g = a.T @ b + temporal * w_prev - 0.5 * self.sparsity
-            w = box_qp(h, g, w)
+            rest = np.ones(self.k, bool)
+            if self.eyes is not None:
+                # gaze first, from the pupils alone: the lids, which the eyeLook shapes move too, then see it
+                # fixed, so a closing lid cannot be read as a look down (nor a look down as a blink). Solved
+                # together (ad hoc, one performance): r(blink) 0.85/0.74 and eyeLookDown off by 0.74 in blinks;
+                # so, 0.91/0.91 and 0.33
+                rest = self.gaze_eye < 0
+                w[~rest] = self._gaze(w, w_prev, temporal, shown, pupils, uv, uvp, r, t, k)
+                b = b - a[:, ~rest] @ w[~rest]
+                a = a[:, rest]
+            h = a.T @ a + np.diag(temporal[rest])
+            g = a.T @ b + temporal[rest] * w_prev[rest] - 0.5 * self.sparsity[rest]
+            w[rest] = box_qp(h, g, w[rest])
         x = self.landmarks3d(w) @ r.T + t
         uvp, _ = self._project(x, k)
         weights = np.zeros(self.model.n_shapes)

@@ -19,10 +19,13 @@ alike.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Protocol
 
 import cv2
 import numpy as np
+
+from keyshapes.errors import InputError
 
 # dlib's eye points: the subject's left eye is 42-47 (on the image's right), outer corner first
 EYES = {"left": (45, 42, range(42, 48)), "right": (36, 39, range(36, 42))}
@@ -65,6 +68,19 @@ def _openings(gray: np.ndarray, points: np.ndarray):
         gray = cv2.cvtColor(gray, cv2.COLOR_RGB2GRAY)
     pieces, frames = crops(gray, points)
     return [_Opening(p, f, points[list(c)]) for p, f, (_, _, c) in zip(pieces, frames, EYES.values())], frames
+
+
+def pupil_finder(spec) -> "PupilFinder | None":
+    """The finder a spec names: None (no gaze), "disc" (`DarkestDisc`) or the path of the network's .onnx file
+    (`GazeNet`). A spec, not a finder, is what crosses to a tracker's process (an onnxruntime session does not)."""
+    if spec is None or not isinstance(spec, (str, Path)):
+        return spec
+    if spec == "disc":
+        return DarkestDisc()
+    path = Path(spec)
+    if path.suffix != ".onnx" or not path.is_file():
+        raise InputError(f"{spec}: pupils are found by 'disc' or by a pupil network's .onnx file, and this is neither")
+    return GazeNet(path)
 
 
 def crop_frames(points: np.ndarray) -> list[np.ndarray]:
@@ -152,6 +168,12 @@ class DarkestDisc:
             at = np.array([x, y], dtype=np.float64)
             if dark.sum() > 0:
                 at = np.array([(dark * xx).sum(), (dark * yy).sum()]) / dark.sum()
+            # the pupil itself, darker still, where the iris's disc is partly under a lid
+            small = cv2.blur(eye.piece, (3, 3))
+            near_iris = ((xx - at[0]) ** 2 + (yy - at[1]) ** 2 <= (0.8 * eye.radius) ** 2) & (eye.inside > 0)
+            if near_iris.any():
+                py, px = np.unravel_index(int(np.argmin(np.where(near_iris, small, np.inf))), small.shape)
+                at = np.array([px, py], dtype=np.float64)
             pupils[e] = to_image(frame, at)
             shown[e] = eye.shown(np.array([x, y]))
         return pupils, shown

@@ -24,6 +24,7 @@ from render.camera import Intrinsics, model_to_camera
 from .eyes import Eyes, eyeballs, look_weights, turning_eyes
 from .frames import RGBDFrame
 
+PERFORMER = "person-1"  # names what `Synthetic` renders: a cache of rendered performances keys on it
 SKIN, LIPS, BROWS = (0.80, 0.60, 0.50), (0.66, 0.33, 0.33), (0.24, 0.17, 0.13)
 PART_COLORS = {
     "mouth_socket": (0.35, 0.12, 0.12), "gums_and_tongue": (0.72, 0.34, 0.36), "teeth": (0.93, 0.91, 0.84),

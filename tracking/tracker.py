@@ -25,9 +25,10 @@ from keyshapes.model import BlendshapeModel
 from .calibration import CalibrationOptions, NeutralObservations, calibrated_model, fit_neutral, landmark_offsets
 from .detector import Dlib68
 from .filters import OneEuro
+from .eyes import Eyes
 from .fitter import FitWeights, Fitter
 from .frames import RGBDFrame
-from .pupils import DarkestDisc, PupilFinder
+from .pupils import pupil_finder
 
 
 @dataclass(frozen=True)
@@ -48,12 +49,13 @@ class Tracker:
     def __init__(self, model: BlendshapeModel, detector=None, fit_weights: FitWeights = FitWeights(),
                  options: TrackerOptions = TrackerOptions(), face_region: np.ndarray | None = None,
                  calibration: CalibrationOptions | None = None, background: bool = False,
-                 pupils: PupilFinder | None = DarkestDisc()):
+                 pupils="disc"):
         """`calibration` None tracks with `model` as it is; otherwise the user's own model is made from the first
         `calibration.seconds` of tracked frames (`background`: in a thread, for live sessions). `pupils` finds
-        the pupils for the gaze (None: no gaze, the eyeLook shapes stay 0)."""
+        the pupils for the gaze: a `PupilFinder` or what `pupils.pupil_finder` makes one of ("disc", a network's
+        .onnx path; None: no gaze, the eyeLook shapes stay 0)."""
         self.template = model
-        self.detector, self.pupils = detector, pupils
+        self.detector, self.pupils = detector, pupil_finder(pupils)
         self.fit_weights, self.face_region = fit_weights, face_region
         self._use(model)
         self.options = options
@@ -81,7 +83,9 @@ class Tracker:
 
     def _use(self, model: BlendshapeModel, landmark_offsets: np.ndarray | None = None) -> None:
         self.model = model
-        self.fitter = Fitter(model, self.fit_weights, face_region=self.face_region, landmark_offsets=landmark_offsets)
+        self.fitter = Fitter(model, self.fit_weights, face_region=self.face_region, landmark_offsets=landmark_offsets,
+                             gaze=self.pupils is not None)
+        self.eyes = Eyes.of(model)
 
     def _calibrate(self, frame: RGBDFrame, fit, uv: np.ndarray) -> None:
         """Collect neutral frames, then make the user's model (once) and switch the fitter to it."""
@@ -183,7 +187,9 @@ class Tracker:
                 return self._lost(frame, timings, start, stale)
             points, spread = found
             spread = spread[17:]
-            if self.pupils is not None:
+            # while calibration collects the neutral face the eyes look ahead: a pupil misread there (a head turned
+            # far, a lid low) would bend the lids' landmark offsets it learns
+            if self.pupils is not None and self.observations is None:
                 t = time.perf_counter()
                 pupils = self.pupils.find(gray, points)
                 timings["pupils"] = 1000 * (time.perf_counter() - t)
@@ -233,7 +239,7 @@ class Tracker:
 
     def _record(self, frame, status, rotation, translation, weights, points, timings, start, stale, pupils=None):
         timings["total"] = 1000 * (time.perf_counter() - start)
-        eyes = self.fitter.eyes
+        eyes = self.eyes
         record = {
             "frame": frame.index, "timestamp_ns": frame.timestamp_ns, "status": status,
             "pose": {"R": np.asarray(rotation).tolist(), "t": np.asarray(translation).tolist()},

@@ -1,0 +1,106 @@
+"""Eyes and gaze: the eyeballs' turns, the pupils in rendered frames, and the tracker's gaze against the truth."""
+
+import numpy as np
+import pytest
+
+from keyshapes.parts import face_frame
+from tracking.eyes import Eyes, PUPIL_DEGREES, angles, eyeballs, look_weights, turning_eyes
+from tracking.calibration import CalibrationOptions
+from tracking.evaluation import evaluate
+from tracking.pupils import CROP, DarkestDisc, crop_frames, to_image
+from tracking.synthetic import Synthetic
+from tracking.tracker import Tracker
+
+FACE = np.arange(0, 9409)
+
+
+@pytest.fixture(scope="module")
+def looking(ict):
+    """A person looking about for three seconds (after the lead-in second), blinking at frames 82-83."""
+    return list(Synthetic(ict, frames=90, seed=7))
+
+
+def test_look_weights_turn_the_eyes_by_the_angles_asked(ict):
+    eyes = Eyes.of(ict)
+    frame = face_frame(ict.landmark_positions())
+    straight = angles(eyes.directions(np.zeros(ict.n_shapes)), frame)
+    for yaw, pitch in ((15, 0), (-20, 0), (0, 10), (0, -20), (12, -8)):
+        w = look_weights(ict.names, np.array([yaw]), np.array([pitch]))[0]
+        got = angles(eyes.directions(w), frame) - straight
+        # weights blend the turns' vertex motions linearly, which shortens a turn a little (the chord)
+        np.testing.assert_allclose(got, [[yaw, pitch]] * 2, atol=1.6)
+
+
+def test_the_rendered_eyeballs_turn_as_the_pupil_model_says(ict):
+    turned = turning_eyes(ict)
+    eyes = Eyes.of(ict)
+    frame = face_frame(ict.landmark_positions())
+    w = look_weights(ict.names, np.array([18.0]), np.array([-9.0]))[0]
+    moved = turned.evaluate(w)
+    for k, idx in enumerate(eyeballs(ict).values()):
+        ball = ict.neutral[idx]
+        toward = (ball - eyes.centres[k]) / np.linalg.norm(ball - eyes.centres[k], axis=1, keepdims=True)
+        cap = toward @ frame[2] > np.cos(np.radians(PUPIL_DEGREES))
+        np.testing.assert_allclose(moved[idx][cap].mean(axis=0), eyes.pupil_points(w)[k], atol=1e-12)
+    skin = np.flatnonzero(ict.surface)
+    np.testing.assert_array_equal(moved[skin], ict.evaluate(w)[skin])  # the lids move as ICT's shapes say
+
+
+def test_crops_map_back_to_the_image():
+    rng = np.random.default_rng(0)
+    points = rng.uniform(100, 300, (68, 2))
+    points[[36, 39, 42, 45]] = [[150, 200], [180, 202], [210, 201], [240, 198]]
+    for frame in crop_frames(points):
+        xy = rng.uniform(0, CROP, 2)
+        np.testing.assert_allclose(frame[:, :2] @ to_image(frame, xy) + frame[:, 2], xy, atol=1e-9)
+    left, right = crop_frames(points)
+    # both eyes' outer corners land on the crop's left (the left eye is mirrored)
+    assert (left[:, :2] @ points[45] + left[:, 2])[0] < CROP / 2
+    assert (right[:, :2] @ points[36] + right[:, 2])[0] < CROP / 2
+
+
+def test_pupils_are_found_where_the_truth_has_them(ict, looking):
+    eyes, finder = Eyes.of(ict), DarkestDisc()
+    errors, shut_shown, open_shown = [], [], []
+    for frame, truth in looking:
+        w = ict.weight_vector(truth["weights"])
+        r, t = np.array(truth["pose"]["R"]), np.array(truth["pose"]["t"])
+        marks = frame.intrinsics.project(ict.landmark_positions(ict.evaluate(w)) @ r.T + t)
+        points = np.vstack([np.zeros((17, 2)), marks])
+        pupils, shown = finder.find(frame.color, points)
+        true = frame.intrinsics.project(eyes.pupil_points(w) @ r.T + t)
+        width = np.linalg.norm(points[45] - points[42])
+        blink = min(truth["weights"]["eyeBlink_L"], truth["weights"]["eyeBlink_R"])
+        if blink > 0.7:
+            shut_shown.append(shown.max())
+        elif blink < 0.1:
+            errors.append(np.linalg.norm(pupils - true, axis=1) / width)
+            open_shown.append(shown.min())
+    # on these frames: median 0.03 eye widths (under a pixel); a shut eye shows no pupil
+    assert np.median(errors) < 0.08, np.median(errors)
+    assert shut_shown and max(shut_shown) < 0.3 and np.median(open_shown) > 0.8, (shut_shown, np.median(open_shown))
+
+
+def test_the_tracker_follows_the_gaze(ict):
+    frames = list(Synthetic(ict, frames=90, seed=12))  # looks 16° away most of the time
+    errors = {}
+    for pupils in ("disc", None):
+        tracker = Tracker(ict, face_region=FACE, calibration=CalibrationOptions(), pupils=pupils)
+        r = evaluate(tracker, ict, frames, FACE, skip=31)
+        assert not r["lost"]
+        errors[pupils] = r["gaze_deg"]
+    # followed: 2.7° median, 6.7° p95 over these 59 frames; with the eyes held ahead: 15.8°, 21.4°. (On other short
+    # performances it does less well, once worse than holding ahead: the benchmark scores eight long ones.)
+    g = errors["disc"]
+    assert np.median(g) < 5.0 and np.percentile(g, 95) < 12.0, (np.median(g), np.percentile(g, 95))
+    assert np.median(g) < 0.5 * np.median(errors[None])
+
+
+def test_without_a_pupil_finder_the_eyes_look_ahead(ict, looking):
+    tracker = Tracker(ict, face_region=FACE, pupils=None)
+    records = [tracker.track(frame) for frame, _ in looking[30:40]]
+    ahead = Eyes.of(ict).directions(np.zeros(ict.n_shapes))
+    for rec in records:
+        assert all(rec["weights"][n] == 0.0 for n in rec["weights"] if n.startswith("eyeLook"))
+        np.testing.assert_allclose([rec["gaze"]["left"], rec["gaze"]["right"]], ahead, atol=1e-5)
+        assert "pupils2d" not in rec
