@@ -173,7 +173,7 @@ def annotate(image: np.ndarray, record: dict, lines: list) -> np.ndarray:
         rotation = np.asarray(record["pose"]["R"])
         for (u, v), side in zip(record["pupils2d"], ("left", "right")):
             look = rotation @ np.asarray(record["gaze"][side])  # in the camera: x right, y down, z away
-            tip = (int(round(u + 60 * look[0])), int(round(v + 60 * look[1])))
+            tip = (int(round(u + 40 * look[0])), int(round(v + 40 * look[1])))
             cv2.line(out, (int(round(u)), int(round(v))), tip, (255, 200, 40), 1, cv2.LINE_AA)
             cv2.circle(out, (int(round(u)), int(round(v))), 2, (255, 200, 40), -1, cv2.LINE_AA)
     for i, text in enumerate(lines):

@@ -62,6 +62,8 @@ def test_landmark_offsets_recover_a_detectors_bias(ict, sequence):
     rng = np.random.default_rng(3)
     bias = rng.normal(0, 0.002, (51, 3))
     bias[:, 2] = 0  # across the image plane of a face looking at the camera: depth is the neutral fit's
+    bias *= np.minimum(1, 0.004 / np.linalg.norm(bias, axis=1))[:, None]  # a habit of a few millimetres
+    bias[20] = (0.008, 0, 0)  # and one detection gone wrong: no habit, left out
     observations = NeutralObservations(ict, FACE)
     for frame, truth in sequence[:30]:
         r, t = np.array(truth["pose"]["R"]), np.array(truth["pose"]["t"])
@@ -69,6 +71,8 @@ def test_landmark_offsets_recover_a_detectors_bias(ict, sequence):
         uv[rng.random(51) < 0.1] = np.nan  # a landmark missing now and then
         observations.add(frame, r, t, image_landmarks=uv)
     found = landmark_offsets(ict, observations)
+    assert not found[20].any()
+    bias[20] = 0
     # the head turns by up to 30 degrees, so the measured offsets lean a little out of the x-y plane
     assert np.abs(found[:, :2] - bias[:, :2]).max() < 0.3 * np.abs(bias[:, :2]).max()
     assert np.linalg.norm(found - bias, axis=1).mean() < 0.2 * np.linalg.norm(bias, axis=1).mean()

@@ -97,6 +97,8 @@ def test_the_tracker_follows_the_gaze(ict):
 
 
 def test_without_a_pupil_finder_the_eyes_look_ahead(ict, looking):
+    seeing = Tracker(ict, face_region=FACE)
+    assert all(len(seeing.track(frame)["pupils2d"]) == 2 for frame, _ in looking[30:33])
     tracker = Tracker(ict, face_region=FACE, pupils=None)
     records = [tracker.track(frame) for frame, _ in looking[30:40]]
     ahead = Eyes.of(ict).directions(np.zeros(ict.n_shapes))

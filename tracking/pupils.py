@@ -10,7 +10,11 @@ Two implement it:
 - `GazeNet`: OpenSeeFace's pupil network (`mnv3_gaze32_split_opt.onnx`, BSD-2-Clause, trained on real eyes),
   run with onnxruntime on both eyes in one call;
 - `DarkestDisc`: the classical answer, the place inside the eye's contour where a disc the size of the iris is
-  darkest, refined to the centroid of the darkness in it.
+  darkest, then the darkest spot near it, the pupil itself.
+
+On our frames with dlib's points (ad hoc, 120 frames, open eyes): `DarkestDisc` 0.03 eye widths median error
+(under a pixel), 0.6 ms for both eyes; the network 0.09 on colour crops, 0.14 on grey ones, 1.9 ms. The tracker
+uses `DarkestDisc` unless told (`--pupils net`): the network was trained on real eyes, which these are not.
 
 Both use the same crop (OpenSeeFace's): the image turned about the outer corner so the corners are level, a box
 centred between them 2.8 corner half-distances wide and 2.4 high, the subject's left eye mirrored so both look
@@ -31,8 +35,6 @@ from keyshapes.errors import InputError
 EYES = {"left": (45, 42, range(42, 48)), "right": (36, 39, range(36, 42))}
 CROP = 32
 MEAN, STD = np.array([0.485, 0.456, 0.406]), np.array([0.229, 0.224, 0.225])
-
-
 SHOWN_CONTRAST = 0.12  # an iris disc this much darker than the opening's median (or more) shows wholly
 
 
@@ -119,8 +121,8 @@ def crops(image: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, list[np.nd
 
 class GazeNet:
     """OpenSeeFace's pupil network (the models folder's README holds its contract, checked here on rendered
-    eyes: the decoded pupils land on the drawn ones). It was trained on colour crops; the tracker hands it grey
-    ones (the tracker process gets the grey image only), which it reads as well on our frames."""
+    eyes: the decoded pupils land near the drawn ones). It was trained on colour crops; in a session it gets
+    grey ones (the tracker process is sent the grey image only), which cost it accuracy on our frames."""
 
     def __init__(self, path):
         import onnxruntime
@@ -150,9 +152,11 @@ class GazeNet:
 
 class DarkestDisc:
     """Where a disc the size of the iris centred inside the eye's contour is darkest, refined to the centroid of
-    what is darker than the opening's median in the disc and inside the contour. (Letting the centre reach beyond
-    the contour, for an iris half under a lid, or scoring only the disc's part inside it, found the lashes and
-    lids instead: 3-5x the median error on our frames.)"""
+    what is darker than the opening's median in the disc and inside the contour, then the darkest 3x3 spot within
+    0.8 iris radii of that: the pupil. The iris's disc alone sinks when a lid covers its top (on a performance
+    that looks up, 0.082 eye widths median error; with the pupil step 0.029). Letting the disc's centre reach
+    beyond the contour, or scoring only the disc's part inside it, found the lashes and lids instead (3-5x the
+    median error)."""
 
     def find(self, gray: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         openings, frames = _openings(gray, points)
