@@ -1,9 +1,11 @@
 """Synthetic RGB-D sequences with ground truth: the source model rendered through a scripted performance
-(talking, blinks, smiles, jaw, brows, head turns up to ±30° and moves), with an OAK/Kinect-like depth noise model.
+(talking, blinks, smiles, jaw, brows, gaze, head turns up to ±30° and moves), with an OAK/Kinect-like depth noise
+model.
 
-The head is painted (skin, lips, brows, eyes, teeth) so that the 68-point face detector finds it in the colour
-image; the depth is the renderer's, degraded by noise growing with z², quantisation, and holes at grazing angles
-and depth edges.
+The head is painted as a person (a skin tone with blotches, lid margins, irises and pupils; `painted`) so that face
+detectors trained on real faces read it as one, and filmed as a camera would (a room behind, changing light,
+shot noise, motion blur); the depth is the renderer's, degraded by noise growing with z², quantisation, and holes
+at grazing angles and depth edges. The plain painting of earlier versions stays, to compare with.
 """
 
 from __future__ import annotations

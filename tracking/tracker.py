@@ -24,8 +24,8 @@ from keyshapes.model import BlendshapeModel
 
 from .calibration import CalibrationOptions, NeutralObservations, calibrated_model, fit_neutral, landmark_offsets
 from .detector import Dlib68
-from .filters import OneEuro
 from .eyes import Eyes
+from .filters import OneEuro
 from .fitter import FitWeights, Fitter
 from .frames import RGBDFrame
 from .pupils import pupil_finder
@@ -239,7 +239,6 @@ class Tracker:
 
     def _record(self, frame, status, rotation, translation, weights, points, timings, start, stale, pupils=None):
         timings["total"] = 1000 * (time.perf_counter() - start)
-        eyes = self.eyes
         record = {
             "frame": frame.index, "timestamp_ns": frame.timestamp_ns, "status": status,
             "pose": {"R": np.asarray(rotation).tolist(), "t": np.asarray(translation).tolist()},
@@ -248,8 +247,8 @@ class Tracker:
                                                          for p in points],
             "timings_ms": {k: round(v, 3) for k, v in timings.items()},
         }
-        if eyes is not None:  # each eye's gaze in the head's (the model's) frame, +z ahead
-            record["gaze"] = dict(zip(("left", "right"), np.round(eyes.directions(weights), 5).tolist()))
+        if self.eyes is not None:  # each eye's gaze in the head's (the model's) frame, +z ahead
+            record["gaze"] = dict(zip(("left", "right"), np.round(self.eyes.directions(weights), 5).tolist()))
         if pupils is not None:
             record["pupils2d"] = np.round(pupils, 2).tolist()
         if not stale:
