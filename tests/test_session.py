@@ -387,3 +387,17 @@ def test_an_arkit_named_whole_body_avatar_is_driven_and_framed_on_its_head(ict, 
               "weights": {"jawOpen": 1.0}}
     opened = views.make(frame, record, [], wanted={"avatar"})["avatar"]
     assert (np.abs(opened.astype(int) - still.astype(int)).sum(axis=2) > 30).sum() > 500
+
+
+def test_the_camera_view_draws_where_each_eye_looks():
+    from app.outputs import annotate
+    from render.camera import MODEL_TO_CAMERA
+
+    image = np.zeros((100, 200, 3), np.uint8)
+    # the head facing the camera; the left eye looks to the subject's left, the right eye up
+    record = {"status": "tracked", "pose": {"R": MODEL_TO_CAMERA.tolist(), "t": [0, 0, 0.5]},
+              "gaze": {"left": [0.6, 0.0, 0.8], "right": [0.0, 0.6, 0.8]}, "pupils2d": [[100, 50], [40, 50]]}
+    drawn = annotate(image, record, []).any(axis=2)
+    # facing the camera, the subject's left is the image's right, and up is up the image
+    assert drawn[50, 115:120].all() and not drawn[50, 80:95].any()
+    assert drawn[30:35, 40].all() and not drawn[55:70, 40].any()
