@@ -182,8 +182,9 @@ def eye_turns(eyeball: np.ndarray, names: list, frame: np.ndarray, side: str,
              "In": (y, -1 if side == "left" else 1)}
     for i, name in enumerate(names):
         if name.startswith("eyeLook") and name.endswith(suffix):
-            axis, sign = turns[name[len("eyeLook"):-2]]
-            r = _turn(axis, sign * EYE_LOOK_DEGREES[name[len("eyeLook"):-2]])
+            direction = name[len("eyeLook"):-2]
+            axis, sign = turns[direction]
+            r = _turn(axis, sign * EYE_LOOK_DEGREES[direction])
             out[i] = (eyeball - centre) @ r.T + centre - eyeball
     return out
 

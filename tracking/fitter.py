@@ -154,8 +154,8 @@ class Fitter:
                                                                    ("In", "Out"))]
         where = {n: i for i, n in enumerate(names)}
         self.tie = np.zeros((self.k, self.k))
-        for a, b in pairs:
-            if a in where and b in where and self.eyes is not None:
+        for a, b in pairs if self.eyes is not None else []:
+            if a in where and b in where:
                 i, j = where[a], where[b]
                 self.tie[[i, j], [i, j]] += weights.conjugate
                 self.tie[[i, j], [j, i]] -= weights.conjugate

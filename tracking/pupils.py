@@ -64,12 +64,11 @@ class _Opening:
         return float(np.clip((self.level - self.mean[y, x]) / max(self.level, 1.0) / SHOWN_CONTRAST, 0, 1))
 
 
-def _openings(gray: np.ndarray, points: np.ndarray):
-    """Both eyes' crops as `_Opening`s, with their affine maps."""
-    if gray.ndim == 3:
-        gray = cv2.cvtColor(gray, cv2.COLOR_RGB2GRAY)
-    pieces, frames = crops(gray, points)
-    return [_Opening(p, f, points[list(c)]) for p, f, (_, _, c) in zip(pieces, frames, EYES.values())], frames
+def _openings(pieces: np.ndarray, frames: list, points: np.ndarray) -> list:
+    """Both eyes' crops (grey or colour, from `crops`) as `_Opening`s."""
+    if pieces.ndim == 4:
+        pieces = [cv2.cvtColor(p, cv2.COLOR_RGB2GRAY) for p in pieces]
+    return [_Opening(p, f, points[list(c)]) for p, f, (_, _, c) in zip(pieces, frames, EYES.values())]
 
 
 def pupil_finder(spec) -> "PupilFinder | None":
@@ -134,7 +133,7 @@ class GazeNet:
 
     def find(self, gray: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         pieces, frames = crops(gray, points)
-        openings, _ = _openings(gray, points)
+        openings = _openings(pieces, frames, points)
         rgb = np.repeat(pieces[..., None], 3, axis=3) if pieces.ndim == 3 else pieces
         x = ((rgb / 255.0 - MEAN) / STD).astype(np.float32).transpose(0, 3, 2, 1)  # (eye, channel, x, y)
         out = self.session.run(["output"], {"input": np.ascontiguousarray(x)})[0]  # (2, 3, 8, 8)
@@ -159,7 +158,8 @@ class DarkestDisc:
     median error)."""
 
     def find(self, gray: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        openings, frames = _openings(gray, points)
+        pieces, frames = crops(gray, points)
+        openings = _openings(pieces, frames, points)
         pupils, shown = np.zeros((2, 2)), np.zeros(2)
         yy, xx = np.mgrid[0:CROP, 0:CROP]
         for e, (eye, frame) in enumerate(zip(openings, frames)):

@@ -42,7 +42,7 @@ PUPIL_DEG, IRIS_DEG = 8.0, 23.0
 
 def painted(model: BlendshapeModel, seed: int | None = None) -> BlendshapeModel:
     """The ICT model with vertex colours (skin, lips, brows, eyes, teeth), without its see-through meshes.
-    With a `seed`, a person: one of a few skin tones with blotches and pores, darker lid margins, an iris of one of
+    With a `seed`, a person: one of a few skin tones with blotches and per-vertex grain, darker lid margins, an iris of one of
     a few colours with a limbus and a black pupil; without, the plain painting of earlier sequences (white
     eyeballs), kept to compare with."""
     rng = None if seed is None else np.random.default_rng(seed)
@@ -70,7 +70,7 @@ def painted(model: BlendshapeModel, seed: int | None = None) -> BlendshapeModel:
 
 
 def _person(model: BlendshapeModel, colors: np.ndarray, front_skin: np.ndarray, rng) -> np.ndarray:
-    """Skin blotches and pores, lid margins, irises and pupils over the plain painting."""
+    """Skin blotches and grain, lid margins, irises and pupils over the plain painting."""
     v = model.neutral
     blotch = sum(np.sin(v @ rng.normal(0, 2 * np.pi / 0.03, 3) + rng.uniform(0, 2 * np.pi)) for _ in range(4)) / 4
     skin = model.surface
@@ -346,7 +346,7 @@ def _light_path(rng: np.random.Generator, t: np.ndarray) -> list:
     keys = np.stack([np.sin(a) * np.cos(e), -np.sin(e), -np.cos(a) * np.cos(e)], axis=1)
     # warm to neutral: a fit of black-body white points, normalised to green
     warm = np.clip((6500 - kelvin) / 3500, 0, 1)
-    colors = np.stack([1 + 0.0 * warm, 1 - 0.17 * warm, 1 - 0.45 * warm], axis=1) * strength[:, None]
+    colors = np.stack([np.ones_like(warm), 1 - 0.17 * warm, 1 - 0.45 * warm], axis=1) * strength[:, None]
     return list(zip(keys, colors))
 
 
@@ -361,8 +361,9 @@ def _filmed(color: np.ndarray, head: np.ndarray, room: np.ndarray, motion: np.nd
         d = motion / length
         for s in np.linspace(-length / 2, length / 2, 2 * size):
             kernel[int(round(c + s * d[1])), int(round(c + s * d[0]))] += 1
-        color = cv2.filter2D(color, -1, kernel / kernel.sum())
-        head = cv2.filter2D(head.astype(np.float64), -1, kernel / kernel.sum())
+        kernel /= kernel.sum()
+        color = cv2.filter2D(color, -1, kernel)
+        head = cv2.filter2D(head.astype(np.float64), -1, kernel)
     else:
         head = head.astype(np.float64)
     out = head[..., None] * color + (1 - head[..., None]) * room

@@ -85,7 +85,7 @@ class Tracker:
         self.model = model
         self.fitter = Fitter(model, self.fit_weights, face_region=self.face_region, landmark_offsets=landmark_offsets,
                              gaze=self.pupils is not None)
-        self.eyes = Eyes.of(model)
+        self.eyes = self.fitter.eyes or Eyes.of(model)  # gaze is reported even where it is not fitted
 
     def _calibrate(self, frame: RGBDFrame, fit, uv: np.ndarray) -> None:
         """Collect neutral frames, then make the user's model (once) and switch the fitter to it."""
