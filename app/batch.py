@@ -1,8 +1,8 @@
 """`retarget batch`: key shapes for a whole catalogue of avatars, on this machine or on a Ray cluster.
 
 Each avatar is one Ray task that calls `generate_one`, the same pipeline `retarget keyshapes` runs. The source
-model goes into Ray's object store once; each worker process builds its prepared `Source` from it on its first
-task and keeps it. Without an address a local Ray starts with one worker per core (on 127.0.0.1, no dashboard,
+model is prepared for transfer once, while Ray starts, and goes into Ray's object store; each worker process
+reads it from there on its first task (its arrays shared, not copied) and keeps it. Without an address a local Ray starts with one worker per core (on 127.0.0.1, no dashboard,
 no usage statistics); with one, the batch joins that cluster, whose nodes need the package installed and the
 catalogue's paths readable.
 
@@ -16,10 +16,11 @@ from __future__ import annotations
 
 import csv
 import json
-from collections import Counter
 import os
 import resource
 import time
+from collections import Counter
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -143,12 +144,10 @@ def _remote_task():
 
     @ray.remote(max_retries=RETRIES, retry_exceptions=False)
     def generate_rig(boxed_ref, item, method, names):
-        from keyshapes.pipeline import Source
-
         ref = boxed_ref[0]  # boxed, so Ray hands over the reference and this worker resolves it only once
         key = ref.hex()
         if key not in _SOURCES:
-            _SOURCES[key] = Source(ray.get(ref))
+            _SOURCES[key] = ray.get(ref)
         return generate_one(_SOURCES[key], item, method, names)
 
     return generate_rig
@@ -181,12 +180,17 @@ def run(items: list[Item], source_model, workers: int, address: str | None = Non
     """Every item's report row, in catalogue order: up-to-date rigs are skipped, the rest run as Ray tasks.
     `progress(done, failed, total)` after each finished avatar. Ctrl-C cancels what is still running."""
     rows = {i: it.row("skipped") for i, it in enumerate(items) if it.up_to_date()}
-    # biggest first: the last task to finish is then a small one, and no worker idles while one big rig runs
-    todo = sorted((i for i in range(len(items)) if i not in rows), key=lambda i: -_size(items[i].avatar))
+    todo = [i for i in task_order(items) if i not in rows]
     if todo:
-        ray = start_ray(address, workers)
+        from keyshapes.pipeline import Source
+
+        # the source is prepared here while Ray starts (its processes mostly wait on one another), once, instead
+        # of by every worker on its first task; the workers share it from the object store
+        with ThreadPoolExecutor(1) as pool:
+            prepared = pool.submit(lambda: Source(source_model).prepare())
+            ray = start_ray(address, workers)
+            source_ref = ray.put(prepared.result())
         task = _remote_task()
-        source_ref = ray.put(source_model)
         pending = {task.remote([source_ref], items[i], method, names): i for i in todo}
         failed = 0
         try:
@@ -214,11 +218,17 @@ def run(items: list[Item], source_model, workers: int, address: str | None = Non
     return [rows[i] for i in range(len(items))]
 
 
-def _size(path: Path) -> int:
-    try:
-        return path.stat().st_size
-    except OSError:
-        return 0
+def task_order(items: list[Item]) -> list[int]:
+    """The order the avatars are given to the workers: biggest mesh file first, so the last task to finish is a
+    small one and no worker idles while one big rig runs."""
+
+    def size(path: Path) -> int:
+        try:
+            return path.stat().st_size
+        except OSError:
+            return 0
+
+    return sorted(range(len(items)), key=lambda i: -size(items[i].avatar))
 
 
 class Interrupted(KeyboardInterrupt):

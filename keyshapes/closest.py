@@ -60,17 +60,28 @@ class Surface:
     """A triangle surface that answers closest-valid-point queries. Build once per surface, query many times."""
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray):
-        import open3d as o3d
-
         self.vertices = np.asarray(vertices, dtype=np.float64)
         self.faces = np.asarray(faces, dtype=np.int64)
         self.normals = face_normals(self.vertices, self.faces)
         self.centroids = self.vertices[self.faces].mean(axis=1)
-        self._scene = o3d.t.geometry.RaycastingScene()
-        self._scene.add_triangles(
-            o3d.core.Tensor(self.vertices.astype(np.float32)), o3d.core.Tensor(self.faces.astype(np.uint32))
-        )
         self._tree = cKDTree(self.centroids)
+        self._scene = self._raycasting_scene()
+
+    def _raycasting_scene(self):
+        import open3d as o3d
+
+        scene = o3d.t.geometry.RaycastingScene()
+        scene.add_triangles(o3d.core.Tensor(self.vertices.astype(np.float32)),
+                            o3d.core.Tensor(self.faces.astype(np.uint32)))
+        return scene
+
+    # open3d's scene does not pickle: a Surface sent to another process (a batch's workers) builds it again there
+    def __getstate__(self):
+        return {k: v for k, v in self.__dict__.items() if k != "_scene"}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._scene = self._raycasting_scene()
 
     @cached_property
     def graph(self):

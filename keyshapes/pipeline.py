@@ -108,8 +108,8 @@ def correspond(vertices: np.ndarray, faces: np.ndarray, registered: np.ndarray, 
 
 
 class Source:
-    """The source model prepared for transfer: its skin surface, landmark motion, and (for Sumner's method, on
-    first use) the gradients of every key shape."""
+    """The source model prepared for transfer: its skin surface, landmark motion, and (on first use, or at
+    `prepare`) its jaw's motion and the gradients of every key shape."""
 
     def __init__(self, model: BlendshapeModel):
         if model.landmarks is None or model.n_shapes == 0:
@@ -121,6 +121,11 @@ class Source:
         self.landmarks = model.landmark_positions()
         self.area = float(face_areas(model.neutral, self.faces).mean())
         self.landmark_motion = model.landmark_deltas()
+
+    def prepare(self) -> "Source":
+        """Compute now what is otherwise made on first use, so that copies of it (in a batch's workers) need not."""
+        self.jaw, self.gradients, self.surface.mean_edge  # noqa: B018 (cached properties)
+        return self
 
     @cached_property
     def jaw(self) -> tuple[np.ndarray, np.ndarray] | None:

@@ -145,3 +145,20 @@ def test_arkit_names_are_the_52_exactly(skin):
     np.testing.assert_array_equal(rig.deltas[rig.index("jawLeft")], skin.deltas[skin.index("jawLeft")])
     np.testing.assert_array_equal(rig.deltas[rig.index("eyeBlinkLeft")], skin.deltas[skin.index("eyeBlink_L")])
 
+
+
+def test_a_prepared_source_sent_to_a_worker_makes_the_same_rig(ict, shelf):
+    """The batch prepares the source once and pickles it to its workers (open3d's scene built again there)."""
+    import pickle
+
+    from keyshapes.landmarks import load_landmarks
+    from keyshapes.model_io import load_model
+    from keyshapes.pipeline import Source, generate
+
+    avatar = load_model(shelf / "a2.obj")
+    avatar.landmarks = load_landmarks(shelf / "a2.json", avatar.faces, avatar.n_vertices)
+    sent = pickle.loads(pickle.dumps(Source(ict).prepare(), protocol=5))
+    assert "gradients" in vars(sent) and "jaw" in vars(sent)  # made before sending, not again in the worker
+    here, _ = generate(avatar, Source(ict))
+    there, _ = generate(avatar, sent)
+    np.testing.assert_array_equal(there.deltas, here.deltas)
