@@ -18,3 +18,34 @@ def headless_context():
             f"cannot create a headless OpenGL context ({str(exc).splitlines()[0][:120]}); "
             f"install the EGL/GL libraries: apt-get install {EGL_PACKAGES}"
         ) from None
+
+
+def _gl_finish():
+    """glFinish from the system's GL dispatch library, called through ctypes, or None where there is none."""
+    import ctypes
+
+    for name in ("libOpenGL.so.0", "libGL.so.1"):
+        try:
+            return ctypes.CDLL(name).glFinish
+        except (OSError, AttributeError):
+            continue
+    return None
+
+
+_FINISH = []
+
+
+def finish(ctx) -> None:
+    """Wait until the GL work issued so far is done, without holding Python's lock meanwhile.
+
+    moderngl keeps the lock while the driver waits (moderngl PR #723 would release it), so a session's tracker
+    thread stalled behind every read-back: a CPU rasteriser spends most of a frame's GL time there (ad hoc, the
+    avatar at 640x480 on llvmpipe: 3.5 of 8 ms). ctypes lets the lock go around a foreign call; the reads
+    that follow then find the pixels ready. The call acts on the thread's current context, which is the one
+    moderngl draws with."""
+    if not _FINISH:
+        _FINISH.append(_gl_finish())
+    if _FINISH[0] is None:
+        ctx.finish()
+    else:
+        _FINISH[0]()

@@ -23,6 +23,7 @@ import numpy as np
 from keyshapes.model import BlendshapeModel
 
 from .camera import Intrinsics
+from .context import finish
 
 TEX_WIDTH = 1024
 CLAY = (0.78, 0.72, 0.66)
@@ -285,6 +286,7 @@ class Renderer:
         self.ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE)  # the quad must cover every texel
         self._bind(self._blend_prog, self._blend_inputs)
         self._quad.render(moderngl.TRIANGLE_STRIP)
+        finish(self.ctx)
         self._blend_fbo.read_into(self.positions, components=4, attachment=0, dtype="f4")
         self._blend_fbo.read_into(self.vertex_normals, components=4, attachment=1, dtype="f4")
 
@@ -310,6 +312,7 @@ class Renderer:
     def read_color(self) -> np.ndarray:
         """The last frame as `(H,W,3)` uint8 RGB, row 0 at the top."""
         w, h = self.intrinsics.width, self.intrinsics.height
+        finish(self.ctx)
         return np.frombuffer(self.fbo.read(components=3, attachment=0), dtype=np.uint8).reshape(h, w, 3)
 
     def read_depth(self) -> np.ndarray:
@@ -322,6 +325,7 @@ class Renderer:
         if self.depth_range is None:
             raise RuntimeError("read_depth() reads the last frame: draw() one first")
         w, h = self.intrinsics.width, self.intrinsics.height
+        finish(self.ctx)
         d = np.frombuffer(self.fbo.read(components=1, attachment=-1, dtype="f4"), dtype=np.float32).reshape(h, w)
         near, far = (np.float32(x) for x in self.depth_range)
         z = (2 * far * near) / ((far + near) - (2 * d - 1) * (far - near))
