@@ -202,3 +202,39 @@ def test_a_calibrated_model_is_carried_onto_the_same_reduced_mesh(ict):
     a, b = lod(skin).model, lod(wider).model
     np.testing.assert_allclose(b.neutral, a.neutral * [1.1, 1.0, 1.0], atol=1e-9)  # the same points of the surface
     np.testing.assert_array_equal(a.faces, b.faces)
+
+
+def test_waiting_for_the_render_lets_other_threads_run(ctx, ict, mixed):
+    """A session's tracker thread runs while the main thread waits for llvmpipe: moderngl's own finish holds
+    Python's lock, so another thread gets only the moment before the call (here: a quarter of the wait)."""
+    import threading
+    import time
+
+    from render.context import finish
+
+    k = Intrinsics.from_fov(1280, 960, 40)
+    r = Renderer(ctx, ict, k, blend="cpu")  # no read-back inside draw(): the whole frame is still to rasterise
+    pose = look_at_model(ict.neutral[ict.surface], k)
+    counts, stop = [0], threading.Event()
+
+    def spin():
+        while not stop.is_set():
+            counts[0] += 1
+
+    spinner = threading.Thread(target=spin)
+    spinner.start()
+    try:
+        shares = []
+        for _ in range(5):
+            before, t = counts[0], time.perf_counter()
+            time.sleep(0.02)  # the spinner's rate with the lock free
+            rate = (counts[0] - before) / (time.perf_counter() - t)
+            r.draw(mixed, *pose)
+            before, t = counts[0], time.perf_counter()
+            finish(ctx)
+            shares.append((counts[0] - before) / (rate * (time.perf_counter() - t)))
+    finally:
+        stop.set()
+        spinner.join()
+    assert np.median(shares) > 0.5, shares
+    assert r.read_color().max() > 0  # and the frame was drawn
