@@ -2,10 +2,11 @@
 
 Why a process and not a thread: dlib's detector and shape predictor and moderngl's calls keep Python's global
 lock while they work, so in one process the tracking and the rendering take turns on one core however many
-there are. Here the session's track stage sends each frame down a pipe and waits (without the lock) for the
-record, while the child tracks on the other core. A frame is ~2 MB (640x480 colour + float depth): about a
-millisecond to pickle and send. The child's BLAS runs on one thread: its matrices are small (57 weights), and
-OpenBLAS's idle threads spin on the cores the renderer needs.
+there are. Here the session's track stage hands each frame to the child and waits (without the lock) for the
+record, while the child tracks on the other core. The frame's grey image and depth (1.5 MB at 640x480) go
+through shared memory and only a short message down the pipe: pickled down it they took 2.3-2.8 ms a frame on
+this machine (ad hoc, in a session), the parent holding the lock to pickle them. The child's BLAS runs on one
+thread: its matrices are small (57 weights), and OpenBLAS's idle threads spin on the cores the renderer needs.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import time
+from multiprocessing import shared_memory
 
 import cv2
 import numpy as np
@@ -35,12 +37,18 @@ def _serve(conn, model, kwargs, calibrated=None) -> None:
         return
     conn.send(("ready", None))
     model = tracker.model
+    slot = None
     while True:
         message = conn.recv()
         if message is None:
             break
-        gray, depth, intrinsics, timestamp_ns, index, landmarks = message
+        name, shape, intrinsics, timestamp_ns, index, landmarks = message
         try:
+            if slot is None or slot.name != name:  # the first frame, or frames of another size
+                if slot is not None:
+                    slot.close()
+                slot = FrameSlot.attach(name, shape)
+            gray, depth = slot.gray, slot.depth  # the parent writes the slot again only after this record
             # the colour the frame must have, as a view of the grey (no copy): the tracker reads only `gray`
             frame = RGBDFrame(np.broadcast_to(gray[..., None], gray.shape + (3,)), depth, intrinsics, timestamp_ns,
                               index)
@@ -54,6 +62,33 @@ def _serve(conn, model, kwargs, calibrated=None) -> None:
     conn.close()
 
 
+class FrameSlot:
+    """One frame's grey image `(H,W)` uint8 and depth `(H,W)` float32 in shared memory, made by the parent
+    (`FrameSlot(shape)`, which also unlinks it) and attached by the child by name."""
+
+    def __init__(self, shape: tuple, name: str | None = None):
+        self.shape = tuple(shape)
+        n = self.shape[0] * self.shape[1]
+        self._depth_at = -(-n // 64) * 64  # the depth's float32s aligned after the grey bytes
+        size = self._depth_at + 4 * n
+        self.memory = shared_memory.SharedMemory(name=name, create=name is None, size=size if name is None else 0)
+        self.name = self.memory.name
+        self.gray = np.ndarray(self.shape, np.uint8, self.memory.buf)
+        self.depth = np.ndarray(self.shape, np.float32, self.memory.buf, offset=self._depth_at)
+
+    @classmethod
+    def attach(cls, name: str, shape: tuple) -> "FrameSlot":
+        # (Python 3.11 registers an attached block with the resource tracker too; a spawned child shares its
+        # parent's tracker, so that is the parent's own registration, which its unlink removes)
+        return cls(shape, name)
+
+    def close(self, unlink: bool = False) -> None:
+        del self.gray, self.depth  # views of the buffer, which cannot close while they exist
+        self.memory.close()
+        if unlink:
+            self.memory.unlink()
+
+
 class TrackerProcess:
     """`Tracker(model, **kwargs)` run in a child process; `track(frame)` returns its record, `close()` ends it.
     `model` is the one the child tracks with: the template, then the user's once calibrated.
@@ -65,6 +100,7 @@ class TrackerProcess:
     def __init__(self, model: BlendshapeModel, **kwargs):
         self.model, self._template, self._kwargs, self._calibrated = model, model, kwargs, None
         self.restarts, self.recoveries_s = 0, []
+        self._slot = None
         self._start()
 
     def _start(self) -> None:
@@ -98,10 +134,17 @@ class TrackerProcess:
             self.model = payload[0]
 
     def track(self, frame: RGBDFrame, landmarks=None) -> dict:
-        gray = cv2.cvtColor(frame.color, cv2.COLOR_RGB2GRAY)
+        shape = frame.depth.shape
+        if self._slot is None or self._slot.shape != shape:
+            if self._slot is not None:
+                self._slot.close(unlink=True)
+            self._slot = FrameSlot(shape)
+        cv2.cvtColor(frame.color, cv2.COLOR_RGB2GRAY, dst=self._slot.gray)
+        np.copyto(self._slot.depth, frame.depth)
         for attempt in range(2):
             try:
-                self._conn.send((gray, frame.depth, frame.intrinsics, frame.timestamp_ns, frame.index, landmarks))
+                self._conn.send((self._slot.name, shape, frame.intrinsics, frame.timestamp_ns, frame.index,
+                                 landmarks))
                 return self._receive()
             except (ChildDied, BrokenPipeError, ConnectionResetError):
                 if attempt:
@@ -123,6 +166,9 @@ class TrackerProcess:
             if self._process.is_alive():
                 self._process.terminate()
         self._conn.close()
+        if self._slot is not None:
+            self._slot.close(unlink=True)
+            self._slot = None
 
 
 class ChildDied(RuntimeError):
