@@ -85,17 +85,19 @@ def main():
         for r in rows:
             name = Path(r["avatar"]).name  # the same in every round's folder
             direct[name] = min(direct.get(name, float("inf")), r["seconds"])
-        walls, peak = {}, 0
+        walls, busy, peak = {}, {}, 0
         for workers in (1, 2):
             wall, rows, finished = on_ray(fresh(items, f"ray{workers}-{k}"), model, workers)
             walls[workers], peak = wall, max(peak, *(r["peak_mb"] for r in rows))
+            busy[workers] = sum(r["seconds"] for r in rows)
             if workers == 1:
                 first, last = finished[0], wall - finished[-1]
                 for name, a, b in zip(order[1:], finished, finished[1:]):
                     ray_gap[name] = min(ray_gap.get(name, float("inf")), b - a)
         rounds.append(dict(direct=direct_wall, walls=walls, first=first, stop=last))
         print(f"round {k + 1}: direct {direct_wall:5.1f} s, Ray 1 worker {walls[1]:5.1f} s, 2 workers "
-              f"{walls[2]:5.1f} s (Ray's start included); speed-up {walls[1] / walls[2]:.2f}x; worker peak {peak} MB")
+              f"{walls[2]:5.1f} s (Ray's start included); speed-up {walls[1] / walls[2]:.2f}x; worker peak {peak} MB; "
+              f"two tasks side by side each took {100 * (busy[2] / busy[1] - 1):+.0f} % longer")
 
     # Ray's time beyond the pipeline's, from the 1-worker runs: once a batch, to the first result less that
     # avatar's direct time (Ray's start, the worker's imports, its prepared source) and after the last result
