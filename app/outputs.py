@@ -9,6 +9,9 @@ from __future__ import annotations
 import errno
 import math
 import os
+import queue
+import threading
+import time
 from pathlib import Path
 
 import cv2
@@ -42,6 +45,11 @@ class FramesOutput:
 class VideoOutput:
     """An MP4 of one picture through OpenCV's writer, written to a temporary name and renamed on close.
 
+    The frames are encoded on a thread of the output's own (OpenCV lets Python's lock go while it encodes), so
+    the session renders the next frame meanwhile: a 1600x480 side-by-side frame took ~8 ms to encode here, which
+    the session's main thread no longer waits for (two frames may wait; a third waits for room). `busy_s` holds
+    each frame's encoding time. An error the encoder meets is raised by the next `write` (or `close`).
+
     OpenCV's writer does not report a full disk: it drops the frames and, with no room for the index written
     at the end, leaves a file nothing plays. So the output watches the free space and, when less than
     `RESERVE_FRAMES` frames' worth (or 4 MB) is left, closes the video while it still can and raises ENOSPC:
@@ -58,9 +66,34 @@ class VideoOutput:
         self._tmp = self.path.with_name(f".{self.path.stem}.part{self.path.suffix}")
         self.writer = None
         self.count = 0
+        self.busy_s = []
+        self._queue, self._thread, self._error = queue.Queue(maxsize=2), None, None
 
     def write(self, item: dict) -> None:
-        image = item[self.picture]
+        self._raise()
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._encode_all, name=f"encode {self.path.name}", daemon=True)
+            self._thread.start()
+        self._queue.put(item[self.picture])  # a new array each frame: the session does not write into it again
+
+    def _raise(self) -> None:
+        error, self._error = self._error, None
+        if error is not None:
+            raise error
+
+    def _encode_all(self) -> None:
+        failed = False
+        while (image := self._queue.get()) is not None:
+            if failed:
+                continue  # after an error, only drained: the session drops this output at its next write
+            t = time.perf_counter()
+            try:
+                self._encode(image)
+            except (OSError, InputError) as exc:
+                self._error, failed = exc, True
+            self.busy_s.append(time.perf_counter() - t)
+
+    def _encode(self, image: np.ndarray) -> None:
         if self.writer is None:
             fourcc = cv2.VideoWriter_fourcc(*("mp4v" if self.path.suffix.lower() == ".mp4" else "MJPG"))
             self.writer = cv2.VideoWriter(str(self._tmp), fourcc, self.fps, (image.shape[1], image.shape[0]))
@@ -71,10 +104,10 @@ class VideoOutput:
         disk = os.statvfs(self._tmp.parent)
         size = self._tmp.stat().st_size if self._tmp.exists() else 0
         if disk.f_bavail * disk.f_frsize < max(4 << 20, self.RESERVE_FRAMES * size / self.count):
-            self.close()
+            self._finish()
             raise OSError(errno.ENOSPC, f"the disk is nearly full; {self.path} closed after {self.count} frames")
 
-    def close(self) -> None:
+    def _finish(self) -> None:
         """Finish the file: renamed into place when it has frames, removed when it has none."""
         if self.writer is not None:
             self.writer.release()
@@ -83,6 +116,15 @@ class VideoOutput:
                 self._tmp.replace(self.path)
             else:
                 self._tmp.unlink(missing_ok=True)
+
+    def close(self) -> None:
+        """Encode what is waiting, finish the file, and raise an error not yet raised."""
+        if self._thread is not None:
+            self._queue.put(None)
+            self._thread.join()
+            self._thread = None
+        self._finish()
+        self._raise()
 
 
 def head_pose_unity(record: dict) -> tuple[list, list]:

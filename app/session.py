@@ -1,7 +1,7 @@
 """Live and replay sessions: capture -> track -> render -> outputs, concurrently.
 
 Capture and tracking run on their own threads; rendering and the outputs on the calling thread (it owns the GL
-context). Queues between stages hold one item: a stage that falls behind finds only the newest frame and the
+context), a video's encoding on the output's own thread (its time is the "encode" stage). Queues between stages hold one item: a stage that falls behind finds only the newest frame and the
 stale ones are dropped and counted, so latency does not build up. With `every_frame` the queues block instead
 (offline renders of a recording). Ctrl-C ends the session cleanly: sources closed, files flushed.
 """
@@ -195,6 +195,7 @@ class Session:
     def __init__(self, source, tracker, outputs: list, views: Views | None = None, every_frame: bool = False,
                  report=print, report_every_s: float = 1.0, max_frames: int | None = None, new_context=None):
         self.source, self.tracker, self.outputs, self.views = source, tracker, outputs, views
+        self._all_outputs = list(outputs)  # `outputs` loses those that fail
         self.new_context = new_context  # makes a GL context when the views' one is lost (headless sessions)
         self.every_frame, self.report, self.report_every_s = every_frame, report, report_every_s
         self.max_frames = max_frames
@@ -340,6 +341,9 @@ class Session:
                     output.close()
                 except OSError as exc:
                     self._drop(output, exc)
+        for output in self._all_outputs:  # outputs that work on a thread of their own (video encoders)
+            if getattr(output, "busy_s", None):
+                self.stats.stages.setdefault("encode", []).extend(output.busy_s)
         if self.errors:
             raise self.errors[0]
         return self.stats

@@ -335,6 +335,7 @@ def test_a_full_disk_stops_its_video_alone_and_the_video_plays(ict, rig, recordi
     n = 0
     while cap.read()[0]:
         n += 1
+    cap.release()  # before the disk is unmounted
     assert n == video.count == 1  # stopped at the first frame that found the disk nearly full, and it plays
 
 
