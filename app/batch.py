@@ -2,9 +2,9 @@
 
 Each avatar is one Ray task that calls `generate_one`, the same pipeline `retarget keyshapes` runs. The source
 model is prepared for transfer once, while Ray starts, and goes into Ray's object store; each worker process
-reads it from there on its first task (its arrays shared, not copied) and keeps it. Without an address a local Ray starts with one worker per core (on 127.0.0.1, no dashboard,
-no usage statistics); with one, the batch joins that cluster, whose nodes need the package installed and the
-catalogue's paths readable.
+reads it from there on its first task (its arrays shared, not copied) and keeps it. Without an address a local
+Ray starts with one worker per core (on 127.0.0.1, no dashboard, no usage statistics); with one, the batch joins
+that cluster, whose nodes need the package installed and the catalogue's paths readable.
 
 Safe to stop and to rerun: every rig is written to a temporary name and renamed, an avatar whose rig is newer
 than its mesh and landmarks is skipped, a bad avatar fails alone with one line in the report, a task whose

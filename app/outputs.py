@@ -89,7 +89,7 @@ class VideoOutput:
             t = time.perf_counter()
             try:
                 self._encode(image)
-            except (OSError, InputError) as exc:
+            except Exception as exc:  # any: a thread that died here would leave `write` waiting for room
                 self._error, failed = exc, True
             self.busy_s.append(time.perf_counter() - t)
 

@@ -39,8 +39,8 @@ def finish(ctx) -> None:
     """Wait until the GL work issued so far is done, without holding Python's lock meanwhile.
 
     moderngl keeps the lock while the driver waits (moderngl PR #723 would release it), so a session's tracker
-    thread stalled behind every read-back: a CPU rasteriser spends most of a frame's GL time there (ad hoc, the
-    avatar at 640x480 on llvmpipe: 3.5 of 8 ms). ctypes lets the lock go around a foreign call; the reads
+    thread stalled behind every read-back, where a CPU rasteriser spends about half a frame's GL time (ad hoc,
+    the avatar at 640x480 on llvmpipe: 3.5 of 8 ms). ctypes lets the lock go around a foreign call; the reads
     that follow then find the pixels ready. The call acts on the thread's current context, which is the one
     moderngl draws with."""
     if not _FINISH:
