@@ -402,3 +402,22 @@ def test_the_camera_view_draws_where_each_eye_looks():
     # facing the camera, the subject's left is the image's right, and up is up the image
     assert drawn[50, 115:120].all() and not drawn[50, 80:95].any()
     assert drawn[30:35, 40].all() and not drawn[55:70, 40].any()
+
+
+def test_an_encoder_error_comes_back_on_a_later_write(tmp_path, monkeypatch):
+    """The video encodes on its own thread: what goes wrong there is raised by a later write, and writes
+    after it neither hang (the thread goes on draining) nor encode."""
+    video = VideoOutput(tmp_path / "v.mp4", picture="p")
+    frame = {"p": np.zeros((48, 64, 3), np.uint8)}
+    calls = []
+
+    def broken(image):
+        calls.append(image.shape)
+        raise RuntimeError("the encoder broke")
+
+    monkeypatch.setattr(video, "_encode", broken)
+    with pytest.raises(RuntimeError, match="encoder broke"):
+        for _ in range(20):
+            video.write(frame)
+    video.close()  # already raised: closing says nothing more
+    assert calls == [(48, 64, 3)] and not (tmp_path / "v.mp4").exists()
