@@ -178,7 +178,7 @@ class Views:
             if tracked:
                 drawn_rgb = self.fit_renderer.read_color()
                 # lit skin is never black, the background is: its grey is the mask (no depth read needed), and
-                # OpenCV copies under it in a tenth of a millisecond where numpy's masked copy took six
+                # OpenCV copies under it in a tenth of a millisecond where numpy's masked copy took six (ad hoc)
                 drawn = cv2.cvtColor(drawn_rgb, cv2.COLOR_RGB2GRAY)
                 cv2.copyTo(cv2.addWeighted(frame.color, 0.35, drawn_rgb, 0.65, 0.0), drawn, fit)
             pictures["fit"] = fit

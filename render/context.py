@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 from keyshapes.errors import InputError
 
 EGL_PACKAGES = "libegl1 libegl-mesa0 libgl1-mesa-dri libgl1"
@@ -20,6 +22,7 @@ def headless_context():
         ) from None
 
 
+@functools.cache
 def _gl_finish():
     """glFinish from the system's GL dispatch library, called through ctypes, or None where there is none."""
     import ctypes
@@ -32,9 +35,6 @@ def _gl_finish():
     return None
 
 
-_FINISH = []
-
-
 def finish(ctx) -> None:
     """Wait until the GL work issued so far is done, without holding Python's lock meanwhile.
 
@@ -43,9 +43,8 @@ def finish(ctx) -> None:
     the avatar at 640x480 on llvmpipe: 3.5 of 8 ms). ctypes lets the lock go around a foreign call; the reads
     that follow then find the pixels ready. The call acts on the thread's current context, which is the one
     moderngl draws with."""
-    if not _FINISH:
-        _FINISH.append(_gl_finish())
-    if _FINISH[0] is None:
+    gl_finish = _gl_finish()
+    if gl_finish is None:
         ctx.finish()
     else:
-        _FINISH[0]()
+        gl_finish()

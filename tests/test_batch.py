@@ -146,7 +146,6 @@ def test_arkit_names_are_the_52_exactly(skin):
     np.testing.assert_array_equal(rig.deltas[rig.index("eyeBlinkLeft")], skin.deltas[skin.index("eyeBlink_L")])
 
 
-
 def test_a_prepared_source_sent_to_a_worker_makes_the_same_rig(ict, shelf):
     """The batch prepares the source once and pickles it to its workers (open3d's scene built again there)."""
     import pickle

@@ -69,12 +69,12 @@ class FrameSlot:
     def __init__(self, shape: tuple, name: str | None = None):
         self.shape = tuple(shape)
         n = self.shape[0] * self.shape[1]
-        self._depth_at = -(-n // 64) * 64  # the depth's float32s aligned after the grey bytes
-        size = self._depth_at + 4 * n
-        self.memory = shared_memory.SharedMemory(name=name, create=name is None, size=size if name is None else 0)
+        depth_at = -(-n // 64) * 64  # the depth's float32s aligned after the grey bytes
+        self.memory = shared_memory.SharedMemory(name=name, create=name is None,
+                                                 size=depth_at + 4 * n if name is None else 0)
         self.name = self.memory.name
         self.gray = np.ndarray(self.shape, np.uint8, self.memory.buf)
-        self.depth = np.ndarray(self.shape, np.float32, self.memory.buf, offset=self._depth_at)
+        self.depth = np.ndarray(self.shape, np.float32, self.memory.buf, offset=depth_at)
 
     @classmethod
     def attach(cls, name: str, shape: tuple) -> "FrameSlot":
