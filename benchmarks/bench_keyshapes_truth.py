@@ -4,7 +4,10 @@ paper method beside Sumner's. Truth = the warp applied to the identity's own exp
 
 Per avatar and method: mean and median relative error over the shapes that move the skin (drift included), the
 mean with each shape's mean translation removed, the eyelid gap left at eyeBlink (0 = shut; the truth's in
-brackets), jawOpen's opening over the truth's, and the five worst shapes. Then the issue's checks.
+brackets), jawOpen's opening over the truth's, and the five worst shapes; for a remeshed avatar also `at full`,
+the same method's full-resolution answer sampled at the remeshed vertices and scored against the same truth
+(`groundtruth.sampled_at`: remeshing changes which points a mean over vertices counts). Then the issue's checks,
+the change remeshing makes both ways: mean against mean, and at the same points.
 
 `--sheets DIR` also writes paper | sumner | truth sheets of the first identity's cartoon, muzzle and muzzle with
 side-facing eyes (three-quarter view) there: the README's pictures.
@@ -18,7 +21,7 @@ from common import machine, private_cache
 private_cache()
 machine()
 from app.data import ict_dir  # noqa: E402
-from keyshapes.groundtruth import WARPS, case, identity_skin, relative_errors  # noqa: E402
+from keyshapes.groundtruth import WARPS, case, identity_skin, relative_errors, sampled_at  # noqa: E402
 from keyshapes.ict import load_ict  # noqa: E402
 from keyshapes.pipeline import Options, Source, generate  # noqa: E402
 from keyshapes.quality import blink_ratio, jaw_ratio  # noqa: E402
@@ -33,11 +36,16 @@ SHEET_SHAPES = ["eyeBlink_L", "jawOpen", "mouthFunnel", "mouthSmile_L", "browInn
 TARGETS = {"none": 0.08, "cartoon": 0.20, "muzzle": 0.35}
 
 
-def measure(c, source, method, rigs):
+def measure(c, source, method, rigs, full=None):
+    """The figures of one avatar and method; `full` = (case, rig) of the same avatar at full resolution."""
     rig, _ = generate(c.avatar, source, Options(method=method))
     rigs[method] = rig
     movers = c.movers
     e = relative_errors(rig.deltas, c.truth)[movers]
+    at_full = None
+    if full is not None:
+        full_case, full_rig = full
+        at_full = relative_errors(sampled_at(full_case.avatar, full_rig.deltas, c.avatar.neutral), c.truth)[movers]
     centred = relative_errors(rig.deltas, c.truth, centred=True)[movers]
     names = np.array(c.names)[movers]
     truth = c.truth_model()
@@ -47,6 +55,7 @@ def measure(c, source, method, rigs):
         "truth_blink": blink_ratio(truth, "eyeBlink_L", "L"),
         "jaw": jaw_ratio(rig) / jaw_ratio(truth),
         "worst": [(names[i], e[i]) for i in np.argsort(e)[::-1][:5]],
+        "at_full": None if at_full is None else at_full.mean(),
     }
 
 
@@ -66,19 +75,24 @@ def main():
     source = Source(model)
     rows = {}
     print(f"{'identity':8s} {'avatar':22s} {'method':6s} {'mean':>6s} {'median':>6s} {'centred':>7s} "
-          f"{'blink L/R (truth)':>18s} {'jaw/truth':>9s}  worst five")
+          f"{'blink L/R (truth)':>18s} {'jaw/truth':>9s} {'at full':>7s}  worst five")
     for identity in IDENTITIES:
         skin = identity_skin(model, ict_dir(), identity)
         for warp in [None, *WARPS]:
+            full = {}
             for fraction in (None, 1 / 3):
                 c = case(skin, warp, fraction)
                 rigs = {}
                 for method in ("paper", "sumner"):
-                    r = rows[identity, warp or "none", fraction, method] = measure(c, source, method, rigs)
+                    r = rows[identity, warp or "none", fraction, method] = measure(
+                        c, source, method, rigs, None if fraction is None else full[method])
                     worst = ", ".join(f"{n} {v:.2f}" for n, v in r["worst"])
+                    at_full = "" if r["at_full"] is None else f"{r['at_full']:.3f}"
                     print(f"{identity:<8d} {c.name:22s} {method:6s} {r['mean']:6.3f} {r['median']:6.3f} "
                           f"{r['centred']:7.3f} {r['blink'][0]:6.2f}/{r['blink'][1]:5.2f} ({r['truth_blink']:.2f}) "
-                          f"{r['jaw']:9.2f}  {worst}", flush=True)
+                          f"{r['jaw']:9.2f} {at_full:>7s}  {worst}", flush=True)
+                if fraction is None:
+                    full = {method: (c, rig) for method, rig in rigs.items()}
                 if SHEETS and identity == IDENTITIES[0] and fraction is None and warp in ("cartoon", "muzzle",
                                                                                              "muzzle_side_eyes"):
                     sheet(f"{SHEETS}/truth-{warp.replace('_', '-')}.png", [rigs["paper"], rigs["sumner"],
@@ -91,7 +105,8 @@ def main():
         notes = [f"{r['mean'] / sumner:.2f}x sumner"]
         if fraction is not None:
             full = rows[identity, warp, None, "paper"]["mean"]
-            notes.append(f"remeshing changes the mean by {100 * (r['mean'] - full) / full:+.0f} %")
+            notes.append(f"remeshing changes the mean by {100 * (r['mean'] - full) / full:+.0f} %, "
+                         f"at the same points by {100 * (r['mean'] - r['at_full']) / r['at_full']:+.0f} %")
         if warp in TARGETS:
             notes.append(f"target {TARGETS[warp]:.2f} {'met' if r['mean'] <= TARGETS[warp] else 'MISSED'}")
         blink_ok = max(r["blink"]) <= 0.2

@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from .solver import Factorised
+
 
 def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """Unit normals `(m,3)`; zero for degenerate faces."""
@@ -129,15 +131,17 @@ def smoothness_operator(faces: np.ndarray) -> sp.csr_matrix:
     return sp.kron(d, sp.identity(3), format="csr")
 
 
-def local_maps(rest: np.ndarray, deformed: np.ndarray, faces: np.ndarray, smoothing: int = 5,
+def local_maps(rest: np.ndarray, deformed: np.ndarray, faces: np.ndarray, radius: float = 0.0,
                limits: tuple = (0.25, 4.0)) -> np.ndarray:
     """Per face the linear map `(m,3,3)` taking `rest`'s triangle onto `deformed`'s: ``[e1 e2 ν] ⁻¹`` of eq. 5,
     but with Sumner & Popović's fourth vertex ``ν = n / √|n|`` (n the unnormalised normal), which scales like a
     length, so a uniformly scaled face gives a uniform scale and not a squashed normal.
 
-    The maps are averaged over adjacent faces `smoothing` times (a registration's tangential slide is noise at
-    the scale of one face) and their singular values clipped to `limits`, with reflections removed: a folded
-    or collapsed face of the registration would otherwise carry a deformation out of all proportion.
+    The maps are smoothed over `radius` (a length; a registration's tangential slide is noise at the scale of a
+    few faces) by one implicit heat step on `deformed`, ``(A + t L) X = A X₀`` with lumped vertex areas A, the
+    cotangent Laplacian L and ``t = radius²``: the same surface meshed coarsely or unevenly is smoothed over the
+    same distance, not over more of it as a count of neighbour hops would be. Singular values are then clipped to `limits` and reflections removed: a folded or collapsed
+    face of the registration would otherwise carry a deformation out of all proportion.
     """
     def scaled_frames(v):
         e1, e2 = v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]]
@@ -148,16 +152,37 @@ def local_maps(rest: np.ndarray, deformed: np.ndarray, faces: np.ndarray, smooth
     ok = np.abs(np.linalg.det(a)) > 1e-300
     maps = np.broadcast_to(np.eye(3), (len(faces), 3, 3)).copy()
     maps[ok] = b[ok] @ np.linalg.inv(a[ok])
-    m = len(faces)
-    if smoothing:
-        pairs = face_adjacency(faces)
-        adj = sp.coo_matrix((np.ones(2 * len(pairs)), (np.r_[pairs[:, 0], pairs[:, 1]], np.r_[pairs[:, 1], pairs[:, 0]])),
-                            shape=(m, m)).tocsr() + sp.identity(m, format="csr")
-        adj = sp.diags(1.0 / np.asarray(adj.sum(axis=1)).ravel()) @ adj
-        flat = maps.reshape(m, 9)
-        for _ in range(smoothing):
-            flat = adj @ flat
-        maps = flat.reshape(m, 3, 3)
+    if radius > 0:
+        maps = _heat_smoothed(maps, deformed, faces, radius**2)
     u, s, vt = np.linalg.svd(maps)
     u[:, :, 2] *= np.sign(np.linalg.det(u @ vt))[:, None]  # a reflection keeps its size but loses its flip
     return (u * np.clip(s, *limits)[:, None, :]) @ vt
+
+
+def _heat_smoothed(values: np.ndarray, vertices: np.ndarray, faces: np.ndarray, t: float) -> np.ndarray:
+    """Per-face values `(m, ...)` after one implicit heat step of time `t` (a length squared) on the vertices."""
+    n, m = len(vertices), len(faces)
+    share = sp.csr_matrix((np.repeat(face_areas(vertices, faces) / 3, 3), (faces.ravel(), np.repeat(np.arange(m), 3))),
+                          shape=(n, m))
+    mass = np.asarray(share.sum(axis=1)).ravel()
+    floor = 1e-9 * mass.mean()  # a vertex no face uses keeps a well-posed row
+    smoothed = Factorised(sp.diags(mass + floor) + t * cotangent_laplacian(vertices, faces)).solve(
+        share @ values.reshape(m, -1))
+    return smoothed[faces].mean(axis=1).reshape(values.shape)
+
+
+def cotangent_laplacian(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
+    """The linear finite-element stiffness matrix `(n,n)`: ``½ (cot α + cot β)`` per edge, positive
+    semi-definite on any mesh (a degenerate face adds nothing)."""
+    n = len(vertices)
+    rows, cols, vals = [], [], []
+    for k in range(3):
+        a, b, c = faces[:, k], faces[:, (k + 1) % 3], faces[:, (k + 2) % 3]
+        u, w = vertices[b] - vertices[a], vertices[c] - vertices[a]
+        area2 = np.linalg.norm(np.cross(u, w), axis=1)
+        cot = np.divide((u * w).sum(axis=1), area2, out=np.zeros(len(faces)), where=area2 > 0)
+        rows += [b, c]
+        cols += [c, b]
+        vals += [-0.5 * cot, -0.5 * cot]
+    off = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+    return off - sp.diags(np.asarray(off.sum(axis=1)).ravel())

@@ -25,6 +25,12 @@ from .registration import PAPER_SCHEDULE, register
 from .transfer import PairedTargets, SampledTargets, Transfer, TransferWeights, far_weights
 
 METHODS = ("paper", "sumner")
+# The carry's smoothing radius in source edges (`gradients.local_maps`). Against five rounds of averaging over
+# neighbouring faces, which smooth a coarse mesh over a longer distance than a fine one, ICT identity 1 gained a
+# little everywhere (mean error: unwarped 0.040 -> 0.038, squashed 0.098 -> 0.095, long muzzle 0.273 -> 0.269,
+# at 1/3 of the faces 0.328 -> 0.322); the goat's jawOpen went from 18 flipped triangles to 3, Demosthenes' from
+# 30 to 48 (of 33k, in the beard under the chin).
+CARRY_RADIUS = 2.0
 
 
 @dataclass
@@ -99,7 +105,7 @@ def correspond(vertices: np.ndarray, faces: np.ndarray, registered: np.ndarray, 
         return g, paired(), source.landmark_motion  # Sumner's method has no landmark term: motion is unused
     sample, sampled, apart = vertex_samples(registered, vertex_normals(registered, faces), source.surface,
                                             source.model.n_vertices, reach)
-    carry = local_maps(registered, vertices, faces)
+    carry = local_maps(registered, vertices, faces, radius=CARRY_RADIUS * source.length)
     area = face_areas(vertices, faces) / source.area
     targets = SampledTargets(g, faces, sample, sampled, carry, area, source.model.deltas, options.weights,
                              registered, apart, paired)

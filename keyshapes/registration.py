@@ -21,9 +21,17 @@ class RegistrationWeights:
     wc: float
 
 
-# The paper's schedule: four rounds, the first without closest points.
+# The paper's schedule: four rounds, the first without closest points. Its first round's EI (0.1 in the paper)
+# is the later rounds' 0.001: that round moves the landmarks alone, and a stronger EI there pulls every other
+# vertex back toward its rest place, so a long snout is compressed at its landmarks and stays stretched between
+# them, where the closest points of the later rounds, which pull onto the source and not along it, leave it.
+# ICT identity 1 against its truth, mean relative error: long muzzle 0.302 -> 0.273 (remeshed to 1/3: 0.359 ->
+# 0.328), squashed face 0.113 -> 0.098, muzzle with side-facing eyes 0.319 -> 0.292, the unwarped face 0.040 both
+# ways. (A smooth map of space through the landmarks as the first guess did better on these warps, 0.21 on the
+# muzzle, but it carries the face's landmarks on into the neck: Nefertiti's throat was registered 2 cm up under
+# ICT's chin, and her jawOpen folded there, 115 flipped triangles against 2.)
 PAPER_SCHEDULE = (
-    RegistrationWeights(1.0, 0.1, 0.0),
+    RegistrationWeights(1.0, 0.001, 0.0),
     RegistrationWeights(1.0, 0.001, 1.0),
     RegistrationWeights(1.0, 0.001, 1.0),
     RegistrationWeights(1.0, 0.001, 1.0),
