@@ -83,15 +83,12 @@ def gradient_operator(vertices: np.ndarray, faces: np.ndarray) -> tuple[sp.csr_m
     return g, projectors
 
 
-def to_rows(t: np.ndarray) -> np.ndarray:
-    """Per-face 3x3 matrices `(..., m, 3, 3)` in G's row layout `(..., 3m, 3)`: row 3f+c holds column c of T_f."""
-    t = np.asarray(t)
-    return np.swapaxes(t, -1, -2).reshape(*t.shape[:-3], 3 * t.shape[-3], 3)
-
-
 def unique_edges(faces: np.ndarray) -> np.ndarray:
-    """The undirected edges `(e,2)` of a triangle mesh, each once, smaller index first."""
-    return np.unique(np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1), axis=0)
+    """The undirected edges `(e,2)` of a triangle mesh, each once, smaller index first, in lexicographic order."""
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    n = int(edges.max()) + 1 if len(edges) else 1
+    key = np.unique(edges[:, 0].astype(np.int64) * n + edges[:, 1])  # one integer per edge: a 1-D sort
+    return np.stack([key // n, key % n], axis=1)
 
 
 def vertex_components(faces: np.ndarray, n: int) -> np.ndarray:

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from .gradients import face_normals
 from .landmarks import dlib
 from .model import BlendshapeModel
 
@@ -49,14 +48,20 @@ def far_vertices(model: BlendshapeModel, spans: float = 1.25) -> np.ndarray:
     return d > spans * np.linalg.norm(np.ptp(points, axis=0))
 
 
+def _area_vectors(v: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Unnormalised face normals `(m,3)`: a flip is a change of sign, which needs no unit length."""
+    a, b, c = v[faces[:, 0]], v[faces[:, 1]], v[faces[:, 2]]
+    return np.cross(b - a, c - a)
+
+
 def shape_report(rig: BlendshapeModel, source: BlendshapeModel) -> dict:
     """Per key shape: mean/max displacement (avatar units), flipped triangles, far drift, semantic ratios."""
-    rest_normals = face_normals(rig.neutral, rig.faces)
+    rest = _area_vectors(rig.neutral, rig.faces)
     far = far_vertices(rig)
     out = {}
     for i, name in enumerate(rig.names):
-        disp = np.linalg.norm(rig.deltas[i], axis=1)
-        flipped = (face_normals(rig.neutral + rig.deltas[i], rig.faces) * rest_normals).sum(axis=1) < 0
+        disp = np.sqrt(np.einsum("vi,vi->v", rig.deltas[i], rig.deltas[i]))
+        flipped = np.einsum("fi,fi->f", _area_vectors(rig.neutral + rig.deltas[i], rig.faces), rest) < 0
         entry = {
             "mean_displacement": float(disp.mean()),
             "max_displacement": float(disp.max()),

@@ -55,15 +55,19 @@ def register(vertices: np.ndarray, faces: np.ndarray, landmark_matrix: sp.spmatr
     pin_rhs = (HARD / length**2) * (landmark_matrix.T @ (target_landmarks - landmark_matrix @ vertices))
     ridge = sp.identity(len(vertices)) * (1e-9 / length**2)  # fixes parts no term reaches; negligible elsewhere
     current = vertices.copy()
+    factor, key = None, None
     for i, w in enumerate(schedule):
-        k = w.ws * smooth + w.wi * ident + pin + ridge
         rhs = pin_rhs.copy()
+        weight = np.zeros(len(vertices))
         if w.wc > 0:
             target, _, valid = source.closest_valid(current, vertex_normals(current, faces))
             weight = (w.wc / length**2) * valid
-            k = k + sp.diags(weight)
             rhs += weight[:, None] * (target - vertices)
-        current = vertices + Factorised(k).solve(rhs)
+        # rounds with the same weights and the same vertices finding a valid point have the same matrix (the
+        # paper's last three rounds, on most avatars): factorise it once
+        if key is None or key[0] != w or not np.array_equal(key[1], weight):
+            factor, key = Factorised(w.ws * smooth + w.wi * ident + pin + ridge + sp.diags(weight)), (w, weight)
+        current = vertices + factor.solve(rhs)
         if progress:
             progress(i + 1, len(schedule))
     return current

@@ -41,7 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .gradients import smoothness_operator, to_rows, unique_edges
+from .gradients import smoothness_operator, unique_edges
 from .solver import Factorised
 
 
@@ -96,14 +96,14 @@ class PairedTargets:
         return len(self._gradients)
 
     def __call__(self, chunk: slice) -> tuple[np.ndarray, None]:
-        """Departures ``(Ŝ_t − I) P_t`` `(c, m, 3, 3)` of key shapes `chunk` (zero on unpaired faces), and no
-        vertex targets."""
+        """Departures ``(Ŝ_t − I) P_t`` of key shapes `chunk` in G's row layout `(3m, 3c)` (row 3f + j, column
+        3t + i: entry (i, j) of shape t's on face f; zero on unpaired faces), and no vertex targets."""
         s = self._gradients[chunk]
         k = len(s)
         mean = (self._average @ np.moveaxis(s, 0, 1).reshape(s.shape[1], k * 9)).reshape(self.m, k, 3, 3)
-        mean = mean.transpose(1, 0, 2, 3)
-        mean[:, ~self.paired] = np.eye(3)
-        return (mean - np.eye(3)) @ self._projectors, None
+        mean[~self.paired] = np.eye(3)
+        departures = (mean - np.eye(3)) @ self._projectors[:, None]  # [f, t, i, j]
+        return np.ascontiguousarray(departures.transpose(0, 3, 1, 2)).reshape(3 * self.m, 3 * k), None
 
 
 class SampledTargets:
@@ -136,7 +136,7 @@ class SampledTargets:
     def __init__(self, g: sp.csr_matrix, faces: np.ndarray, sample: sp.csr_matrix, sampled: np.ndarray,
                  carry: np.ndarray, area: np.ndarray, source_deltas: np.ndarray, weights: "TransferWeights",
                  registered: np.ndarray, apart, fallback=None):
-        self._g, self._carry, self._k = g, carry, len(source_deltas)
+        self._g, self._k = g, len(source_deltas)
         self.m, self.n = len(faces), sample.shape[0]
         # every shape's source motion at every vertex, sampled once (n, k, 3): the jump test and every chunk use it
         self._moved = (sample @ np.moveaxis(source_deltas, 0, 1).reshape(source_deltas.shape[1], -1)).reshape(
@@ -153,17 +153,25 @@ class SampledTargets:
         smooth[faces[self.jumps].ravel()] = False
         self.vertex_weight = weights.wv * vertex_area * sampled * smooth
         mean = sp.diags(1.0 / np.maximum(vertex_area, 1e-300)) @ share
-        self._vertex_carry = (mean @ carry.reshape(self.m, 9)).reshape(self.n, 3, 3)
+        # kept transposed: the per-chunk products below are then plain batched matmuls over contiguous rows
+        self._vertex_carry_t = np.ascontiguousarray((mean @ carry.reshape(self.m, 9)).reshape(self.n, 3, 3)
+                                                    .transpose(0, 2, 1))
+        self._carry_t = np.ascontiguousarray(carry.transpose(0, 2, 1))
 
     def _jumps(self, faces: np.ndarray, registered: np.ndarray, apart, batch: int = 8) -> np.ndarray:
         """`(m,)` bool: faces with an edge across which a sampled source motion changes by more than `JUMP`
         edge lengths and whose two samples lie apart on the source's surface (`apart(a, b)`, vertex pairs)."""
         edges = unique_edges(faces)
+        e = len(edges)
         length = np.linalg.norm(registered[edges[:, 0]] - registered[edges[:, 1]], axis=1)
-        worst = np.zeros(len(edges))
-        for start in range(0, self._k, batch):  # a few shapes at a time: (edges, batch, 3) stays small
-            moved = self._moved[:, start:start + batch]
-            worst = np.maximum(worst, np.linalg.norm(moved[edges[:, 0]] - moved[edges[:, 1]], axis=2).max(axis=1))
+        across = sp.csr_matrix((np.tile([1.0, -1.0], e), (np.repeat(np.arange(e), 2), edges.ravel())),
+                               shape=(e, self.n))
+        flat = self._moved.reshape(self.n, -1)
+        worst = np.zeros(e)
+        for start in range(0, self._k, batch):  # a few shapes at a time: (edges, 3·batch) stays small
+            change = (across @ flat[:, 3 * start:3 * (start + batch)]).reshape(e, -1, 3)
+            worst = np.maximum(worst, np.einsum("ekc,ekc->ek", change, change).max(axis=1))
+        worst = np.sqrt(worst)
         steep = edges[worst > JUMP * np.maximum(length, 1e-300)]
         torn = steep[apart(steep[:, 0], steep[:, 1])] if len(steep) else steep
         vertex_torn = sp.csr_matrix((np.ones(len(torn)), (torn[:, 0], torn[:, 1])), shape=(self.n, self.n))
@@ -176,16 +184,16 @@ class SampledTargets:
         return self._k
 
     def __call__(self, chunk: slice) -> tuple[np.ndarray, np.ndarray]:
-        """Departures `(c, m, 3, 3)` of key shapes `chunk` (zero where the source does not reach) and the
-        vertex targets ``J_v d_v`` `(c, n, 3)` of Ev."""
+        """Departures of key shapes `chunk` in G's row layout `(3m, 3c)` (as `PairedTargets`; zero where the
+        source does not reach) and the vertex targets ``J_v d_v`` of Ev `(n, 3c)` (column 3t + i)."""
         moved = np.ascontiguousarray(self._moved[:, chunk])  # (n, c, 3)
         k = moved.shape[1]
-        rows = (self._g @ moved.reshape(self.n, 3 * k)).reshape(self.m, 3, k, 3)  # [f, c, shape, r] = (D E⁺)[r, c]
-        out = self._carry[None] @ rows.transpose(2, 0, 3, 1)
+        grads = (self._g @ moved.reshape(self.n, 3 * k)).reshape(self.m, 3 * k, 3)  # [f, (j, t), r] = (D E⁺)[r, j]
+        out = (grads @ self._carry_t).reshape(self.m, 3, k, 3)  # [f, j, t, i] = (J D E⁺)[i, j]
         if self._fallback is not None:
-            out[:, self.jumps] = self._fallback(chunk)[0][:, self.jumps]
-        out[:, ~self.paired] = 0.0
-        return out, np.einsum("vij,vkj->kvi", self._vertex_carry, moved)
+            out[self.jumps] = self._fallback(chunk)[0].reshape(self.m, 3, k, 3)[self.jumps]
+        out[~self.paired] = 0.0
+        return out.reshape(3 * self.m, 3 * k), (moved @ self._vertex_carry_t).reshape(self.n, 3 * k)
 
 
 class Transfer:
@@ -217,11 +225,10 @@ class Transfer:
     def rhs(self, chunk: slice, landmark_motion: np.ndarray) -> np.ndarray:
         """Right-hand sides `(n, 3c)` for the key shapes `chunk`, with landmark motion `(k,51,3)`."""
         departures, positions = self.targets(chunk)
-        departures = to_rows(departures)  # (c, 3m, 3)
-        c = len(departures)
-        b = self._rhs_face @ np.moveaxis(departures, 0, 1).reshape(3 * self.m, 3 * c)
+        c = departures.shape[1] // 3
+        b = self._rhs_face @ departures
         if positions is not None:
-            b += self._pos_wv[:, None] * np.moveaxis(positions, 0, 1).reshape(self.n, 3 * c)
+            b += self._pos_wv[:, None] * positions
         if self._pos_wl:
             b += self._pos_wl * (self.landmark_matrix.T @ np.moveaxis(landmark_motion[chunk], 0, 1).reshape(-1, 3 * c))
         return b
