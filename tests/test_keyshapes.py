@@ -227,11 +227,27 @@ def truth_results(ict, source):
 
 @pytest.mark.parametrize("warp,bound", [(None, 0.08), ("cartoon", 0.26), ("muzzle_side_eyes", 0.45)])
 def test_paper_method_beats_sumner_against_ground_truth(truth_results, warp, bound):
-    # Measured (identity 2, 1/3): none 0.06 vs 0.09, cartoon 0.23 vs 0.33, muzzle + side eyes 0.40 vs 0.74.
+    # Measured (identity 2, 1/3): none 0.058 vs 0.089, cartoon 0.204 vs 0.330, muzzle + side eyes 0.312 vs 0.776.
     paper, sumner = truth_results[warp, "paper"], truth_results[warp, "sumner"]
     assert paper["mean"] <= 0.9 * sumner["mean"], (paper, sumner)
     assert paper["mean"] <= bound, paper
     assert paper["blink"] <= 0.2 and 0.75 <= paper["jaw"] <= 1.33, paper
+
+
+def test_remeshing_leaves_the_answer_where_it_was(ict, source):
+    """The cartoon of ICT identity 2 at full resolution and at 1/3 of its faces: at the coarse vertices, the coarse
+    answer is as good as the full-resolution one sampled there (measured: 0.2035 both; the plain means over
+    each mesh's own vertices, 0.180 and 0.204, differ because decimation keeps its vertices on the creases)."""
+    from app.data import ict_dir
+    from keyshapes.groundtruth import case, identity_skin, relative_errors, sampled_at
+
+    skin = identity_skin(ict, ict_dir(), 2)
+    full, coarse = case(skin, "cartoon"), case(skin, "cartoon", 1 / 3)
+    full_rig, _ = generate(full.avatar, source)
+    coarse_rig, _ = generate(coarse.avatar, source)
+    at_coarse = relative_errors(coarse_rig.deltas, coarse.truth)[coarse.movers].mean()
+    at_full = relative_errors(sampled_at(full.avatar, full_rig.deltas, coarse.avatar.neutral), coarse.truth)
+    assert abs(at_coarse / at_full[coarse.movers].mean() - 1) <= 0.1, (at_coarse, at_full[coarse.movers].mean())
 
 
 @pytest.fixture(scope="module")
