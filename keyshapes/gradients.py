@@ -137,8 +137,9 @@ def local_maps(rest: np.ndarray, deformed: np.ndarray, faces: np.ndarray, radius
     The maps are smoothed over `radius` (a length; a registration's tangential slide is noise at the scale of a
     few faces) by one implicit heat step on `deformed`, ``(A + t L) X = A X₀`` with lumped vertex areas A, the
     cotangent Laplacian L and ``t = radius²``: the same surface meshed coarsely or unevenly is smoothed over the
-    same distance, not over more of it as a count of neighbour hops would be. Singular values are then clipped to `limits` and reflections removed: a folded or collapsed
-    face of the registration would otherwise carry a deformation out of all proportion.
+    same distance, not over more of it as a count of neighbour hops would be. Singular values are then clipped
+    to `limits` and reflections removed: a folded or collapsed face of the registration would otherwise carry a
+    deformation out of all proportion.
     """
     def scaled_frames(v):
         e1, e2 = v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]]
