@@ -48,24 +48,40 @@ def far_vertices(model: BlendshapeModel, spans: float = 1.25) -> np.ndarray:
     return d > spans * np.linalg.norm(np.ptp(points, axis=0))
 
 
-def _area_vectors(v: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Unnormalised face normals `(m,3)`: a flip is a change of sign, which needs no unit length."""
-    a, b, c = v[faces[:, 0]], v[faces[:, 1]], v[faces[:, 2]]
-    return np.cross(b - a, c - a)
+class _Flips:
+    """Counts the faces a displacement turns over (their normal against the rest normal), looking only at faces
+    it could: with edges e1, e2 and their displacements' differences d1, d2 (each at most twice the corners'
+    largest displacement δ), ``n'·n ≥ |n|² − |n|(|e1||d2| + |d1||e2| + |d1||d2|)``, so a face with
+    ``2δ(|e1| + |e2|) + 4δ² < |n|`` cannot flip. A key shape moves a few faces; the report then skips the rest."""
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+        self.v, self.f = vertices, faces
+        e1, e2 = vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]]
+        self.n = np.cross(e1, e2)
+        self.size = np.linalg.norm(self.n, axis=1)
+        self.reach = np.linalg.norm(e1, axis=1) + np.linalg.norm(e2, axis=1)
+
+    def __call__(self, deltas: np.ndarray, disp: np.ndarray) -> int:
+        """Flipped faces under `deltas (n,3)`, whose lengths `disp (n,)` are given."""
+        most = disp[self.f].max(axis=1)
+        could = 2 * most * self.reach + 4 * most**2 >= self.size
+        f = self.f[could]
+        moved = self.v[f] + deltas[f]
+        turned = np.cross(moved[:, 1] - moved[:, 0], moved[:, 2] - moved[:, 0])
+        return int((np.einsum("fi,fi->f", turned, self.n[could]) < 0).sum())
 
 
 def shape_report(rig: BlendshapeModel, source: BlendshapeModel) -> dict:
     """Per key shape: mean/max displacement (avatar units), flipped triangles, far drift, semantic ratios."""
-    rest = _area_vectors(rig.neutral, rig.faces)
+    flips = _Flips(rig.neutral, rig.faces)
     far = far_vertices(rig)
     out = {}
     for i, name in enumerate(rig.names):
         disp = np.sqrt(np.einsum("vi,vi->v", rig.deltas[i], rig.deltas[i]))
-        flipped = np.einsum("fi,fi->f", _area_vectors(rig.neutral + rig.deltas[i], rig.faces), rest) < 0
         entry = {
             "mean_displacement": float(disp.mean()),
             "max_displacement": float(disp.max()),
-            "flipped_triangles": int(flipped.sum()),
+            "flipped_triangles": flips(rig.deltas[i], disp),
             "far_drift": float(disp[far].mean()) if far.any() else 0.0,
         }
         if name.startswith("eyeBlink_"):
