@@ -206,7 +206,10 @@ def test_a_calibrated_model_is_carried_onto_the_same_reduced_mesh(ict):
 
 def test_waiting_for_the_render_lets_other_threads_run(ctx, ict, mixed):
     """A session's tracker thread runs while the main thread waits for llvmpipe: moderngl's own finish holds
-    Python's lock, so another thread gets only the moment before the call (here: a quarter of the wait)."""
+    Python's lock, so another thread gets only the moment before the call. Measured in turns, ours beside
+    moderngl's, because what the other thread gets of a core also depends on llvmpipe's own threads and the
+    machine's load (medians of seven or nine turns each, eleven runs on a 2-core machine, idle and beside a busy
+    process: ours 0.41-0.84 of the spinner's free rate, moderngl's 0.13-0.31, 1.5-4.9x)."""
     import threading
     import time
 
@@ -221,20 +224,22 @@ def test_waiting_for_the_render_lets_other_threads_run(ctx, ict, mixed):
         while not stop.is_set():
             counts[0] += 1
 
+    def share(wait) -> float:
+        """The spinner's rate during `wait` after a draw, over its rate with the lock free just before."""
+        before, t = counts[0], time.perf_counter()
+        time.sleep(0.02)
+        rate = (counts[0] - before) / (time.perf_counter() - t)
+        r.draw(mixed, *pose)
+        before, t = counts[0], time.perf_counter()
+        wait()
+        return (counts[0] - before) / (rate * (time.perf_counter() - t))
+
     spinner = threading.Thread(target=spin)
     spinner.start()
     try:
-        shares = []
-        for _ in range(5):
-            before, t = counts[0], time.perf_counter()
-            time.sleep(0.02)  # the spinner's rate with the lock free
-            rate = (counts[0] - before) / (time.perf_counter() - t)
-            r.draw(mixed, *pose)
-            before, t = counts[0], time.perf_counter()
-            finish(ctx)
-            shares.append((counts[0] - before) / (rate * (time.perf_counter() - t)))
+        ours, theirs = zip(*[(share(lambda: finish(ctx)), share(ctx.finish)) for _ in range(9)])
     finally:
         stop.set()
         spinner.join()
-    assert np.median(shares) > 0.5, shares
+    assert np.median(ours) > 1.2 * np.median(theirs), (ours, theirs)
     assert r.read_color().max() > 0  # and the frame was drawn
