@@ -6,7 +6,7 @@ Per avatar and method: mean and median relative error over the shapes that move 
 mean with each shape's mean translation removed, the eyelid gap left at eyeBlink (0 = shut; the truth's in
 brackets), jawOpen's opening over the truth's, and the five worst shapes; for a remeshed avatar also `at full`,
 the same method's full-resolution answer sampled at the remeshed vertices and scored against the same truth
-(`groundtruth.sampled_at`: remeshing changes which points a mean over vertices counts). Then the issue's checks,
+(`variants.sampled_at`: remeshing changes which points a mean over vertices counts). Then the issue's checks,
 the change remeshing makes both ways: mean against mean, and at the same points.
 
 `--sheets DIR` also writes paper | sumner | truth sheets of the first identity's cartoon, muzzle and muzzle with
@@ -21,10 +21,11 @@ from common import machine, private_cache
 private_cache()
 machine()
 from app.data import ict_dir  # noqa: E402
-from keyshapes.groundtruth import WARPS, case, identity_skin, relative_errors, sampled_at  # noqa: E402
+from keyshapes.groundtruth import WARPS, case, identity_skin, relative_errors  # noqa: E402
 from keyshapes.ict import load_ict  # noqa: E402
 from keyshapes.pipeline import Options, Source, generate  # noqa: E402
 from keyshapes.quality import blink_ratio, jaw_ratio  # noqa: E402
+from keyshapes.variants import sampled_at  # noqa: E402
 
 parser = argparse.ArgumentParser()
 parser.add_argument("identities", nargs="?", default="1,5", help="ICT identities, comma-separated")

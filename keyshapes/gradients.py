@@ -173,11 +173,11 @@ def cotangent_laplacian(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matri
     """The linear finite-element stiffness matrix `(n,n)`: ``½ (cot α + cot β)`` per edge, positive
     semi-definite on any mesh (a degenerate face adds nothing)."""
     n = len(vertices)
+    area2 = 2 * face_areas(vertices, faces)  # |u × w| at every corner of a face
     rows, cols, vals = [], [], []
     for k in range(3):
         a, b, c = faces[:, k], faces[:, (k + 1) % 3], faces[:, (k + 2) % 3]
         u, w = vertices[b] - vertices[a], vertices[c] - vertices[a]
-        area2 = np.linalg.norm(np.cross(u, w), axis=1)
         cot = np.divide((u * w).sum(axis=1), area2, out=np.zeros(len(faces)), where=area2 > 0)
         rows += [b, c]
         cols += [c, b]

@@ -83,23 +83,6 @@ def case(skin: BlendshapeModel, warp: str | None = None, fraction: float | None 
     return Case(label, BlendshapeModel(v, avatar.faces, landmarks=avatar.landmarks), truth, list(skin.names))
 
 
-def sampled_at(model: BlendshapeModel, deltas: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Key-shape deltas `(k, n, 3)` of `model` interpolated at `points (p,3)` (at each one's closest surface
-    point) `(k, p, 3)`: a full-resolution answer where a remeshed avatar has its vertices.
-
-    Remeshing moves where the vertices are as well as how many there are (quadric decimation keeps them on the
-    creases of the lips, eyes and nostrils, where every method errs most), so a mean over vertices changes with
-    the mesh even for an answer that does not. The full-resolution answer sampled at the coarse vertices is
-    what the coarse answer should be compared with.
-    """
-    from .closest import Surface, barycentric
-
-    closest, face = Surface(model.neutral, model.faces).closest(points)
-    corners = model.faces[face]
-    bary = barycentric(closest, model.neutral[corners])
-    return np.einsum("nj,knjc->knc", bary, deltas[:, corners])
-
-
 def relative_errors(deltas: np.ndarray, truth: np.ndarray, centred: bool = False) -> np.ndarray:
     """Per shape ``‖pred − truth‖ / ‖truth‖`` over all vertices `(k,)`, for deltas `(k, n, 3)`.
 

@@ -112,7 +112,6 @@ def remeshed(model: BlendshapeModel, fraction: float = 1 / 3) -> tuple[Blendshap
     on its surface, and the model's key shapes interpolated onto its vertices `(k, n', 3)` as ground truth."""
     import open3d as o3d
 
-    from .closest import Surface, barycentric
     from .pipeline import landmarks_on
 
     mesh = o3d.geometry.TriangleMesh(
@@ -122,7 +121,21 @@ def remeshed(model: BlendshapeModel, fraction: float = 1 / 3) -> tuple[Blendshap
     simple.remove_unreferenced_vertices()
     v, f = np.asarray(simple.vertices), np.asarray(simple.triangles).astype(np.int64)
     marks = landmarks_on(v, f, model.landmark_positions())
-    closest, face = Surface(model.neutral, model.faces).closest(v)
-    bary = barycentric(closest, model.neutral[model.faces[face]])
-    truth = np.einsum("nj,knjc->knc", bary, model.deltas[:, model.faces[face]])
-    return BlendshapeModel(v, f, landmarks=marks), truth
+    return BlendshapeModel(v, f, landmarks=marks), sampled_at(model, model.deltas, v)
+
+
+def sampled_at(model: BlendshapeModel, deltas: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Key-shape deltas `(k, n, 3)` of `model` interpolated at `points (p,3)` (at each one's closest surface
+    point) `(k, p, 3)`: a full-resolution answer where a remeshed avatar has its vertices.
+
+    Remeshing moves where the vertices are as well as how many there are (quadric decimation keeps them on the
+    creases of the lips, eyes and nostrils, where every method errs most), so a mean over vertices changes with
+    the mesh even for an answer that does not. The full-resolution answer sampled at the coarse vertices is
+    what the coarse answer should be compared with.
+    """
+    from .closest import Surface, barycentric
+
+    closest, face = Surface(model.neutral, model.faces).closest(points)
+    corners = model.faces[face]
+    bary = barycentric(closest, model.neutral[corners])
+    return np.einsum("nj,knjc->knc", bary, deltas[:, corners])

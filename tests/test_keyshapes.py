@@ -239,7 +239,8 @@ def test_remeshing_leaves_the_answer_where_it_was(ict, source):
     answer is as good as the full-resolution one sampled there (measured: 0.2035 both; the plain means over
     each mesh's own vertices, 0.180 and 0.204, differ because decimation keeps its vertices on the creases)."""
     from app.data import ict_dir
-    from keyshapes.groundtruth import case, identity_skin, relative_errors, sampled_at
+    from keyshapes.groundtruth import case, identity_skin, relative_errors
+    from keyshapes.variants import sampled_at
 
     skin = identity_skin(ict, ict_dir(), 2)
     full, coarse = case(skin, "cartoon"), case(skin, "cartoon", 1 / 3)

@@ -47,7 +47,7 @@ def _serve(conn, model, kwargs, calibrated=None) -> None:
             if slot is None or slot.name != name:  # the first frame, or frames of another size
                 if slot is not None:
                     slot.close()
-                slot = FrameSlot.attach(name, shape)
+                slot = FrameSlot(shape, name)
             gray, depth = slot.gray, slot.depth  # the parent writes the slot again only after this record
             # the colour the frame must have, as a view of the grey (no copy): the tracker reads only `gray`
             frame = RGBDFrame(np.broadcast_to(gray[..., None], gray.shape + (3,)), depth, intrinsics, timestamp_ns,
@@ -64,7 +64,9 @@ def _serve(conn, model, kwargs, calibrated=None) -> None:
 
 class FrameSlot:
     """One frame's grey image `(H,W)` uint8 and depth `(H,W)` float32 in shared memory, made by the parent
-    (`FrameSlot(shape)`, which also unlinks it) and attached by the child by name."""
+    (`FrameSlot(shape)`, which also unlinks it) and attached by the child by name (`FrameSlot(shape, name)`;
+    Python 3.11 registers an attached block with the resource tracker too, but a spawned child shares its
+    parent's tracker, so that is the parent's own registration, which its unlink removes)."""
 
     def __init__(self, shape: tuple, name: str | None = None):
         self.shape = tuple(shape)
@@ -75,12 +77,6 @@ class FrameSlot:
         self.name = self.memory.name
         self.gray = np.ndarray(self.shape, np.uint8, self.memory.buf)
         self.depth = np.ndarray(self.shape, np.float32, self.memory.buf, offset=depth_at)
-
-    @classmethod
-    def attach(cls, name: str, shape: tuple) -> "FrameSlot":
-        # (Python 3.11 registers an attached block with the resource tracker too; a spawned child shares its
-        # parent's tracker, so that is the parent's own registration, which its unlink removes)
-        return cls(shape, name)
 
     def close(self, unlink: bool = False) -> None:
         del self.gray, self.depth  # views of the buffer, which cannot close while they exist
