@@ -214,8 +214,26 @@ def run(items: list[Item], source_model, workers: int, address: str | None = Non
             raise Interrupted([rows[i] for i in range(len(items))]) from None
         finally:
             if not address:
-                ray.shutdown()
+                stop_local_ray(ray)
     return [rows[i] for i in range(len(items))]
+
+
+def stop_local_ray(ray) -> None:
+    """`ray.shutdown()` of the Ray this batch started, less the second it waits on the autoscaler's monitor.
+
+    Ray stops its processes one after another, each given a second to exit on SIGTERM before SIGKILL; the
+    monitor takes the whole second (measured: 1.0 of shutdown's 1.4 s here), and a local batch never scales, so
+    it is killed first. That reaches into Ray's private node object: if a Ray version has moved it, the plain
+    shutdown still runs."""
+    try:
+        from ray._private import ray_constants, worker
+
+        for info in worker._global_node.all_processes.get(ray_constants.PROCESS_TYPE_MONITOR, []):
+            info.process.kill()
+            info.process.wait(timeout=1)  # reaped: Ray's shutdown then finds it gone and goes on
+    except Exception:  # noqa: BLE001 (see the docstring)
+        pass
+    ray.shutdown()
 
 
 def task_order(items: list[Item]) -> list[int]:

@@ -161,3 +161,30 @@ def test_a_prepared_source_sent_to_a_worker_makes_the_same_rig(ict, shelf):
     here, _ = generate(avatar, Source(ict))
     there, _ = generate(avatar, sent)
     np.testing.assert_array_equal(there.deltas, here.deltas)
+
+
+def test_a_local_ray_stops_whole_and_without_waiting_on_its_monitor():
+    """The batch's stop has the autoscaler monitor gone before Ray's own shutdown begins (which would give it a
+    second's grace), and leaves none of its Ray's processes behind."""
+    script = """
+import os
+from app.batch import start_ray, stop_local_ray
+from ray._private import worker
+ray = start_ray(None, 1)
+processes = worker._global_node.all_processes
+pids = [i.process.pid for infos in processes.values() for i in infos]
+monitor = processes["monitor"][0].process  # a KeyError here: Ray has changed what it starts
+shutdown = ray.shutdown
+def checked():
+    print("monitor gone first:", monitor.poll() is not None)
+    shutdown()
+ray.shutdown = checked
+stop_local_ray(ray)
+alive = [p for p in pids if os.path.exists(f"/proc/{p}") and open(f"/proc/{p}/stat").read().split()[2] != "Z"]
+print("processes", len(pids), "left", alive)
+"""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "RAY_USAGE_STATS_ENABLED": "0"}
+    done = subprocess.run([sys.executable, "-c", script], cwd=ROOT, env=env, capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "monitor gone first: True" in done.stdout and "left []" in done.stdout, done.stdout
