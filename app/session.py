@@ -1,7 +1,8 @@
 """Live and replay sessions: capture -> track -> render -> outputs, concurrently.
 
-Capture and tracking run on their own threads; rendering and the outputs on the calling thread (it owns the GL
-context), a video's encoding on the output's own thread (its time is the "encode" stage). Queues between stages
+Capture and tracking run on their own threads (a tracker in processes of its own, two frames in flight: one
+thread hands frames over, another takes the records back); rendering and the outputs on the calling thread (it
+owns the GL context), a video's encoding on the output's own thread (its time is the "encode" stage). Queues between stages
 hold one item: a stage that falls behind finds only the newest frame and the stale ones are dropped and
 counted, so latency does not build up. With `every_frame` the queues block instead
 (offline renders of a recording). Ctrl-C ends the session cleanly: sources closed, files flushed.
@@ -242,6 +243,8 @@ class Session:
             self._put(out, _END)
 
     def _track(self, inp: queue.Queue, out: queue.Queue) -> None:
+        if hasattr(self.tracker, "submit"):
+            return self._track_in_flight(inp, out)
         try:
             while True:
                 item = inp.get()
@@ -250,16 +253,58 @@ class Session:
                 frame, captured = item
                 t = time.perf_counter()
                 record = self.tracker.track(frame)
-                self.stats.stages["track"].append(time.perf_counter() - t)
-                for part, ms in record.get("timings_ms", {}).items():  # where the tracker's own time went
-                    self.stats.tracker_ms.setdefault(part, []).append(ms)
-                self.stats.tracked += record["status"] == "tracked"
-                self.stats.restarts = getattr(self.tracker, "restarts", 0)
-                self._put(out, (frame, record, captured))
+                self._tracked(frame, record, captured, t, out)
         except Exception as exc:
             self.errors.append(exc)
         finally:
             self._put(out, _END)
+
+    def _track_in_flight(self, inp: queue.Queue, out: queue.Queue) -> None:
+        """For a tracker that works on several frames at once (`TrackerProcess`: one frame's landmarks found
+        while the one before is fitted): this thread hands frames over while there is room, taking the newest
+        frame when room opens, and a second takes the records back in order."""
+        room, sent = threading.Semaphore(self.tracker.DEPTH), queue.Queue()
+
+        def receive():
+            try:
+                while (item := sent.get()) is not _END:
+                    frame, captured, t = item
+                    record = self.tracker.receive()
+                    room.release()
+                    self._tracked(frame, record, captured, t, out)
+            except Exception as exc:
+                self.errors.append(exc)
+                self.stop.set()
+            finally:
+                self._put(out, _END)
+
+        receiver = threading.Thread(target=receive, daemon=True)
+        receiver.start()
+        try:
+            while not self.stop.is_set():
+                if not room.acquire(timeout=0.1):
+                    continue
+                item = inp.get()
+                if item is _END or self.stop.is_set():
+                    break
+                frame, captured = item
+                t = time.perf_counter()
+                self.tracker.submit(frame)
+                sent.put((frame, captured, t))
+        except Exception as exc:
+            self.errors.append(exc)
+        finally:
+            sent.put(_END)
+            receiver.join()
+
+    def _tracked(self, frame, record: dict, captured: float, started: float, out: queue.Queue) -> None:
+        """Count a frame's record (its track stage from hand-over to record) and pass it to the renderer."""
+        self.stats.stages["track"].append(time.perf_counter() - started)
+        for part, ms in record.get("timings_ms", {}).items():  # where the tracker's own time went
+            self.stats.tracker_ms.setdefault(part, []).append(ms)
+        self.stats.tracked += record["status"] == "tracked"
+        self.stats.restarts = getattr(self.tracker, "restarts", 0)
+        self._put(out, (frame, record, captured))
 
     def _pictures(self, frame, record: dict, lines: list) -> dict:
         """The outputs' pictures; a lost GL context (a driver reset) is made anew once a frame, if it can be."""

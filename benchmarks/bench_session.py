@@ -66,7 +66,7 @@ def main():
             ("paced, loaded", paced, False, "process", "side_by_side", "auto", True)]
     print(f"side-by-side MP4 (camera | source-model fit | avatar) or the avatar's MP4 alone; meshes: "
           f"{Views(ctx, source, rig, Recording(root / 'rec').intrinsics).detail} by default here")
-    work = {}
+    work, summed = {}, {}
     for label, frames, every, where, picture, lod, loaded in runs:
         src = frames()
         views = Views(ctx, source, rig, src.intrinsics, lod=lod)
@@ -80,15 +80,20 @@ def main():
             tracker.close()
         s = stats.summary()
         bound = max(s["stages"], key=lambda k: s["stages"][k]["median_ms"])
-        work[label] = sum(v["median_ms"] for v in s["stages"].values())
+        # the work a frame: the main process's stages, and the tracker's own time (landmarks, pupils, fit) rather
+        # than its stage, which with two frames in flight is the wait from hand-over to record; stages summed too
+        summed[label] = sum(v["median_ms"] for v in s["stages"].values())
+        work[label] = summed[label] - s["stages"]["track"]["median_ms"] + s["tracker_ms"].get("total", 0.0)
         print(f"{label:16s} out {s['out']}/{s['frames_in']} frames at {s['fps_out']:.1f} fps, dropped {s['dropped']}; "
               f"latency median {s['latency']['median_ms']:.0f} ms, p95 {s['latency']['p95_ms']:.0f} ms; work a frame "
-              f"(stages summed) {work[label]:.1f} ms")
+              f"{work[label]:.1f} ms (stages summed {summed[label]:.1f} ms)")
         print(" " * 17 + "stages median/p95 ms: " + ", ".join(f"{k} {v['median_ms']:.1f}/{v['p95_ms']:.1f}"
                                                                for k, v in s["stages"].items()) + f"; bound by {bound}")
         print(" " * 17 + "inside the tracker, median ms: " + ", ".join(f"{k} {v:.1f}" for k, v in s["tracker_ms"].items()))
     print(f"work a frame, default / full meshes: side by side {work['paced'] / work['paced, full']:.2f}x, "
-          f"avatar alone {work['avatar'] / work['avatar, full']:.2f}x (target <= 0.5x)")
+          f"avatar alone {work['avatar'] / work['avatar, full']:.2f}x (stages summed: "
+          f"{summed['paced'] / summed['paced, full']:.2f}x, {summed['avatar'] / summed['avatar, full']:.2f}x; "
+          f"target <= 0.5x)")
     shutil.rmtree(root)
 
 

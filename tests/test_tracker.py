@@ -271,3 +271,45 @@ def test_a_tracker_process_that_dies_is_restarted(ict, sequence):
         assert remote.track(sequence[3][0])["status"] == "tracked"
     finally:
         remote.close()
+
+
+def test_a_tracker_process_with_two_frames_in_flight(ict, sequence):
+    """One frame's landmarks are found while the one before is fitted: the records come back in order, each its
+    own frame's, as accurate as one frame at a time (whose box follows the fit one frame sooner), and a
+    landmark process killed with two frames in flight is started again with both."""
+    import os
+    import signal
+
+    from tracking.process import TrackerProcess
+
+    frames, truths = [f for f, _ in sequence[:40]], [t for _, t in sequence[:40]]
+
+    def score(records):
+        assert [r["frame"] for r in records] == [f.index for f in frames]
+        assert all(r["status"] == "tracked" for r in records)
+        w = np.array([ict.weight_vector(r["weights"]) for r in records])
+        wt = np.array([ict.weight_vector(t["weights"]) for t in truths])
+        rot = [rotation_error_deg(np.array(r["pose"]["R"]), np.array(t["pose"]["R"])) for r, t in zip(records, truths)]
+        return float(np.abs(w - wt).mean()), float(np.mean(rot))
+
+    remote = TrackerProcess(ict, face_region=FACE)
+    try:
+        one_at_a_time = score([remote.track(f) for f in frames])
+        remote.close()
+        remote = TrackerProcess(ict, face_region=FACE)
+        records, first = [], remote._detector.pid
+        for i, frame in enumerate(frames):
+            remote.submit(frame)
+            if i == 0:
+                continue
+            with pytest.raises(RuntimeError, match="in flight"):
+                remote.submit(frame)  # a third: refused, and nothing sent
+            if i == 20:
+                os.kill(first, signal.SIGKILL)  # with frames 19 and 20 in flight
+            records.append(remote.receive())
+        records.append(remote.receive())
+        assert remote.restarts == 1 and remote._detector.pid != first
+        in_flight = score(records)
+    finally:
+        remote.close()
+    assert in_flight[0] <= one_at_a_time[0] + 0.01 and in_flight[1] <= one_at_a_time[1] + 0.3, (in_flight, one_at_a_time)

@@ -1,18 +1,23 @@
-"""A tracker in its own process, for sessions that render while they track.
+"""A tracker in processes of its own, for sessions that render while they track.
 
-Why a process and not a thread: dlib's detector and shape predictor and moderngl's calls keep Python's global
+Why processes and not threads: dlib's detector and shape predictor and moderngl's calls keep Python's global
 lock while they work, so in one process the tracking and the rendering take turns on one core however many
-there are. Here the session's track stage hands each frame to the child and waits (without the lock) for the
-record, while the child tracks on the other core. The frame's grey image and depth (1.5 MB at 640x480) go
-through shared memory and only a short message down the pipe: pickled down it they took 2.3-2.8 ms a frame on
-this machine (ad hoc, in a session), the parent holding the lock to pickle them. The child's BLAS runs on one
-thread: its matrices are small (57 weights), and OpenBLAS's idle threads spin on the cores the renderer needs.
+there are. Here the session's track stage hands each frame over and waits (without the lock) for the record.
+Why two: the landmarks (three predictor runs and the pupils, about 11 ms here) and the fit (5-7 ms) are two
+halves that need not wait for each other, so a frame's landmarks are found while the frame before is fitted;
+on a slow or busy machine the tracker then keeps up with the camera where one process running both in turn
+falls behind. The frame's grey image and depth (1.5 MB at 640x480) go through shared memory and only a short
+message down the pipes: pickled they took 2.3-2.8 ms a frame on this machine (ad hoc, in a session), the parent
+holding the lock to pickle them. The children's BLAS runs on one thread: their matrices are small (57
+weights), and OpenBLAS's idle threads spin on the cores the renderer needs.
 """
 
 from __future__ import annotations
 
+import collections
 import multiprocessing
 import os
+import threading
 import time
 from multiprocessing import shared_memory
 
@@ -24,37 +29,89 @@ from keyshapes.model import BlendshapeModel
 from .frames import RGBDFrame
 
 
-def _serve(conn, model, kwargs, calibrated=None) -> None:
+DETECTION_KWARGS = ("detector", "pupils", "options")  # what of a Tracker's arguments its Detection takes
+
+
+def _slot(slots: dict, name: str, shape: tuple) -> "FrameSlot":
+    """The parent's frame slot of that name, attached once and kept (the parent cycles through a few)."""
+    if name not in slots or slots[name].shape != tuple(shape):
+        if name in slots:
+            slots.pop(name).close()
+        slots[name] = FrameSlot(shape, name)
+    return slots[name]
+
+
+def _detect(conn, fit_conn, kwargs) -> None:
+    """The landmark process: frames from the parent, what it finds in each to the fit process; from the fit, the
+    face's place in each fitted frame, which the next frames' boxes follow."""
+    from .tracker import Detection
+
+    try:
+        detection = Detection(**kwargs)
+        detection.prepare()
+    except Exception as exc:  # the parent raises it
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        return
+    conn.send(("ready", None))
+    slots = {}
+    while True:
+        try:
+            message = conn.recv()
+        except EOFError:  # the parent is gone or starting new children
+            break
+        if message is None:
+            fit_conn.send(None)
+            break
+        name, shape, intrinsics, timestamp_ns, index, landmarks = message
+        try:
+            while fit_conn.poll():  # the fits done since the last frame (the one before this, or older)
+                detection.box.follow(fit_conn.recv())
+            timings, found = {}, None
+            if landmarks is None:
+                found = detection(_slot(slots, name, shape).gray, timings)
+            fit_conn.send(("frame", (message, found, timings)))
+        except Exception as exc:  # the fit process passes it on with the frame's place in the order
+            fit_conn.send(("error", f"{type(exc).__name__}: {exc}"))
+
+
+def _fit(conn, detect_conn, model, kwargs, calibrated=None) -> None:
+    """The fit process: each frame's landmarks from the landmark process, its depth from the frame slot, the
+    record to the parent."""
     from .tracker import Tracker
 
     try:
         tracker = Tracker(model, **kwargs)
         if calibrated is not None:
             tracker.resume(calibrated)
-        tracker.prepare()
     except Exception as exc:  # the parent raises it
         conn.send(("error", f"{type(exc).__name__}: {exc}"))
         return
     conn.send(("ready", None))
     model = tracker.model
-    slot = None
+    slots = {}
     while True:
-        message = conn.recv()
-        if message is None:
-            break
-        name, shape, intrinsics, timestamp_ns, index, landmarks = message
         try:
-            if slot is None or slot.name != name:  # the first frame, or frames of another size
-                if slot is not None:
-                    slot.close()
-                slot = FrameSlot(shape, name)
-            gray, depth = slot.gray, slot.depth  # the parent writes the slot again only after this record
+            item = detect_conn.recv()
+        except EOFError:  # the landmark process died: end too, so that the parent starts both again
+            break
+        if item is None:
+            break
+        kind, payload = item
+        if kind == "error":
+            conn.send(("error", payload))
+            continue
+        (name, shape, intrinsics, timestamp_ns, index, landmarks), found, timings = payload
+        try:
+            slot = _slot(slots, name, shape)
+            gray, depth = slot.gray, slot.depth  # the parent writes this slot again only after this record
             # the colour the frame must have, as a view of the grey (no copy): the tracker reads only `gray`
             frame = RGBDFrame(np.broadcast_to(gray[..., None], gray.shape + (3,)), depth, intrinsics, timestamp_ns,
                               index)
-            record = tracker.track(frame, landmarks, gray=gray)
+            record = tracker.track(frame, landmarks, gray=gray, detected=None if landmarks is not None
+                                   else (found, timings))
+            detect_conn.send(tracker.face2d)
             if tracker.model is not model:  # calibrated: the parent draws the user's model from now on,
-                model = tracker.model        # and keeps the calibration for a restarted child
+                model = tracker.model        # and keeps the calibration for restarted children
                 conn.send(("model", tracker.calibrated))
             conn.send(("record", record))
         except Exception as exc:
@@ -86,41 +143,60 @@ class FrameSlot:
 
 
 class TrackerProcess:
-    """`Tracker(model, **kwargs)` run in a child process; `track(frame)` returns its record, `close()` ends it.
-    `model` is the one the child tracks with: the template, then the user's once calibrated.
+    """`Tracker(model, **kwargs)` run in two child processes, one finding each frame's landmarks and pupils, the
+    other fitting the model to them: with `submit` and `receive` a frame's landmarks are found while the frame
+    before is fitted (a session's track stage then takes the longer of the two, not their sum, and each has a
+    core). `track(frame)` is the two in one call. `model` is the one the fit uses: the template, then the
+    user's once calibrated.
 
-    A child that dies (killed, crashed, out of memory) is noticed on the frame it was given (its pipe closes),
-    started again with the calibration it had made, if any, and given that frame again; `restarts` counts them
-    and `recoveries_s` times them. A child that dies on the same frame twice is an error of the frame's."""
+    The landmark process's face box follows the newest fit it has; with two frames in flight that is the
+    frame before the one before, 67 ms old at 30 fps, about as far as the box moves between two
+    detections' confirmations anyway.
+
+    A child that dies (killed, crashed, out of memory) is noticed at the next record (its pipe closes): both are
+    started again with the calibration made, if any, and given the frames in flight again; `restarts` counts
+    them and `recoveries_s` times them. A child that dies on the same frame twice is an error of the frame's."""
+
+    DEPTH = 2  # frames in flight
 
     def __init__(self, model: BlendshapeModel, **kwargs):
         self.model, self._template, self._kwargs, self._calibrated = model, model, kwargs, None
         self.restarts, self.recoveries_s = 0, []
-        self._slot = None
+        self._slots = [None] * self.DEPTH
+        self._pending = collections.deque()  # (slot, message) of each frame in flight, oldest first
+        self._lock = threading.Lock()  # `submit` and `receive` may run on two threads
         self._start()
 
     def _start(self) -> None:
         context = multiprocessing.get_context("spawn")  # no fork of a process holding GL contexts and threads
-        self._conn, child = context.Pipe()
+        self._conn, fit_end = context.Pipe()
+        self._detect_conn, detect_end = context.Pipe()
+        near, far = context.Pipe()  # between the two children
         kwargs = dict(self._kwargs, calibration=None) if self._calibrated is not None else self._kwargs
-        self._process = context.Process(target=_serve, args=(child, self._template, kwargs, self._calibrated),
-                                        name="tracker", daemon=True)
+        detection = {k: v for k, v in self._kwargs.items() if k in DETECTION_KWARGS}
+        self._process = context.Process(target=_fit, args=(fit_end, far, self._template, kwargs, self._calibrated),
+                                        name="tracker fit", daemon=True)
+        self._detector = context.Process(target=_detect, args=(detect_end, near, detection),
+                                         name="tracker landmarks", daemon=True)
         unset = "OPENBLAS_NUM_THREADS" not in os.environ  # a user's setting wins
         if unset:
-            os.environ["OPENBLAS_NUM_THREADS"] = "1"  # the child reads its environment when it starts
+            os.environ["OPENBLAS_NUM_THREADS"] = "1"  # a child reads its environment when it starts
         try:
             self._process.start()
+            self._detector.start()
         finally:
             if unset:
                 del os.environ["OPENBLAS_NUM_THREADS"]
-        child.close()
-        self._receive()
+        for end in (fit_end, detect_end, near, far):  # the children's now: a dead child's pipes then close
+            end.close()
+        self._receive(self._detect_conn)
+        self._receive(self._conn)
 
-    def _receive(self):
+    def _receive(self, conn):
         while True:
             try:
-                kind, payload = self._conn.recv()
-            except EOFError:
+                kind, payload = conn.recv()
+            except (EOFError, OSError):
                 raise ChildDied(self._process.exitcode) from None
             if kind == "error":
                 raise RuntimeError(f"in the tracker process: {payload}")
@@ -129,42 +205,82 @@ class TrackerProcess:
             self._calibrated = payload
             self.model = payload[0]
 
-    def track(self, frame: RGBDFrame, landmarks=None) -> dict:
-        shape = frame.depth.shape
-        if self._slot is None or self._slot.shape != shape:
-            if self._slot is not None:
-                self._slot.close(unlink=True)
-            self._slot = FrameSlot(shape)
-        cv2.cvtColor(frame.color, cv2.COLOR_RGB2GRAY, dst=self._slot.gray)
-        np.copyto(self._slot.depth, frame.depth)
-        for attempt in range(2):
+    def submit(self, frame: RGBDFrame, landmarks=None) -> None:
+        """Hand a frame over; at most `DEPTH` may be in flight (a `receive` makes room)."""
+        with self._lock:
+            if len(self._pending) >= self.DEPTH:
+                raise RuntimeError(f"{self.DEPTH} frames are in flight already: receive one first")
+            used = {i for i, _ in self._pending}
+            i = next(k for k in range(self.DEPTH) if k not in used)
+            shape = frame.depth.shape
+            if self._slots[i] is None or self._slots[i].shape != shape:
+                if self._slots[i] is not None:
+                    self._slots[i].close(unlink=True)
+                self._slots[i] = FrameSlot(shape)
+            slot = self._slots[i]
+            cv2.cvtColor(frame.color, cv2.COLOR_RGB2GRAY, dst=slot.gray)
+            np.copyto(slot.depth, frame.depth)
+            message = (slot.name, shape, frame.intrinsics, frame.timestamp_ns, frame.index, landmarks)
+            self._pending.append((i, message))
             try:
-                self._conn.send((self._slot.name, shape, frame.intrinsics, frame.timestamp_ns, frame.index,
-                                 landmarks))
-                return self._receive()
-            except (ChildDied, BrokenPipeError, ConnectionResetError):
-                if attempt:
-                    raise RuntimeError(f"the tracker process died twice on frame {frame.index}") from None
-                t = time.perf_counter()
-                self._conn.close()
-                self._process.join(timeout=1)
-                self._start()
-                self.restarts += 1
-                self.recoveries_s.append(time.perf_counter() - t)
+                self._detect_conn.send(message)
+            except (BrokenPipeError, ConnectionResetError, OSError):
+                pass  # a child died: `receive` finds out, starts both again and sends this frame again
 
-    def close(self) -> None:
-        if self._process.is_alive():
+    def receive(self) -> dict:
+        """The record of the oldest frame in flight."""
+        for attempt in range(2):
+            conn = self._conn
             try:
-                self._conn.send(None)
+                record = self._receive(conn)
+            except ChildDied:
+                with self._lock:
+                    if attempt:
+                        raise RuntimeError(f"the tracker process died twice on frame {self._pending[0][1][4]}") \
+                            from None
+                    self._restart()
+                continue
+            except RuntimeError:
+                with self._lock:
+                    self._pending.popleft()  # that frame's answer was the error
+                raise
+            with self._lock:
+                self._pending.popleft()
+            return record
+
+    def _restart(self) -> None:
+        t = time.perf_counter()
+        self._stop_children()
+        self._start()
+        for _, message in self._pending:
+            self._detect_conn.send(message)
+        self.restarts += 1
+        self.recoveries_s.append(time.perf_counter() - t)
+
+    def track(self, frame: RGBDFrame, landmarks=None) -> dict:
+        self.submit(frame, landmarks)
+        return self.receive()
+
+    def _stop_children(self, ask: bool = False) -> None:
+        if ask:
+            try:
+                self._detect_conn.send(None)  # the landmark process passes it on to the fit
             except (BrokenPipeError, OSError):
                 pass
-            self._process.join(timeout=5)
-            if self._process.is_alive():
-                self._process.terminate()
+        self._detect_conn.close()  # ends a landmark process waiting for a frame
+        for process in (self._detector, self._process):
+            process.join(timeout=5 if ask else 1)
+            if process.is_alive():
+                process.terminate()
+                process.join(timeout=1)
         self._conn.close()
-        if self._slot is not None:
-            self._slot.close(unlink=True)
-            self._slot = None
+
+    def close(self) -> None:
+        self._stop_children(ask=True)
+        for i, slot in enumerate(self._slots):
+            if slot is not None:
+                slot.close(unlink=True)
+                self._slots[i] = None
 
 
 class ChildDied(RuntimeError):

@@ -45,6 +45,95 @@ class TrackerOptions:
     box_memory: int = 30           # the face box is the mean of up to this many detections' places
 
 
+class FaceBox:
+    """Where the shape predictor looks, frame by frame: the detector over the whole frame when the face is lost;
+    while tracking, a box carried along with the fitted head, and every `confirm_every` frames a detection
+    around it that confirms the face is still there. The box sits where the detections put it, on average,
+    relative to the bounds of the neutral landmarks under the fitted pose. It follows the pose, not the
+    predictor's own points, which would feed back (a box a little too big gives points a little too spread,
+    and a bigger box again) and stretch it with an open mouth; and it is an average because dlib's boxes
+    come in coarse steps of place and size, whose jumps would come out as expression."""
+
+    def __init__(self, options: TrackerOptions):
+        self.options = options
+        self.reset()
+
+    def reset(self) -> None:
+        self.face2d = None  # the neutral landmarks under the last fitted pose, in the image, while tracking
+        self.new_box = None  # a detection whose place relative to the fit is still to be learnt
+        self.since_detect = self.detections = 0
+        self.offset = np.array([-0.1, -0.1, 0.1, 0.1])
+
+    def find(self, detector, gray: np.ndarray):
+        """The box `(left, top, right, bottom)` to run the predictor on, or None where there is no face."""
+        if self.face2d is None:
+            found = detector.find(gray)
+            self.new_box = None if found is None else found[0]
+            self.since_detect = self.detections = 0
+            return self.new_box
+        box = self._around(self.face2d)
+        self.since_detect += 1
+        every = self.options.confirm_every
+        if every and self.since_detect >= every:
+            self.since_detect = 0
+            found = detector.find_near(gray, box)
+            box = self.new_box = None if found is None else found[0]
+        return box
+
+    def follow(self, face2d: np.ndarray | None) -> None:
+        """The fitted head's neutral landmarks in the image `(51,2)`, or None where the face was lost; after a
+        detection, learn where its box sits relative to them."""
+        self.face2d = face2d
+        if face2d is None:
+            self.new_box = None
+            return
+        if self.new_box is not None:
+            lo, hi = face2d.min(axis=0), face2d.max(axis=0)
+            offset = (np.asarray(self.new_box, dtype=float) - np.r_[lo, hi]) / np.tile(hi - lo, 2)
+            n = min(self.detections, self.options.box_memory)
+            self.offset = (n * self.offset + offset) / (n + 1)
+            self.detections += 1
+            self.new_box = None
+
+    def _around(self, points: np.ndarray):
+        lo, hi = points.min(axis=0), points.max(axis=0)
+        return tuple(np.r_[lo, hi] + self.offset * np.tile(hi - lo, 2))
+
+
+class Detection:
+    """The camera's half of tracking: the face box, the 68 points and their spread, the pupils. The tracker
+    runs one in its own process; `tracking.process` runs it in a process of its own beside the fit."""
+
+    def __init__(self, detector=None, pupils="disc", options: TrackerOptions = TrackerOptions()):
+        self.detector, self.pupils = detector, pupil_finder(pupils)
+        self.box = FaceBox(options)
+
+    def prepare(self) -> None:
+        """Load the detector now (most of a second), not on the first frame: a live session would drop the
+        frames that arrive meanwhile."""
+        if self.detector is None:
+            self.detector = Dlib68()
+
+    def __call__(self, gray: np.ndarray, timings: dict, pupils: bool = True):
+        """(points `(68,2)`, spread `(51,)`, pupils or None), or None where no face is found; `timings` gets
+        the stages' milliseconds."""
+        self.prepare()
+        t = time.perf_counter()
+        box = self.box.find(self.detector, gray)
+        timings["detect"] = 1000 * (time.perf_counter() - t)
+        if box is None:
+            return None
+        t = time.perf_counter()
+        points, spread = self.detector.landmarks_with_spread(gray, box)
+        timings["landmarks"] = 1000 * (time.perf_counter() - t)
+        found = None
+        if pupils and self.pupils is not None:
+            t = time.perf_counter()
+            found = self.pupils.find(gray, points)
+            timings["pupils"] = 1000 * (time.perf_counter() - t)
+        return points, spread[17:], found
+
+
 class Tracker:
     def __init__(self, model: BlendshapeModel, detector=None, fit_weights: FitWeights = FitWeights(),
                  options: TrackerOptions = TrackerOptions(), face_region: np.ndarray | None = None,
@@ -55,10 +144,11 @@ class Tracker:
         the pupils for the gaze: a `PupilFinder` or what `pupils.pupil_finder` makes one of ("disc", a network's
         .onnx path; None: no gaze, the eyeLook shapes stay 0)."""
         self.template = model
-        self.detector, self.pupils = detector, pupil_finder(pupils)
+        self.options = options
+        self.detection = Detection(detector, pupils, options)
+        self.gaze = self.detection.pupils is not None
         self.fit_weights, self.face_region = fit_weights, face_region
         self._use(model)
-        self.options = options
         self.calibration, self.background = calibration, background
         self.observations = None
         if calibration is not None:
@@ -70,10 +160,8 @@ class Tracker:
         self.reset()
 
     def prepare(self) -> None:
-        """Load the detector now (most of a second), not on the first frame: a live session would drop the
-        frames that arrive meanwhile."""
-        if self.detector is None:
-            self.detector = Dlib68()
+        """Load the detector now (see `Detection.prepare`)."""
+        self.detection.prepare()
 
     def resume(self, calibrated: tuple) -> None:
         """Go on with a calibration made earlier (the user's model, the detector's landmark offsets), as a
@@ -84,7 +172,7 @@ class Tracker:
     def _use(self, model: BlendshapeModel, landmark_offsets: np.ndarray | None = None) -> None:
         self.model = model
         self.fitter = Fitter(model, self.fit_weights, face_region=self.face_region, landmark_offsets=landmark_offsets,
-                             gaze=self.pupils is not None)
+                             gaze=self.gaze)
         self.eyes = self.fitter.eyes or Eyes.of(model)  # gaze is reported even where it is not fitted
 
     def _calibrate(self, frame: RGBDFrame, fit, uv: np.ndarray) -> None:
@@ -118,81 +206,38 @@ class Tracker:
         self.weights = np.zeros(self.model.n_shapes)
         self.rotation = self.translation = None
         self.face2d = None  # the neutral landmarks under the last fitted pose, in the image, while tracking
-        self.new_box = None  # a detection whose place relative to the fit is still to be learnt
-        self.since_detect = self.detections = 0
-        self.box_offset = np.array([-0.1, -0.1, 0.1, 0.1])
+        self.detection.box.reset()
         self.last = None
         self.f_weights = OneEuro(o.weights_min_cutoff, o.weights_beta)
         self.f_pose = OneEuro(o.pose_min_cutoff, o.pose_beta)
 
-    def _landmarks(self, gray: np.ndarray, timings: dict):
-        """68 points and their spread: the detector over the whole frame when the face is lost; while
-        tracking, the predictor starts from a box carried along with the fitted head, and every `confirm_every`
-        frames a detection around it confirms the face is still there. The box sits where the detections put
-        it, on average, relative to the bounds of the neutral landmarks under the fitted pose. It follows the pose, not the
-        predictor's own points, which would feed back (a box a little too big gives points a little too spread,
-        and a bigger box again) and stretch it with an open mouth; and it is an average because dlib's boxes
-        come in coarse steps of place and size, whose jumps would come out as expression."""
-        self.prepare()
-        t = time.perf_counter()
-        if self.face2d is None:
-            found = self.detector.find(gray)
-            box = self.new_box = None if found is None else found[0]
-            self.since_detect = self.detections = 0
-        else:
-            box = self._box_from(self.face2d)
-            self.since_detect += 1
-            every = self.options.confirm_every
-            if every and self.since_detect >= every:
-                self.since_detect = 0
-                found = self.detector.find_near(gray, box)
-                box = self.new_box = None if found is None else found[0]
-        timings["detect"] = 1000 * (time.perf_counter() - t)
-        if box is None:
-            return None
-        t = time.perf_counter()
-        found = self.detector.landmarks_with_spread(gray, box)
-        timings["landmarks"] = 1000 * (time.perf_counter() - t)
-        return found
-
-    def _follow(self, fit, intrinsics) -> None:
-        """Carry the face box along with the fitted pose; after a detection, learn where it sits."""
-        self.face2d = intrinsics.project(self.fitter.l0 @ fit.rotation.T + fit.translation)
-        if self.new_box is not None:
-            lo, hi = self.face2d.min(axis=0), self.face2d.max(axis=0)
-            offset = (np.asarray(self.new_box, dtype=float) - np.r_[lo, hi]) / np.tile(hi - lo, 2)
-            n = min(self.detections, self.options.box_memory)
-            self.box_offset = (n * self.box_offset + offset) / (n + 1)
-            self.detections += 1
-            self.new_box = None
-
-    def _box_from(self, points: np.ndarray):
-        lo, hi = points.min(axis=0), points.max(axis=0)
-        return tuple(np.r_[lo, hi] + self.box_offset * np.tile(hi - lo, 2))
-
-    def track(self, frame: RGBDFrame, landmarks: np.ndarray | None = None, gray: np.ndarray | None = None) -> dict:
+    def track(self, frame: RGBDFrame, landmarks: np.ndarray | None = None, gray: np.ndarray | None = None,
+              detected=None) -> dict:
         """One record: {"frame", "timestamp_ns", "status", "pose": {"R", "t"}, "weights", "landmarks2d",
         "timings_ms"}. `landmarks` (68 or 51 points) skips the detector (for ground-truth tests); `gray`, the
-        colour image already made grey (all the detector reads of it), saves making it again."""
+        colour image already made grey (all the detector reads of it), saves making it again; `detected`, what
+        a `Detection` elsewhere found in this frame (`(found, timings)`; found None: no face), skips it too."""
         start = time.perf_counter()
         if self.last is not None and frame.timestamp_ns == self.last["timestamp_ns"]:
             return {**self.last, "frame": frame.index, "timings_ms": {"total": 0.0}}
         stale = self.last is not None and frame.timestamp_ns < self.last["timestamp_ns"]
         timings = {}
         spread = pupils = None
+        # while calibration collects the neutral face the eyes look ahead: a pupil misread there (a head turned
+        # far, a lid low) would bend the lids' landmark offsets it learns
+        collecting = self.observations is not None
         if landmarks is None:
-            gray = cv2.cvtColor(frame.color, cv2.COLOR_RGB2GRAY) if gray is None else gray
-            found = self._landmarks(gray, timings)
+            if detected is None:
+                gray = cv2.cvtColor(frame.color, cv2.COLOR_RGB2GRAY) if gray is None else gray
+                found = self.detection(gray, timings, pupils=not collecting)
+            else:
+                found, found_timings = detected
+                timings.update(found_timings)
+                start -= 1e-3 * sum(found_timings.values())  # its time (in another process) counts in the total
             if found is None:
                 return self._lost(frame, timings, start, stale)
-            points, spread = found
-            spread = spread[17:]
-            # while calibration collects the neutral face the eyes look ahead: a pupil misread there (a head turned
-            # far, a lid low) would bend the lids' landmark offsets it learns
-            if self.pupils is not None and self.observations is None:
-                t = time.perf_counter()
-                pupils = self.pupils.find(gray, points)
-                timings["pupils"] = 1000 * (time.perf_counter() - t)
+            points, spread, pupils = found
+            pupils = None if collecting else pupils
         else:
             points = np.asarray(landmarks, dtype=np.float64)
             points = np.vstack([np.full((17, 2), np.nan), points]) if len(points) == 51 else points
@@ -209,7 +254,6 @@ class Tracker:
         seconds = frame.timestamp_ns * 1e-9
         if not stale:
             t = time.perf_counter()
-            collecting = self.observations is not None
             self._calibrate(frame, fit, points[17:])
             if collecting:  # the neutral frames' collection and, at its end, making the user's model
                 timings["calibrate"] = 1000 * (time.perf_counter() - t)
@@ -218,7 +262,8 @@ class Tracker:
             weights, rotation, translation = fit.weights, fit.rotation, fit.translation
         else:
             self.rotation, self.translation, self.weights = fit.rotation, fit.translation, fit.weights
-            self._follow(fit, frame.intrinsics)
+            self.face2d = frame.intrinsics.project(self.fitter.l0 @ fit.rotation.T + fit.translation)
+            self.detection.box.follow(self.face2d)
             weights = np.clip(self.f_weights(fit.weights, seconds), 0, 1)
             pose = self.f_pose(np.r_[cv2.Rodrigues(fit.rotation)[0].ravel(), fit.translation], seconds)
             rotation, translation = cv2.Rodrigues(pose[:3])[0], pose[3:]
@@ -228,7 +273,8 @@ class Tracker:
 
     def _lost(self, frame, timings, start, stale):
         if not stale:
-            self.face2d = self.new_box = None
+            self.face2d = None
+            self.detection.box.follow(None)
             self.weights = self.weights * self.options.lost_decay
             self.f_weights.reset()
             self.f_pose.reset()
