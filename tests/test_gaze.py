@@ -106,3 +106,24 @@ def test_without_a_pupil_finder_the_eyes_look_ahead(ict, looking):
         assert all(rec["weights"][n] == 0.0 for n in rec["weights"] if n.startswith("eyeLook"))
         np.testing.assert_allclose([rec["gaze"]["left"], rec["gaze"]["right"]], ahead, atol=1e-5)
         assert "pupils2d" not in rec
+
+
+def test_a_hidden_pupil_holds_the_gaze_it_is_given(ict):
+    """Where a pupil does not show (a blink), its eye's gaze holds: to the last frame's by default, or to the
+    gaze handed over as `held` (the tracker's: when the pupil last showed whole, before the lid came down)."""
+    from render.camera import Intrinsics, look_at_model
+    from tracking.fitter import Fitter
+
+    fitter = Fitter(ict, face_region=FACE)
+    k = Intrinsics.from_fov(640, 480, 40.0)
+    r, t = look_at_model(ict.neutral[FACE], k)
+    w = np.zeros(ict.n_shapes)
+    uv = k.project(ict.landmark_positions(ict.evaluate(w)) @ r.T + t)
+    pupils = (k.project(fitter.eyes.pupil_points(w) @ r.T + t), np.array([0.0, 1.0]))  # the left eye's hidden
+    down_l, down_r = ict.index("eyeLookDown_L"), ict.index("eyeLookDown_R")
+    previous = w.copy()
+    previous[[down_l, down_r]] = 0.6  # as read while the lids came down over the pupils' tops
+    held = fitter.fit(uv, None, k, r, t, previous, pupils=pupils).weights
+    anchored = fitter.fit(uv, None, k, r, t, previous, pupils=pupils, held=w).weights
+    assert held[down_l] > 0.5 and anchored[down_l] < 0.1, (held[down_l], anchored[down_l])
+    assert anchored[down_r] < 0.1  # the right pupil shows ahead: read, not held (the eyes' tie pulls it less)

@@ -252,9 +252,10 @@ class Fitter:
 
     # --- the fit ----------------------------------------------------------------------------------------
 
-    def _gaze(self, w, w_prev, temporal, shown, pupils, uv, uvp, r, t, k) -> np.ndarray:
+    def _gaze(self, w, pull, temporal, shown, pupils, uv, uvp, r, t, k) -> np.ndarray:
         """The eyeLook weights `(g,)` from the pupils alone, the two eyes pulled to look the same way; where a
-        pupil does not show, its eye's weights hold their last values (`temporal`).
+        pupil does not show, its eye's weights hold (`temporal` the pulls' strengths, `pull` their sum times
+        where each pulls to).
 
         A pixel of error under the pupil is 3° of gaze at half a metre. Each pupil is taken where it is seen,
         less half of how far its eye's corners sit from where the fit puts them: the corners alone carry the
@@ -263,7 +264,7 @@ class Fitter:
         4.8° / 18.5° against the corners alone."""
         gaze = self.gaze_eye >= 0
         h = np.diag(temporal[gaze]) + self.tie[np.ix_(gaze, gaze)]
-        g = temporal[gaze] * w_prev[gaze] - 0.5 * self.sparsity[gaze]
+        g = pull[gaze] - 0.5 * self.sparsity[gaze]
         if shown.any():
             pb = r @ self.pb[..., gaze]  # (2,3,g) camera-space pupil motion
             xp = self.eyes.pupils @ r.T + t + pb @ w[gaze]
@@ -294,20 +295,24 @@ class Fitter:
 
     def fit(self, uv: np.ndarray, depth: np.ndarray | None, k: Intrinsics, rotation=None, translation=None,
             previous=None, outer: int = 2, pose_steps: int = 2, spread: np.ndarray | None = None,
-            pupils: tuple | None = None) -> Fit:
+            pupils: tuple | None = None, held=None) -> Fit:
         """Fit pose and weights to 51 landmarks `uv (51,2)` (dlib 17-67) and a depth map (or None). `previous`
         and the result's weights are the model's `(n_shapes,)`; the unobserved shapes come back 0. `spread`
         `(51,)` (pixels): the detector's doubt about each landmark, added to `landmark_px` in quadrature (a
         point the predictor puts in different places from different framings of the face is worth less).
-        `pupils`: (pupils `(2,2)` pixels, how much each shows `(2,)` in [0, 1]), eyes left and right."""
+        `pupils`: (pupils `(2,2)` pixels, how much each shows `(2,)` in [0, 1]), eyes left and right. `held`
+        `(n_shapes,)`: the gaze an eye whose pupil does not show holds (its eyeLook entries; default `previous`)."""
         cfg = self.w
         shown = np.zeros(2) if pupils is None or self.eyes is None else np.clip(pupils[1], 0, 1)
-        temporal = self.temporal.copy()
-        for e in (0, 1):
-            temporal[self.gaze_eye == e] = cfg.temporal_gaze + cfg.hold_gaze * (1 - shown[e])
         spread = np.zeros(len(uv)) if spread is None else np.asarray(spread, dtype=np.float64)
         px = np.repeat(np.hypot(cfg.landmark_px, spread), 2)  # per coordinate (u0, v0, u1, ...)
         w_prev = np.zeros(self.k) if previous is None else np.asarray(previous, dtype=np.float64)[self.active]
+        w_held = w_prev if held is None else np.asarray(held, dtype=np.float64)[self.active]
+        temporal, pull = self.temporal.copy(), self.temporal * w_prev
+        for e in (0, 1):
+            eye, hold = self.gaze_eye == e, cfg.hold_gaze * (1 - shown[e])
+            temporal[eye] = cfg.temporal_gaze + hold
+            pull[eye] = cfg.temporal_gaze * w_prev[eye] + hold * w_held[eye]
         w = w_prev.copy()
         if rotation is None:
             rotation, translation = self.initial_pose(uv, k, w)
@@ -372,11 +377,11 @@ class Fitter:
                 # together (ad hoc, one performance): r(blink) 0.85/0.74 and eyeLookDown off by 0.74 in blinks;
                 # so, 0.91/0.91 and 0.33
                 rest = self.gaze_eye < 0
-                w[~rest] = self._gaze(w, w_prev, temporal, shown, pupils, uv, uvp, r, t, k)
+                w[~rest] = self._gaze(w, pull, temporal, shown, pupils, uv, uvp, r, t, k)
                 b = b - a[:, ~rest] @ w[~rest]
                 a = a[:, rest]
             h = a.T @ a + np.diag(temporal[rest])
-            g = a.T @ b + temporal[rest] * w_prev[rest] - 0.5 * self.sparsity[rest]
+            g = a.T @ b + pull[rest] - 0.5 * self.sparsity[rest]
             w[rest] = box_qp(h, g, w[rest])
         x = self.landmarks3d(w) @ r.T + t
         uvp, _ = self._project(x, k)

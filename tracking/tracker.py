@@ -30,6 +30,8 @@ from .fitter import FitWeights, Fitter
 from .frames import RGBDFrame
 from .pupils import pupil_finder
 
+OPEN_SHOWN = 0.95  # a pupil that shows this much (`PupilFinder.find`) is seen whole
+
 
 @dataclass(frozen=True)
 class TrackerOptions:
@@ -43,6 +45,9 @@ class TrackerOptions:
     max_residual_px: float = 8.0   # a worse fit means the landmarks drifted: detect again
     confirm_every: int = 10        # while tracking, confirm the face with the detector every this many frames (0: never)
     box_memory: int = 30           # the face box is the mean of up to this many detections' places
+    # an eye whose pupil hides (a blink) holds the gaze it had when its pupil last showed whole, for up to this
+    # long, not the last frame's, read while the lid already covered the pupil's top (a look down); 0: the last
+    blink_hold_s: float = 0.3
 
 
 class FaceBox:
@@ -145,6 +150,9 @@ class Tracker:
         .onnx path; None: no gaze, the eyeLook shapes stay 0)."""
         self.template = model
         self.options = options
+        names = np.asarray(model.names, dtype=str)
+        # which eye each eyeLook shape turns (0 left, 1 right), -1 for the other shapes
+        self._look_eye = np.where(np.char.startswith(names, "eyeLook"), np.char.endswith(names, "_R").astype(int), -1)
         self.detection = Detection(detector, pupils, options)
         self.gaze = self.detection.pupils is not None
         self.fit_weights, self.face_region = fit_weights, face_region
@@ -207,6 +215,7 @@ class Tracker:
         self.rotation = self.translation = None
         self.face2d = None  # the neutral landmarks under the last fitted pose, in the image, while tracking
         self.detection.box.reset()
+        self.open_gaze, self.open_at = np.zeros(self.model.n_shapes), np.full(2, -np.inf)
         self.last = None
         self.f_weights = OneEuro(o.weights_min_cutoff, o.weights_beta)
         self.f_pose = OneEuro(o.pose_min_cutoff, o.pose_beta)
@@ -242,17 +251,19 @@ class Tracker:
             points = np.asarray(landmarks, dtype=np.float64)
             points = np.vstack([np.full((17, 2), np.nan), points]) if len(points) == 51 else points
         t = time.perf_counter()
+        held = self._held_gaze(frame.timestamp_ns * 1e-9)
         fit = self.fitter.fit(points[17:], frame.depth, frame.intrinsics, self.rotation, self.translation,
-                              self.weights, spread=spread, pupils=pupils)
+                              self.weights, spread=spread, pupils=pupils, held=held)
         timings["fit"] = 1000 * (time.perf_counter() - t)
         if fit.residual_px > self.options.max_residual_px and self.rotation is not None:
             # the warm start led astray (a sudden turn): fit again from the landmarks alone
             fit = self.fitter.fit(points[17:], frame.depth, frame.intrinsics, None, None, np.zeros(self.model.n_shapes),
-                                  spread=spread, pupils=pupils)
+                                  spread=spread, pupils=pupils, held=held)
         if fit.residual_px > self.options.max_residual_px:
             return self._lost(frame, timings, start, stale)
         seconds = frame.timestamp_ns * 1e-9
         if not stale:
+            self._saw_pupils(pupils, fit.weights, seconds)
             t = time.perf_counter()
             self._calibrate(frame, fit, points[17:])
             if collecting:  # the neutral frames' collection and, at its end, making the user's model
@@ -270,6 +281,25 @@ class Tracker:
         timings["filter"] = 1000 * (time.perf_counter() - t)
         return self._record(frame, "tracked", rotation, translation, weights, points, timings, start, stale,
                             None if pupils is None else pupils[0])
+
+    def _saw_pupils(self, pupils, weights: np.ndarray, seconds: float) -> None:
+        """Keep each eye's gaze where its pupil showed whole (`OPEN_SHOWN`)."""
+        if pupils is None:
+            return
+        for e in (0, 1):
+            if pupils[1][e] >= OPEN_SHOWN:
+                eye = self._look_eye == e
+                self.open_gaze[eye], self.open_at[e] = weights[eye], seconds
+
+    def _held_gaze(self, seconds: float) -> np.ndarray:
+        """The weights whose eyeLook entries a hidden pupil's eye holds: the last frame's, but for an eye whose
+        pupil showed whole less than `blink_hold_s` ago, the gaze it had then."""
+        held = self.weights.copy()
+        for e in (0, 1):
+            if seconds - self.open_at[e] <= self.options.blink_hold_s:
+                eye = self._look_eye == e
+                held[eye] = self.open_gaze[eye]
+        return held
 
     def _lost(self, frame, timings, start, stale):
         if not stale:
