@@ -82,6 +82,13 @@ class Eyes:
         return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
+def look_sides(names) -> np.ndarray:
+    """`(k,)` int: which eye each named shape turns, 0 the left and 1 the right for the eyeLook shapes, -1 for
+    the others."""
+    names = np.asarray(names, dtype=str)
+    return np.where(np.char.startswith(names, "eyeLook"), np.char.endswith(names, "_R").astype(int), -1)
+
+
 def look_weights(names: list, yaw: np.ndarray, pitch: np.ndarray) -> np.ndarray:
     """eyeLook weights `(t, k)` (0 for the other shapes) that turn both eyes by `yaw` degrees toward the subject's
     left and `pitch` degrees up `(t,)`: one shape per direction and eye, its weight the angle over its turn at 1."""

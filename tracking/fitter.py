@@ -20,7 +20,7 @@ from keyshapes.gradients import vertex_normals
 from keyshapes.ict import opaque_faces
 from keyshapes.model import BlendshapeModel
 
-from .eyes import Eyes
+from .eyes import Eyes, look_sides
 from .frames import Intrinsics
 
 # Directions toward the camera in the model's frame (+z: the face looks at it), for the head straight, turned
@@ -140,14 +140,13 @@ class Fitter:
         `gaze` False: no pupils will come, the eyeLook shapes are held at 0."""
         self.model, self.w = model, weights
         self.eyes = Eyes.of(model) if gaze else None
-        look = np.char.startswith(np.asarray(model.names, dtype=str), "eyeLook")
-        unseen = np.isin(model.names, weights.unobserved) | (look if self.eyes is None else False)
+        sides = look_sides(model.names)
+        unseen = np.isin(model.names, weights.unobserved) | ((sides >= 0) if self.eyes is None else False)
         self.active = np.flatnonzero(~unseen)  # the shapes fitted
         self.k = len(self.active)
         names = np.asarray(model.names)[self.active]
         self.temporal = np.where(np.isin(names, weights.fast), weights.temporal_fast, weights.temporal)
-        # which eye each fitted shape turns (0 left, 1 right, -1 neither)
-        self.gaze_eye = np.where(look[self.active], np.char.endswith(names.astype(str), "_R").astype(int), -1)
+        self.gaze_eye = sides[self.active]  # which eye each fitted shape turns (0 left, 1 right, -1 neither)
         self.sparsity = np.where(self.gaze_eye >= 0, weights.sparsity_gaze, weights.sparsity)
         # the eyes' pairs of shapes that turn them the same way: up with up, the left eye out with the right in
         pairs = [(f"eyeLook{a}_L", f"eyeLook{b}_R") for a, b in (("Up", "Up"), ("Down", "Down"), ("Out", "In"),

@@ -24,7 +24,7 @@ from keyshapes.model import BlendshapeModel
 
 from .calibration import CalibrationOptions, NeutralObservations, calibrated_model, fit_neutral, landmark_offsets
 from .detector import Dlib68
-from .eyes import Eyes
+from .eyes import Eyes, look_sides
 from .filters import OneEuro
 from .fitter import FitWeights, Fitter
 from .frames import RGBDFrame
@@ -150,9 +150,7 @@ class Tracker:
         .onnx path; None: no gaze, the eyeLook shapes stay 0)."""
         self.template = model
         self.options = options
-        names = np.asarray(model.names, dtype=str)
-        # which eye each eyeLook shape turns (0 left, 1 right), -1 for the other shapes
-        self._look_eye = np.where(np.char.startswith(names, "eyeLook"), np.char.endswith(names, "_R").astype(int), -1)
+        self._look_eye = look_sides(model.names)
         self.detection = Detection(detector, pupils, options)
         self.gaze = self.detection.pupils is not None
         self.fit_weights, self.face_region = fit_weights, face_region
