@@ -284,7 +284,11 @@ class Session:
             while not self.stop.is_set():
                 if not room.acquire(timeout=0.1):
                     continue
-                item = inp.get()
+                try:
+                    item = inp.get(timeout=0.1)  # not forever: a stopped session's capture may send no end
+                except queue.Empty:
+                    room.release()
+                    continue
                 if item is _END or self.stop.is_set():
                     break
                 frame, captured = item
