@@ -2,9 +2,9 @@
 
 Capture and tracking run on their own threads (a tracker in processes of its own, two frames in flight: one
 thread hands frames over, another takes the records back); rendering and the outputs on the calling thread (it
-owns the GL context), a video's encoding on the output's own thread (its time is the "encode" stage). Queues between stages
-hold one item: a stage that falls behind finds only the newest frame and the stale ones are dropped and
-counted, so latency does not build up. With `every_frame` the queues block instead
+owns the GL context), a video's encoding on the output's own thread (its time is the "encode" stage). Queues
+between stages hold one item: a stage that falls behind finds only the newest frame and the stale ones are
+dropped and counted, so latency does not build up. With `every_frame` the queues block instead
 (offline renders of a recording). Ctrl-C ends the session cleanly: sources closed, files flushed.
 """
 

@@ -211,7 +211,6 @@ class Tracker:
         o = self.options
         self.weights = np.zeros(self.model.n_shapes)
         self.rotation = self.translation = None
-        self.face2d = None  # the neutral landmarks under the last fitted pose, in the image, while tracking
         self.detection.box.reset()
         self.open_gaze, self.open_at = np.zeros(self.model.n_shapes), np.full(2, -np.inf)
         self.last = None
@@ -249,7 +248,8 @@ class Tracker:
             points = np.asarray(landmarks, dtype=np.float64)
             points = np.vstack([np.full((17, 2), np.nan), points]) if len(points) == 51 else points
         t = time.perf_counter()
-        held = self._held_gaze(frame.timestamp_ns * 1e-9)
+        seconds = frame.timestamp_ns * 1e-9
+        held = self._held_gaze(seconds)
         fit = self.fitter.fit(points[17:], frame.depth, frame.intrinsics, self.rotation, self.translation,
                               self.weights, spread=spread, pupils=pupils, held=held)
         timings["fit"] = 1000 * (time.perf_counter() - t)
@@ -259,7 +259,6 @@ class Tracker:
                                   spread=spread, pupils=pupils, held=held)
         if fit.residual_px > self.options.max_residual_px:
             return self._lost(frame, timings, start, stale)
-        seconds = frame.timestamp_ns * 1e-9
         if not stale:
             self._saw_pupils(pupils, fit.weights, seconds)
             t = time.perf_counter()
@@ -271,14 +270,18 @@ class Tracker:
             weights, rotation, translation = fit.weights, fit.rotation, fit.translation
         else:
             self.rotation, self.translation, self.weights = fit.rotation, fit.translation, fit.weights
-            self.face2d = frame.intrinsics.project(self.fitter.l0 @ fit.rotation.T + fit.translation)
-            self.detection.box.follow(self.face2d)
+            self.detection.box.follow(frame.intrinsics.project(self.fitter.l0 @ fit.rotation.T + fit.translation))
             weights = np.clip(self.f_weights(fit.weights, seconds), 0, 1)
             pose = self.f_pose(np.r_[cv2.Rodrigues(fit.rotation)[0].ravel(), fit.translation], seconds)
             rotation, translation = cv2.Rodrigues(pose[:3])[0], pose[3:]
         timings["filter"] = 1000 * (time.perf_counter() - t)
         return self._record(frame, "tracked", rotation, translation, weights, points, timings, start, stale,
                             None if pupils is None else pupils[0])
+
+    @property
+    def face2d(self) -> np.ndarray | None:
+        """The neutral landmarks `(51,2)` under the last fitted pose, in the image, while tracking; else None."""
+        return self.detection.box.face2d
 
     def _saw_pupils(self, pupils, weights: np.ndarray, seconds: float) -> None:
         """Keep each eye's gaze where its pupil showed whole (`OPEN_SHOWN`)."""
@@ -301,7 +304,6 @@ class Tracker:
 
     def _lost(self, frame, timings, start, stale):
         if not stale:
-            self.face2d = None
             self.detection.box.follow(None)
             self.weights = self.weights * self.options.lost_decay
             self.f_weights.reset()
