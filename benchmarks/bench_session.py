@@ -1,12 +1,20 @@
 """Replay of a 640x480 recording through tracker and renderer, headless: sustained output rate, end-to-end
 latency and the stage that bounds it. Paced at 30 fps like a camera (stale frames dropped), and every frame;
 with the meshes a CPU rasteriser gets by default (`--lod auto`: reduced on llvmpipe) beside the full meshes
-(the configuration before render/lod.py), and under a CPU load on every core (a machine about 2x slower)."""
+(the configuration before render/lod.py), and under a CPU load on every core (a machine about 2x slower).
+
+Before and after those runs, the same recording through the code of `THEN` (issue 18's "today's configuration"
+when it was filed: its tracker, meshes and session, from a git worktree, driven by `session_then.py`), so its
+work a frame stands beside the current code's in the same run.
+"""
 
 import contextlib
+import json
 import multiprocessing
 import os
 import shutil
+import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -24,6 +32,35 @@ from tracking.sources import Paced  # noqa: E402
 from tracking.synthetic import Synthetic, write_synthetic  # noqa: E402
 from tracking.process import TrackerProcess  # noqa: E402
 from tracking.tracker import Tracker  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+THEN = "cd22a50"  # main when issue 18 was filed (2026-12-12 evening)
+
+
+def then(rec: Path, root: Path) -> dict | None:
+    """`THEN`'s paced runs of `rec` into the side-by-side and the avatar's video (`session_then.py`): per picture
+    its frames out, rate, latency and stages' medians; None, with a line saying why, where git or the revision
+    is not at hand (a copy without history)."""
+    tree = root / "then"
+    try:
+        if not tree.exists():
+            subprocess.run(["git", "-C", str(HERE.parent), "worktree", "add", "--detach", str(tree), THEN],
+                           check=True, capture_output=True, text=True)
+        env = dict(os.environ, PYTHONPATH=str(tree), RETARGET_CACHE=tempfile.mkdtemp(prefix="retarget-then-"))
+        done = subprocess.run([sys.executable, str(HERE / "session_then.py"), str(rec), "side_by_side,avatar"],
+                              cwd=tree, env=env, check=True, capture_output=True, text=True)
+        return json.loads(done.stdout.strip().splitlines()[-1])
+    except (OSError, subprocess.CalledProcessError) as exc:
+        print(f"{THEN}: not run ({(getattr(exc, 'stderr', '') or str(exc)).strip().splitlines()[-1][:160]})")
+        return None
+
+
+def forget(root: Path) -> None:
+    """Remove `then`'s worktree from the repository's list as well as from disk."""
+    if (root / "then").exists():
+        subprocess.run(["git", "-C", str(HERE.parent), "worktree", "remove", "--force", str(root / "then")],
+                       capture_output=True)
+
 
 def _burn(stop):
     while not stop.is_set():
@@ -66,6 +103,7 @@ def main():
             ("paced, loaded", paced, False, "process", "side_by_side", "auto", True)]
     print(f"side-by-side MP4 (camera | source-model fit | avatar) or the avatar's MP4 alone; meshes: "
           f"{Views(ctx, source, rig, Recording(root / 'rec').intrinsics).detail} by default here")
+    thens = [then(root / "rec", root)]
     work, summed = {}, {}
     for label, frames, every, where, picture, lod, loaded in runs:
         src = frames()
@@ -94,6 +132,18 @@ def main():
           f"avatar alone {work['avatar'] / work['avatar, full']:.2f}x (stages summed: "
           f"{summed['paced'] / summed['paced, full']:.2f}x, {summed['avatar'] / summed['avatar, full']:.2f}x; "
           f"target <= 0.5x)")
+    thens.append(then(root / "rec", root))
+    forget(root)
+    for k, old in enumerate(thens):
+        if old is None:
+            continue
+        side, alone = (sum(old[p]["stages"].values()) for p in ("side_by_side", "avatar"))
+        print(f"{THEN} {'before' if k == 0 else 'after'} the runs above, paced: side by side {old['side_by_side']['out']}"
+              f"/{N} frames at {old['side_by_side']['fps']:.1f} fps, latency {old['side_by_side']['latency']:.0f} ms, "
+              f"work a frame {side:.1f} ms; avatar's video {old['avatar']['out']}/{N} at {old['avatar']['fps']:.1f} "
+              f"fps, {old['avatar']['latency']:.0f} ms, {alone:.1f} ms")
+        print(f"  work a frame, current default / {THEN}: side by side {work['paced'] / side:.2f}x, avatar alone "
+              f"{work['avatar'] / alone:.2f}x (target <= 0.5x)")
     shutil.rmtree(root)
 
 
