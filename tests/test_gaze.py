@@ -81,6 +81,22 @@ def test_pupils_are_found_where_the_truth_has_them(ict, looking):
     assert shut_shown and max(shut_shown) < 0.3 and np.median(open_shown) > 0.8, (shut_shown, np.median(open_shown))
 
 
+def test_a_lid_shut_over_the_pupil_hides_it(ict):
+    # performance 5 blinks at frames 115-119: the shut eye's lashes are dark and inside its thin contour, and the
+    # iris's contrast alone showed them as a whole pupil low in the eye (a blink read as a look down)
+    finder, shut, opened = DarkestDisc(), [], []
+    for frame, truth in list(Synthetic(ict, frames=122, seed=5))[105:]:
+        w = ict.weight_vector(truth["weights"])
+        r, t = np.array(truth["pose"]["R"]), np.array(truth["pose"]["t"])
+        points = np.vstack([np.zeros((17, 2)), frame.intrinsics.project(ict.landmark_positions(ict.evaluate(w))
+                                                                        @ r.T + t)])
+        _, shown = finder.find(frame.color, points)
+        blink = min(truth["weights"]["eyeBlink_L"], truth["weights"]["eyeBlink_R"])
+        (shut if blink > 0.7 else opened if blink < 0.1 else []).append(shown)
+    assert len(shut) >= 2 and np.max(shut) < 0.3, shut
+    assert np.min(opened) > 0.8, opened
+
+
 def test_the_tracker_follows_the_gaze(ict):
     frames = list(Synthetic(ict, frames=90, seed=12))  # looks 16° away most of the time
     errors = {}

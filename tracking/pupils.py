@@ -3,8 +3,12 @@
 `PupilFinder` is the interface (`find(gray, points68)` -> pupils `(2,2)` in pixels and how much each shows `(2,)`
 in [0, 1], eyes in the order left, right of the subject). How much a pupil shows is the same measure for both:
 how much darker than the eye's opening a disc the iris's size is there (a shut lid is skin, no darker where the
-iris would be). The eye's aspect ratio from its contour points was tried first and read a look down (the lid
-follows the eye) as the eye half shut; the network's confidence does not tell a shut eye from an open one.
+iris would be), times how much of a pupil-sized disc where the pupil was found lies inside the eye's contour (a
+lid closing over it). The contrast alone took the lashes of a shut eye, dark and inside its thin contour, for a
+pupil that showed whole, low in the eye: a blink read as a look down (with the true landmarks, eyeBlink 0.42 and
+eyeLookDown 0.67 where the truth was 1.0 and 0.09). The eye's aspect ratio from its contour points was tried first
+and read a look down (the lid follows the eye) as the eye half shut; the pupil's disc inside the contour does not,
+since the pupil moves down with the lid. The network's confidence does not tell a shut eye from an open one.
 Two implement it:
 
 - `GazeNet`: OpenSeeFace's pupil network (`mnv3_gaze32_split_opt.onnx`, BSD-2-Clause, trained on real eyes),
@@ -36,6 +40,11 @@ EYES = {"left": (45, 42, range(42, 48)), "right": (36, 39, range(36, 42))}
 CROP = 32
 MEAN, STD = np.array([0.485, 0.456, 0.406]), np.array([0.229, 0.224, 0.225])
 SHOWN_CONTRAST = 0.12  # an iris disc this much darker than the opening's median (or more) shows wholly
+PUPIL = 0.07  # the pupil's radius in corner distances (4 mm in a 30 mm eye)
+# a pupil with less than this much of its disc inside the eye's contour is hidden, with this much or more it shows
+# wholly (ad hoc, true landmarks: below 0.4 the found pupil was off by 0.11-0.16 eye widths, above 0.6 by 0.02)
+UNCOVERED = (0.3, 0.6)
+_DISC = np.array([(x, y) for x in np.linspace(-1, 1, 9) for y in np.linspace(-1, 1, 9) if x * x + y * y <= 1])
 
 
 class PupilFinder(Protocol):
@@ -49,19 +58,40 @@ class _Opening:
     def __init__(self, piece: np.ndarray, frame: np.ndarray, contour: np.ndarray):
         self.piece = piece.astype(np.float32)
         self.inside = np.zeros((CROP, CROP), np.uint8)
-        cv2.fillPoly(self.inside, [np.round(8 * (contour @ frame[:, :2].T + frame[:, 2])).astype(np.int32)], 1, shift=3)
+        self.contour = (contour @ frame[:, :2].T + frame[:, 2]).astype(np.float32)
+        cv2.fillPoly(self.inside, [np.round(8 * self.contour).astype(np.int32)], 1, shift=3)
         self.radius = int(round(0.45 * CROP / (2 * 1.4)))  # an iris is about 0.45 of the corners' half-distance
         disc = np.zeros((2 * self.radius + 1,) * 2, np.float32)
         cv2.circle(disc, (self.radius, self.radius), self.radius, 1.0, -1)
         self.mean = cv2.filter2D(self.piece, -1, disc / disc.sum(), borderType=cv2.BORDER_REPLICATE)
         self.level = float(np.median(self.piece[self.inside > 0])) if self.inside.any() else 0.0
 
-    def shown(self, at: np.ndarray) -> float:
-        """How much a pupil at crop pixel `at` shows, in [0, 1]."""
+    def shown(self, at: np.ndarray, pupil: np.ndarray | None = None) -> float:
+        """How much a pupil shows, in [0, 1]: the iris's disc at crop pixel `at` darker than the opening, and the
+        pupil's own disc at `pupil` (default `at`) inside the contour."""
         x, y = np.clip(np.round(at).astype(int), 0, CROP - 1)
         if not self.inside.any():
             return 0.0
-        return float(np.clip((self.level - self.mean[y, x]) / max(self.level, 1.0) / SHOWN_CONTRAST, 0, 1))
+        dark = np.clip((self.level - self.mean[y, x]) / max(self.level, 1.0) / SHOWN_CONTRAST, 0, 1)
+        return float(dark * np.clip((self.uncovered(at if pupil is None else pupil) - UNCOVERED[0])
+                                    / (UNCOVERED[1] - UNCOVERED[0]), 0, 1))
+
+    def uncovered(self, pupil: np.ndarray) -> float:
+        """The fraction of a pupil-sized disc at crop pixel `pupil` that lies inside the eye's contour."""
+        # the crop is 2.8 corner half-distances wide and 2.4 high: a round pupil is an ellipse in it
+        points = pupil + _DISC * PUPIL * CROP / np.array([1.4, 1.2])
+        return float(_inside(self.contour, points).mean())
+
+
+def _inside(polygon: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Which of `points (p,2)` lie inside `polygon (c,2)` (even-odd rule: rightward rays crossing its edges)."""
+    x, y = points[:, :1], points[:, 1:]
+    x0, y0 = polygon[:, 0], polygon[:, 1]
+    x1, y1 = np.roll(x0, -1), np.roll(y0, -1)
+    spans = (y0 > y) != (y1 > y)  # the edge spans the ray's height (never for a level edge)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        at = x0 + (x1 - x0) * (y - y0) / (y1 - y0)
+    return (spans & (x < at)).sum(axis=1) % 2 == 1
 
 
 def _openings(pieces: np.ndarray, frames: list, points: np.ndarray) -> list:
@@ -179,5 +209,5 @@ class DarkestDisc:
                 py, px = np.unravel_index(int(np.argmin(np.where(near_iris, small, np.inf))), small.shape)
                 at = np.array([px, py], dtype=np.float64)
             pupils[e] = to_image(frame, at)
-            shown[e] = eye.shown(np.array([x, y]))
+            shown[e] = eye.shown(np.array([x, y]), at)
         return pupils, shown
