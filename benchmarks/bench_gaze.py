@@ -1,7 +1,8 @@
 """Gaze and blinks with the detector in the loop, calibration on, on the performer that looks like a person
 (`Synthetic(person=True)`: irises and pupils, a room, changing light, noise, motion blur, looking about): four
 performances of two identities (the ICT template and identity 0), each tracked with both pupil finders
-(`DarkestDisc`, OpenSeeFace's network). Prints r(eyeBlink), r(eyeLook*), the gaze direction's error per eye and
+(`DarkestDisc`, OpenSeeFace's network), and with the disc once more on the true landmarks (dlib's box, the
+truth's 51 points: what the detector's points cost). Prints r(eyeBlink), r(eyeLook*), the gaze direction's error per eye and
 frame (median, 95th percentile), eyeLookDown's error in blinks, the earlier tracker figures (rotation, vertex RMS,
 weight MAE, r(jawOpen)) beside the plain performer's of earlier versions on the same performances, and the
 detector + pupils + fit time a frame (one core: OpenBLAS on one thread, as in the app).
@@ -19,6 +20,7 @@ machine()
 from app.data import gaze_model, ict_dir  # noqa: E402
 from keyshapes.ict import load_ict, with_identity  # noqa: E402
 from tracking.calibration import CalibrationOptions  # noqa: E402
+from tracking.detector import Dlib68  # noqa: E402
 from tracking.evaluation import evaluate  # noqa: E402
 from tracking.synthetic import Synthetic  # noqa: E402
 from tracking.tracker import Tracker  # noqa: E402
@@ -32,9 +34,31 @@ SCORED = ["eyeBlink_L", "eyeBlink_R", "jawOpen", *LOOKS]
 FINDERS = {"disc": "disc", "network": gaze_model(), "eyes held ahead": None}
 
 
-def score(performer, frames, pupils, performer_looks=True):
-    tracker = Tracker(model, face_region=FACE, calibration=CalibrationOptions(), pupils=pupils)
-    r = evaluate(tracker, performer, frames, FACE, skip=SKIP, correlate=SCORED)
+class TruePoints(Dlib68):
+    """dlib's face box and jaw line, and the truth's 51 inner points of the frame about to be tracked (`feed`)."""
+
+    def __init__(self, performer):
+        super().__init__()
+        self.performer, self.points = performer, None
+
+    def feed(self, frames):
+        for frame, truth in frames:
+            r, t = np.array(truth["pose"]["R"]), np.array(truth["pose"]["t"])
+            moved = self.performer.evaluate(self.performer.weight_vector(truth["weights"]))
+            self.points = frame.intrinsics.project(self.performer.landmark_positions(moved) @ r.T + t)
+            yield frame, truth
+
+    def landmarks_with_spread(self, gray, box):
+        points, _ = super().landmarks_with_spread(gray, box)
+        points[17:] = self.points
+        return points, np.zeros(68)
+
+
+def score(performer, frames, pupils, performer_looks=True, true_points=False):
+    detector = TruePoints(performer) if true_points else None
+    tracker = Tracker(model, detector=detector, face_region=FACE, calibration=CalibrationOptions(), pupils=pupils)
+    r = evaluate(tracker, performer, detector.feed(frames) if true_points else frames, FACE, skip=SKIP,
+                 correlate=SCORED)
     work = [sum(t.get(k, 0.0) for k in ("detect", "landmarks", "pupils", "fit")) for t in r["timings"][SKIP:]]
     r["work_ms"] = work
     r["looks"], r["fits_looks"] = performer_looks, pupils is not None
@@ -53,7 +77,8 @@ def line(r) -> str:
             f"detector + pupils + fit {np.median(r['work_ms']):.1f} ms")
 
 
-results = {name: [] for name in (*FINDERS, "plain")}
+TRUE = "disc, true landmarks"
+results = {name: [] for name in (*FINDERS, TRUE, "plain")}
 for identity in (None, 0):
     performer = model if identity is None else with_identity(model, ict_dir(), identity)
     who = "the template" if identity is None else f"ICT identity {identity}"
@@ -63,6 +88,9 @@ for identity in (None, 0):
             r = score(performer, frames, pupils)
             results[name].append(r)
             print(f"{who}, performance {seed}, {name}: {line(r)}")
+        r = score(performer, frames, "disc", true_points=True)
+        results[TRUE].append(r)
+        print(f"{who}, performance {seed}, {TRUE}: {line(r)}")
         plain = list(Synthetic(performer, frames=FRAMES, seed=seed, person=False))
         r = score(performer, plain, None, performer_looks=False)
         results["plain"].append(r)
@@ -73,7 +101,7 @@ print("\nover all eight (targets: r(blink) >= 0.95, r(look) >= 0.90, gaze <= 4°
 for name, runs in results.items():
     blink = [r["corr"][n] for r in runs for n in ("eyeBlink_L", "eyeBlink_R")]
     summary = [f"r(blink) mean {np.mean(blink):.3f} (min {np.min(blink):.3f})"]
-    if name in FINDERS:
+    if name in (*FINDERS, TRUE):
         # each look correlated over all eight performances' frames (one performance may barely look up)
         fitted, true = np.concatenate([r["fitted"] for r in runs]), np.concatenate([r["true"] for r in runs])
         looks = {n: np.corrcoef(fitted[:, model.index(n)], true[:, model.index(n)])[0, 1] for n in LOOKS
