@@ -40,7 +40,7 @@ THEN = "cd22a50"  # main when issue 18 was filed (2026-12-12 evening)
 def then(rec: Path, root: Path) -> dict | None:
     """`THEN`'s paced runs of `rec` into the side-by-side and the avatar's video (`session_then.py`): per picture
     its frames out, rate, latency and stages' medians; None, with a line saying why, where git or the revision
-    is not at hand (a copy without history)."""
+    is not at hand (a copy without history) or its run ends without its JSON line."""
     tree = root / "then"
     try:
         if not tree.exists():
@@ -50,7 +50,7 @@ def then(rec: Path, root: Path) -> dict | None:
         done = subprocess.run([sys.executable, str(HERE / "session_then.py"), str(rec), "side_by_side,avatar"],
                               cwd=tree, env=env, check=True, capture_output=True, text=True)
         return json.loads(done.stdout.strip().splitlines()[-1])
-    except (OSError, subprocess.CalledProcessError) as exc:
+    except (OSError, subprocess.CalledProcessError, ValueError, IndexError) as exc:
         print(f"{THEN}: not run ({(getattr(exc, 'stderr', '') or str(exc)).strip().splitlines()[-1][:160]})")
         return None
 

@@ -18,16 +18,19 @@ from render.context import headless_context
 from tracking.recording import Recording
 from tracking.process import TrackerProcess
 
+
 class Paced:
     """The recording delivered at 30 fps, as a camera would (that revision had this in its benchmark only)."""
 
     def __init__(self, rec):
         self.rec, self.intrinsics = rec, rec.intrinsics
+
     def __iter__(self):
         start = time.perf_counter()
         for i, frame in enumerate(self.rec):
             time.sleep(max(0.0, start + i / 30 - time.perf_counter()))
             yield frame
+
     def close(self):
         self.rec.close()
 

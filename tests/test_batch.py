@@ -38,8 +38,11 @@ def shelf(tmp_path_factory, skin):
 
 def batch(*args, **kwargs):
     env = {**os.environ, "PYTHONPATH": str(ROOT), "RAY_USAGE_STATS_ENABLED": "0"}
+    # a suite started as a background job has SIGINT ignored, and Python keeps what it inherits: the batch gets
+    # the default back, as a program started from a terminal has (else Ctrl-C is lost and the batch runs on)
     return subprocess.Popen([sys.executable, "-m", "app", "batch", *map(str, args)], cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kwargs)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL), **kwargs)
 
 
 def report(folder):
