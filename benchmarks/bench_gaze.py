@@ -21,7 +21,7 @@ from app.data import gaze_model, ict_dir  # noqa: E402
 from keyshapes.ict import load_ict, with_identity  # noqa: E402
 from tracking.calibration import CalibrationOptions  # noqa: E402
 from tracking.detector import Dlib68  # noqa: E402
-from tracking.evaluation import evaluate  # noqa: E402
+from tracking.evaluation import evaluate, true_landmarks  # noqa: E402
 from tracking.synthetic import Synthetic  # noqa: E402
 from tracking.tracker import Tracker  # noqa: E402
 
@@ -43,9 +43,7 @@ class TruePoints(Dlib68):
 
     def feed(self, frames):
         for frame, truth in frames:
-            r, t = np.array(truth["pose"]["R"]), np.array(truth["pose"]["t"])
-            moved = self.performer.evaluate(self.performer.weight_vector(truth["weights"]))
-            self.points = frame.intrinsics.project(self.performer.landmark_positions(moved) @ r.T + t)
+            self.points = true_landmarks(self.performer, frame, truth)
             yield frame, truth
 
     def landmarks_with_spread(self, gray, box):

@@ -6,7 +6,7 @@ import pytest
 from keyshapes.parts import face_frame
 from tracking.eyes import Eyes, PUPIL_DEGREES, angles, eyeballs, look_weights, turning_eyes
 from tracking.calibration import CalibrationOptions
-from tracking.evaluation import evaluate
+from tracking.evaluation import evaluate, true_landmarks
 from tracking.pupils import CROP, DarkestDisc, crop_frames, to_image
 from tracking.synthetic import Synthetic
 from tracking.tracker import Tracker
@@ -65,8 +65,7 @@ def test_pupils_are_found_where_the_truth_has_them(ict, looking):
     for frame, truth in looking:
         w = ict.weight_vector(truth["weights"])
         r, t = np.array(truth["pose"]["R"]), np.array(truth["pose"]["t"])
-        marks = frame.intrinsics.project(ict.landmark_positions(ict.evaluate(w)) @ r.T + t)
-        points = np.vstack([np.zeros((17, 2)), marks])
+        points = np.vstack([np.zeros((17, 2)), true_landmarks(ict, frame, truth)])
         pupils, shown = finder.find(frame.color, points)
         true = frame.intrinsics.project(eyes.pupil_points(w) @ r.T + t)
         width = np.linalg.norm(points[45] - points[42])
@@ -86,10 +85,7 @@ def test_a_lid_shut_over_the_pupil_hides_it(ict):
     # iris's contrast alone showed them as a whole pupil low in the eye (a blink read as a look down)
     finder, shut, opened = DarkestDisc(), [], []
     for frame, truth in list(Synthetic(ict, frames=122, seed=5))[105:]:
-        w = ict.weight_vector(truth["weights"])
-        r, t = np.array(truth["pose"]["R"]), np.array(truth["pose"]["t"])
-        points = np.vstack([np.zeros((17, 2)), frame.intrinsics.project(ict.landmark_positions(ict.evaluate(w))
-                                                                        @ r.T + t)])
+        points = np.vstack([np.zeros((17, 2)), true_landmarks(ict, frame, truth)])
         _, shown = finder.find(frame.color, points)
         blink = min(truth["weights"]["eyeBlink_L"], truth["weights"]["eyeBlink_R"])
         (shut if blink > 0.7 else opened if blink < 0.1 else []).append(shown)

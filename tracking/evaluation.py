@@ -7,6 +7,13 @@ import numpy as np
 from keyshapes.model import BlendshapeModel
 
 
+def true_landmarks(model: BlendshapeModel, frame, truth: dict) -> np.ndarray:
+    """The 51 landmarks `(51,2)` (dlib 17-67) where a synthetic frame's truth puts them in its image, pixels."""
+    r, t = np.array(truth["pose"]["R"]), np.array(truth["pose"]["t"])
+    moved = model.evaluate(model.weight_vector(truth["weights"]))
+    return frame.intrinsics.project(model.landmark_positions(moved) @ r.T + t)
+
+
 def rotation_error_deg(a: np.ndarray, b: np.ndarray) -> float:
     """The angle of the rotation between `a` and `b`, degrees."""
     return float(np.degrees(np.arccos(np.clip((np.trace(a @ b.T) - 1) / 2, -1, 1))))
@@ -28,7 +35,7 @@ def evaluate(tracker, model: BlendshapeModel, sequence: list, region: np.ndarray
         wt = model.weight_vector(truth["weights"])
         marks = None
         if landmark_noise is not None:
-            marks = frame.intrinsics.project(model.landmark_positions(model.evaluate(wt)) @ r.T + t)
+            marks = true_landmarks(model, frame, truth)
             marks = marks + rng.normal(0, landmark_noise, marks.shape)
         rec = tracker.track(frame, marks)
         timings.append(rec["timings_ms"])
