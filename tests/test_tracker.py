@@ -74,6 +74,11 @@ def test_detects_only_when_lost_and_the_box_keeps_its_size(ict, sequence):
     ratio = widths[::15] / (fresh[:, 2] - fresh[:, 0])
     assert 0.7 < ratio.min() and ratio.max() < 1.4, ratio
     assert np.abs(heights / widths - 1).max() < 0.25  # and square, as the detector's are
+    # nor does a confirmation move it: dlib's own box sat 7-16 % of a width from the carried one here, and the
+    # predictor's points jumped with it every tenth frame; the head's own motion moves it up to 4.4 %
+    boxes = np.array(detector.boxes, dtype=float)
+    jumps = np.abs(np.diff(boxes, axis=0)).max(axis=1) / widths[1:]
+    assert jumps.max() < 0.06, jumps.round(3)
 
 
 def test_unobserved_shapes_stay_at_zero(ict, sequence):

@@ -53,11 +53,12 @@ class TrackerOptions:
 class FaceBox:
     """Where the shape predictor looks, frame by frame: the detector over the whole frame when the face is lost;
     while tracking, a box carried along with the fitted head, and every `confirm_every` frames a detection
-    around it that confirms the face is still there. The box sits where the detections put it, on average,
-    relative to the bounds of the neutral landmarks under the fitted pose. It follows the pose, not the
-    predictor's own points, which would feed back (a box a little too big gives points a little too spread,
-    and a bigger box again) and stretch it with an open mouth; and it is an average because dlib's boxes
-    come in coarse steps of place and size, whose jumps would come out as expression."""
+    around it that confirms the face is still there (and teaches the box where detections sit). The box sits
+    where the detections put it, on average, relative to the bounds of the neutral landmarks under the fitted
+    pose. It follows the pose, not the predictor's own points, which would feed back (a box a little too big
+    gives points a little too spread, and a bigger box again) and stretch it with an open mouth; and it is an
+    average because dlib's boxes come in coarse steps of place and size, whose jumps would come out as
+    expression."""
 
     def __init__(self, options: TrackerOptions):
         self.options = options
@@ -80,9 +81,14 @@ class FaceBox:
         self.since_detect += 1
         every = self.options.confirm_every
         if every and self.since_detect >= every:
+            # the detection says the face is still there and where its box sits (learnt in `follow`); the
+            # predictor keeps the carried box: dlib's own sat 7-16 % of a width away from it on a test sequence,
+            # and the points jumped with it every tenth frame (a lid's place with them, a blink read or missed)
             self.since_detect = 0
             found = detector.find_near(gray, box)
-            box = self.new_box = None if found is None else found[0]
+            self.new_box = None if found is None else found[0]
+            if found is None:
+                return None
         return box
 
     def follow(self, face2d: np.ndarray | None) -> None:
