@@ -151,7 +151,9 @@ def crops(image: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, list[np.nd
 class GazeNet:
     """OpenSeeFace's pupil network (the models folder's README holds its contract, checked here on rendered
     eyes: the decoded pupils land near the drawn ones). It was trained on colour crops; in a session it gets
-    grey ones (the tracker process is sent the grey image only), which cost it accuracy on our frames."""
+    grey ones (the tracker process is sent the grey image only), which cost it accuracy on our frames. Its
+    second output, `blink`, does not follow the lids: over three performances (ad hoc) its two values
+    correlated with the true eyeBlink at |r| <= 0.30 on crops from the true points, <= 0.11 from dlib's."""
 
     def __init__(self, path):
         import onnxruntime
