@@ -86,9 +86,10 @@ class FaceBox:
             # and the points jumped with it every tenth frame (a lid's place with them, a blink read or missed)
             self.since_detect = 0
             found = detector.find_near(gray, box)
-            self.new_box = None if found is None else found[0]
             if found is None:
+                self.new_box = None
                 return None
+            self.new_box = found[0]
         return box
 
     def follow(self, face2d: np.ndarray | None) -> None:
