@@ -158,7 +158,12 @@ def build_parser() -> argparse.ArgumentParser:
         p = verbs.add_parser(name, help=helptext)
         if name == "replay":
             p.add_argument("recording", type=Path)
-            p.add_argument("--every-frame", action="store_true", help="process every frame (offline renders)")
+            p.add_argument("--every-frame", action="store_true",
+                           help="track and write every frame, as fast as it goes (offline renders); by default the "
+                                "recording plays at its own timestamps like a camera, and frames the tracker cannot "
+                                "take are dropped as live")
+            p.add_argument("--speed", type=float, default=1.0,
+                           help="play the recording this many times as fast (0.5: half speed; default 1)")
             p.add_argument("--strict", action="store_true",
                            help="refuse a recording with damaged frames (default: skip them and say which)")
         else:
@@ -593,7 +598,7 @@ def cmd_session(args) -> int:
     from keyshapes.model_io import load_model
     from render.context import headless_context
     from tracking.process import TrackerProcess
-    from tracking.sources import open_camera, open_recording
+    from tracking.sources import open_camera, open_replay
 
     from .outputs import FramesOutput, VideoOutput, VmcOutput
     from .session import Session, Views
@@ -605,7 +610,7 @@ def cmd_session(args) -> int:
     source_model = load_source(args.source)
     # the source first: a recording refused at the door leaves no empty output behind
     if getattr(args, "recording", None) is not None:
-        frames = open_recording(args.recording, strict=args.strict)
+        frames = open_replay(args.recording, args.every_frame, args.speed, args.strict)
         every = args.every_frame
     else:
         frames = open_camera(args.camera)
@@ -641,6 +646,10 @@ def cmd_session(args) -> int:
         tracker.close()
     summary = stats.summary()
     print(f"done: {stats.line()}")
+    for video in (o for o in outputs if isinstance(o, VideoOutput) and o.count):
+        print(f"{video.path}: {video.timeline.seconds(video.count):.2f} s, {video.count} frames at "
+              f"{video.timeline.fps:g} fps ({video.pictures} pictures, {video.repeated} repeated where frames were "
+              "dropped)")
     _say_damaged(stats.damaged)
     for label, reason in stats.failed_outputs.items():
         print(f"output {label} stopped early: {reason}; what it wrote before stays valid")
@@ -665,7 +674,7 @@ def _recording_tee(source, folder):
     writer = RecordingWriter(folder, source.intrinsics, device="live")
 
     class Tee:
-        intrinsics = source.intrinsics
+        intrinsics, fps = source.intrinsics, getattr(source, "fps", 30.0)
 
         def __iter__(self):
             for frame in source:

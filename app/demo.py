@@ -1,8 +1,8 @@
 """`retarget demo`: the whole product on the sample data, with no arguments.
 
 Makes (or reuses from the cache) the rig of the demo avatar, synthesises a short performance into a recording
-(or takes one from `recordings/`), plays it at a camera's 30 fps through the tracker and renderer, and writes a
-side-by-side video and a key-shape sheet.
+(or takes one from `recordings/`), plays it at its own timestamps through the tracker and renderer as
+`retarget replay` does, and writes a side-by-side video as long as the performance and a key-shape sheet.
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ def run_demo(output: Path = Path("demo-output"), frames: int = 90, say=print) ->
     from render.context import headless_context
     from render.images import save_png
     from render.sheet import contact_sheet
-    from tracking.sources import Paced, open_recording
+    from tracking.sources import open_replay
     from tracking.synthetic import PERFORMER, Synthetic, write_synthetic
     from tracking.process import TrackerProcess
 
@@ -114,9 +114,11 @@ def run_demo(output: Path = Path("demo-output"), frames: int = 90, say=print) ->
         shutil.rmtree(performance, ignore_errors=True)
         shutil.copytree(made, performance)
     timings["performance"] = time.perf_counter() - t
-    # paced at 30 fps like a camera: the figures below mean what they mean in benchmarks/bench_session.py
-    frames_source = Paced(open_recording(performance))
-    say(f"performance: {performance} ({len(frames_source)} frames, played at 30 fps like a camera)")
+    # played as `retarget replay` plays it, like a camera: the figures below mean what they mean there and in
+    # benchmarks/bench_session.py
+    frames_source = open_replay(performance)
+    say(f"performance: {performance} ({len(frames_source)} frames at {frames_source.fps:g} fps, played at their "
+        "own times like a camera)")
     t = time.perf_counter()
     video = output / "demo.mp4"
     views = Views(ctx, source, rig, frames_source.intrinsics)
@@ -127,9 +129,10 @@ def run_demo(output: Path = Path("demo-output"), frames: int = 90, say=print) ->
         tracker.close()
     timings["track and render"] = time.perf_counter() - t
     summary = stats.summary()
-    say(f"video: {video} ({summary['out']} of {summary['frames_in']} frames, camera | source fit | avatar; "
-        f"{summary['fps_out']:.1f} fps out, latency median {summary['latency']['median_ms']:.0f} ms, "
-        f"{views.detail} meshes)")
+    say(f"video: {video} (camera | source fit | avatar, {views.detail} meshes; {summary['source_s']:.2f} s of "
+        f"performance, {summary['out']} of its {summary['frames_in']} frames shown, {summary['shown_per_s']:.1f} "
+        f"a second, {summary['repeated']} repeated for those dropped; latency median "
+        f"{summary['latency']['median_ms']:.0f} ms)")
     say(f"sheet: {sheet}")
     say("timings: " + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()))
     say("per frame: " + ", ".join(f"{k} {v['median_ms']:.1f} ms" for k, v in summary["stages"].items()))

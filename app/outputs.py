@@ -1,7 +1,10 @@
 """Where a session's frames go: PNG frames, MP4 video, and the VMC protocol over OSC/UDP.
 
-Every output has `write(item)` and `close()`; an item is a dict with the frame's record (the tracker's JSON)
-and the pictures made for it ("camera", "fit", "avatar", "side_by_side").
+Every output has `write(item)` and `close()`; an item is a dict with the frame's record (the tracker's JSON,
+with the frame's index and capture time) and the pictures made for it ("camera", "fit", "avatar",
+"side_by_side"). Outputs keep the source's time, not the session's pace: the session calls `begin(first_ns,
+fps)` with its first frame's capture time and the source's rate before the first item, and `end(last_ns)` with
+the newest frame's capture time before `close()`, on outputs that have them.
 """
 
 from __future__ import annotations
@@ -26,29 +29,60 @@ VMC_PORT = 39539
 
 
 class FramesOutput:
-    """PNG frames `DIR/000000.png`, ... of one picture (default the side-by-side)."""
+    """PNG frames of one picture (default the side-by-side), each named by its source frame's index and its
+    capture time from the session's start, `DIR/000042_001400ms.png`: a frame the session dropped has no file."""
 
     def __init__(self, folder, picture: str = "side_by_side"):
         self.folder, self.picture = Path(folder), picture
         self.label = str(self.folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.count = 0
+        self.first_ns = None
+
+    def begin(self, first_ns: int, fps: float) -> None:
+        self.first_ns = first_ns
 
     def write(self, item: dict) -> None:
-        save_png(self.folder / f"{self.count:06d}.png", item[self.picture])
+        record = item["record"]
+        first = record["timestamp_ns"] if self.first_ns is None else self.first_ns
+        ms = max(0, round((record["timestamp_ns"] - first) * 1e-6))
+        save_png(self.folder / f"{record['frame']:06d}_{ms:06d}ms.png", item[self.picture])
         self.count += 1
 
     def close(self) -> None:
         pass
 
 
+class Timeline:
+    """The frames of a video at `fps` from `first_ns`: frame n is shown at `first_ns + n / fps` and shows what
+    was tracked from the newest frame captured at or before then."""
+
+    def __init__(self, first_ns: int, fps: float):
+        self.first_ns, self.fps = int(first_ns), float(fps)
+
+    def slot(self, timestamp_ns: int) -> int:
+        """The first video frame shown at or after `timestamp_ns` (a thirtieth of a frame's tolerance, for
+        timestamps rounded to a clock's tick)."""
+        return max(0, math.ceil((timestamp_ns - self.first_ns) * 1e-9 * self.fps - 0.03))
+
+    def seconds(self, frames: int) -> float:
+        return frames / self.fps
+
+
 class VideoOutput:
     """An MP4 of one picture through OpenCV's writer, written to a temporary name and renamed on close.
 
+    The video keeps the source's time: it runs at the source's rate (`begin`), and its frame at time t shows the
+    picture made from the newest frame captured at or before t, so a frame the session dropped repeats the
+    picture before it and the video lasts as long as the session's source, to the frame (`end`). `fps` fixes
+    the rate instead; an output never begun places its first picture at its start. `count` is the frames in the
+    file, `pictures` the new pictures among them, `repeated` the rest.
+
     The frames are encoded on a thread of the output's own (OpenCV lets Python's lock go while it encodes), so
     the session renders the next frame meanwhile: a 1600x480 side-by-side frame took ~8 ms to encode here, which
-    the session's main thread no longer waits for (two frames may wait; a third waits for room). `busy_s` holds
-    each frame's encoding time. An error the encoder meets is raised by the next `write` (or `close`).
+    the session's main thread no longer waits for (two pictures may wait; a third waits for room). `busy_s`
+    holds each picture's encoding time, its repeats included. An error the encoder meets is raised by the next
+    `write` (or `close`).
 
     OpenCV's writer does not report a full disk: it drops the frames and, with no room for the index written
     at the end, leaves a file nothing plays. So the output watches the free space and, when less than
@@ -57,7 +91,7 @@ class VideoOutput:
 
     RESERVE_FRAMES = 30
 
-    def __init__(self, path, fps: float = 30.0, picture: str = "side_by_side"):
+    def __init__(self, path, fps: float | None = None, picture: str = "side_by_side"):
         self.path, self.fps, self.picture = Path(path), fps, picture
         self.label = str(self.path)
         if self.path.suffix.lower() not in (".mp4", ".avi"):
@@ -65,16 +99,42 @@ class VideoOutput:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._tmp = self.path.with_name(f".{self.path.stem}.part{self.path.suffix}")
         self.writer = None
-        self.count = 0
+        self.timeline = None
+        self.held = None  # (first frame it is shown in, picture): shown until a newer picture's frame comes
+        self.count = self.pictures = 0
         self.busy_s = []
         self._queue, self._thread, self._error = queue.Queue(maxsize=2), None, None
 
+    @property
+    def repeated(self) -> int:
+        return self.count - self.pictures
+
+    def begin(self, first_ns: int, fps: float) -> None:
+        self.timeline = Timeline(first_ns, self.fps or fps)
+
     def write(self, item: dict) -> None:
         self._raise()
+        stamp = item["record"]["timestamp_ns"]
+        if self.timeline is None:
+            self.begin(stamp, 30.0)
+        slot = self.timeline.slot(stamp)
+        if self.held is not None and slot > self.held[0]:
+            self._send(self.held[1], slot - self.held[0])
+        if self.held is None or slot >= self.held[0]:  # a newer picture for the same frame replaces the held one
+            self.held = (0 if self.held is None else slot, item[self.picture])
+
+    def end(self, last_ns: int | None = None) -> None:
+        """Show the held picture up to the frame of `last_ns` (the newest frame the source gave), or once."""
+        if self.held is not None:
+            last = self.held[0] if last_ns is None else max(self.held[0], self.timeline.slot(last_ns))
+            self._send(self.held[1], last + 1 - self.held[0])
+            self.held = None
+
+    def _send(self, image: np.ndarray, times: int) -> None:
         if self._thread is None:
             self._thread = threading.Thread(target=self._encode_all, name=f"encode {self.path.name}", daemon=True)
             self._thread.start()
-        self._queue.put(item[self.picture])  # a new array each frame: the session does not write into it again
+        self._queue.put((image, times))  # a new array each frame: the session does not write into it again
 
     def _raise(self) -> None:
         error, self._error = self._error, None
@@ -83,24 +143,27 @@ class VideoOutput:
 
     def _encode_all(self) -> None:
         failed = False
-        while (image := self._queue.get()) is not None:
+        while (job := self._queue.get()) is not None:
             if failed:
                 continue  # after an error, only drained: the session drops this output at its next write
             t = time.perf_counter()
             try:
-                self._encode(image)
+                self._encode(*job)
             except Exception as exc:  # any: a thread that died here would leave `write` waiting for room
                 self._error, failed = exc, True
             self.busy_s.append(time.perf_counter() - t)
 
-    def _encode(self, image: np.ndarray) -> None:
+    def _encode(self, image: np.ndarray, times: int) -> None:
         if self.writer is None:
             fourcc = cv2.VideoWriter_fourcc(*("mp4v" if self.path.suffix.lower() == ".mp4" else "MJPG"))
-            self.writer = cv2.VideoWriter(str(self._tmp), fourcc, self.fps, (image.shape[1], image.shape[0]))
+            self.writer = cv2.VideoWriter(str(self._tmp), fourcc, self.timeline.fps, (image.shape[1], image.shape[0]))
             if not self.writer.isOpened():
                 raise InputError(f"{self.path}: OpenCV cannot write this video format")
-        self.writer.write(cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
-        self.count += 1
+        bgr = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+        self.pictures += 1
+        for _ in range(times):
+            self.writer.write(bgr)
+            self.count += 1
         disk = os.statvfs(self._tmp.parent)
         size = self._tmp.stat().st_size if self._tmp.exists() else 0
         if disk.f_bavail * disk.f_frsize < max(4 << 20, self.RESERVE_FRAMES * size / self.count):
@@ -118,7 +181,9 @@ class VideoOutput:
                 self._tmp.unlink(missing_ok=True)
 
     def close(self) -> None:
-        """Encode what is waiting, finish the file, and raise an error not yet raised."""
+        """Encode what is waiting (the held picture once, if `end` was not called), finish the file, and raise an
+        error not yet raised."""
+        self.end()
         if self._thread is not None:
             self._queue.put(None)
             self._thread.join()
@@ -154,9 +219,10 @@ def eye_rotations_unity(record: dict) -> dict:
 
 
 class VmcOutput:
-    """The VMC protocol: `/VMC/Ext/Blend/Val name value` for the 52 ARKit shapes, `/VMC/Ext/Blend/Apply`, and
-    `/VMC/Ext/Bone/Pos Head px py pz qx qy qz qw` (with `LeftEye` and `RightEye`, rotations only, where the tracker
-    gives gaze), in one OSC bundle per frame, to HOST:PORT only."""
+    """The VMC protocol: `/VMC/Ext/T seconds` (the frame's capture time from the session's start), `/VMC/Ext/Blend/Val
+    name value` for the 52 ARKit shapes, `/VMC/Ext/Blend/Apply`, and `/VMC/Ext/Bone/Pos Head px py pz qx qy qz
+    qw` (with `LeftEye` and `RightEye`, rotations only, where the tracker gives gaze), in one OSC bundle per
+    frame, to HOST:PORT only."""
 
     def __init__(self, address: str = f"127.0.0.1:{VMC_PORT}"):
         from pythonosc.udp_client import SimpleUDPClient
@@ -167,6 +233,10 @@ class VmcOutput:
             self.client = SimpleUDPClient(host or "127.0.0.1", int(port))
         except (ValueError, OSError) as exc:
             raise InputError(f"--osc {address}: expected HOST:PORT ({exc})") from None
+        self.first_ns = None
+
+    def begin(self, first_ns: int, fps: float) -> None:
+        self.first_ns = first_ns
 
     def write(self, item: dict) -> None:
         from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
@@ -181,6 +251,8 @@ class VmcOutput:
                 m.add_arg(a)
             bundle.add_content(m.build())
 
+        first = record["timestamp_ns"] if self.first_ns is None else self.first_ns
+        message("/VMC/Ext/T", (record["timestamp_ns"] - first) * 1e-9)  # from the start: OSC's floats are 32-bit
         for name, value in to_arkit(record["weights"]).items():
             message("/VMC/Ext/Blend/Val", name, float(value))
         message("/VMC/Ext/Blend/Apply")

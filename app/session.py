@@ -6,6 +6,9 @@ owns the GL context), a video's encoding on the output's own thread (its time is
 between stages hold one item: a stage that falls behind finds only the newest frame and the stale ones are
 dropped and counted, so latency does not build up. With `every_frame` the queues block instead
 (offline renders of a recording). Ctrl-C ends the session cleanly: sources closed, files flushed.
+
+The outputs keep the source's time, not the session's pace (see `outputs`): a video of a session that dropped
+half its frames lasts as long as the session, each dropped frame showing the picture before it.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from __future__ import annotations
 import queue
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import cv2
@@ -30,10 +34,16 @@ _END = object()
 
 @dataclass
 class Stats:
+    """A session's counts and timings. Its rates are per second of the source's time (the camera's clock, a
+    recording's timestamps), so no rate exceeds the source's: a replay that runs faster than real time says so
+    as `speed` instead."""
+
+    fps: float = 30.0  # the source's rate
     frames_in: int = 0
     tracked: int = 0
     dropped: int = 0
-    out: int = 0
+    out: int = 0  # frames whose pictures reached the outputs
+    repeated: int | None = None  # frames of the video that show the picture before again (None: no video)
     damaged: dict = field(default_factory=dict)  # frames the source skipped: {index: reason}
     failed_outputs: dict = field(default_factory=dict)  # outputs stopped on an error: {label: reason}
     restarts: int = 0  # tracker processes that died and were started again
@@ -42,49 +52,76 @@ class Stats:
     stages: dict = field(default_factory=lambda: {"track": [], "render": [], "output": []})
     latency: list = field(default_factory=list)
     tracker_ms: dict = field(default_factory=dict)  # the tracker's own timings (detect, landmarks, fit, ...)
-    # the output rate is the sustained one: from the first frame out, so the tracker's start and the first
-    # render's set-up do not count against it (a camera's rate is what a viewer sees once it shows anything)
-    first_out: float | None = None
+    first_ns: int | None = None  # capture times (the source's clock) of the first and newest frames
+    last_ns: int | None = None
+    started: float | None = None  # wall clock (perf_counter) at the first frame, and at the newest out
     last_out: float | None = None
+    recent: deque = field(default_factory=lambda: deque(maxlen=256))  # capture times of the frames out lately
 
-    def note_out(self, now: float) -> None:
+    def note_in(self, timestamp_ns: int) -> None:
+        self.frames_in += 1
+        if self.first_ns is None:
+            self.first_ns, self.started = timestamp_ns, time.perf_counter()
+        self.last_ns = timestamp_ns
+
+    def note_out(self, timestamp_ns: int, now: float) -> None:
         self.out += 1
-        self.first_out = now if self.first_out is None else self.first_out
         self.last_out = now
+        self.recent.append(timestamp_ns)
 
-    def fps(self) -> float:
-        if self.out < 2 or self.last_out <= self.first_out:
+    def source_s(self) -> float:
+        """How long the source ran: its first to its newest frame, and that frame's own time."""
+        return 0.0 if self.first_ns is None else (self.last_ns - self.first_ns) * 1e-9 + 1.0 / self.fps
+
+    def speed(self) -> float:
+        """The source's seconds a second of the wall clock: 1 for a camera or a paced replay, more for an offline
+        render that runs ahead."""
+        wall = (self.last_out or 0.0) - (self.started or 0.0)
+        return self.source_s() / wall if self.out and wall > 0 else 0.0
+
+    def shown_recently(self) -> float:
+        """Frames out a second over the last second of the source's time (or less, at the start)."""
+        if not self.recent:
             return 0.0
-        return (self.out - 1) / (self.last_out - self.first_out)
+        newest = self.recent[-1]
+        window = min(1.0, (newest - self.first_ns) * 1e-9 + 1.0 / self.fps)
+        return sum(t > newest - window * 1e9 for t in self.recent) / window
 
     def summary(self) -> dict:
         def stat(values):
             v = np.asarray(values[-1000:]) if values else np.zeros(1)
             return {"median_ms": round(float(np.median(v)) * 1000, 2), "p95_ms": round(float(np.quantile(v, 0.95)) * 1000, 2)}
 
+        seconds = self.source_s()
+        per_s = (lambda n: round(n / seconds, 2)) if seconds else (lambda n: 0.0)
         return {"frames_in": self.frames_in, "tracked": self.tracked, "dropped": self.dropped, "out": self.out,
+                "repeated": self.repeated, "source_s": round(seconds, 3), "fps_source": round(self.fps, 2),
+                "tracked_per_s": per_s(self.tracked), "shown_per_s": per_s(self.out),
+                "speed": round(self.speed(), 3),
                 "damaged": len(self.damaged), "damaged_frames": {str(i): r for i, r in sorted(self.damaged.items())},
                 "failed_outputs": dict(self.failed_outputs), "restarts": self.restarts,
                 "reconnects": self.reconnects, "contexts": self.contexts,
-                "fps_out": round(self.fps(), 2),
                 "stages": {k: stat(v) for k, v in self.stages.items()}, "latency": stat(self.latency),
                 "tracker_ms": {k: round(float(np.median(v[-1000:])), 2) for k, v in self.tracker_ms.items()}}
 
     def overlay(self) -> str:
-        """The per-frame caption: output rate and the recent latency (cheap: no full summary each frame)."""
+        """The per-frame caption: frames shown a second lately, of the source's, and the recent latency (cheap:
+        no full summary each frame)."""
         recent = self.latency[-30:]
         latency = 1000 * float(np.median(recent)) if recent else 0.0
-        return f"{self.fps():.1f} fps  latency {latency:.0f} ms"
+        return f"{self.shown_recently():.1f} of {self.fps:.0f} fps  latency {latency:.0f} ms"
 
     def line(self) -> str:
         s = self.summary()
         stages = ", ".join(f"{k} {v['median_ms']:.1f}/{v['p95_ms']:.1f}" for k, v in s["stages"].items())
-        return (f"in {s['frames_in']}  tracked {s['tracked']}  dropped {s['dropped']}  damaged {s['damaged']}  "
+        return (f"in {s['frames_in']} ({s['source_s']:.2f} s at {s['fps_source']:g} fps)  tracked {s['tracked']} "
+                f"({s['tracked_per_s']:.1f}/s)  shown {s['out']} ({s['shown_per_s']:.1f}/s)  dropped {s['dropped']}  "
+                f"{'' if self.repeated is None else f'repeated {self.repeated}  '}damaged {s['damaged']}  "
                 f"{f'restarts {self.restarts}  ' if self.restarts else ''}"
                 f"{f'reconnects {self.reconnects}  ' if self.reconnects else ''}"
-                f"{f'new GL contexts {self.contexts}  ' if self.contexts else ''}out {s['out']} "
-                f"({s['fps_out']:.1f} fps)  stages median/p95 ms: {stages}  latency {s['latency']['median_ms']:.1f}"
-                f"/{s['latency']['p95_ms']:.1f} ms")
+                f"{f'new GL contexts {self.contexts}  ' if self.contexts else ''}"
+                f"latency {s['latency']['median_ms']:.1f}/{s['latency']['p95_ms']:.1f} ms  "
+                f"{s['speed']:.2f}x real time  stages median/p95 ms: {stages}")
 
 
 ARKIT_ONLY = {n for n in ARKIT_52 if ict_name(n) != n}  # the names only an ARKit-named rig has
@@ -201,7 +238,7 @@ class Session:
         self.new_context = new_context  # makes a GL context when the views' one is lost (headless sessions)
         self.every_frame, self.report, self.report_every_s = every_frame, report, report_every_s
         self.max_frames = max_frames
-        self.stats = Stats()
+        self.stats = Stats(fps=float(getattr(source, "fps", None) or 30.0))
         # the pictures the outputs show (a network output needs none)
         self.wanted = {o.picture for o in outputs if getattr(o, "picture", None)}
         self.stop = threading.Event()
@@ -233,7 +270,7 @@ class Session:
                 if self.stop.is_set():
                     break
                 self.stats.reconnects = getattr(self.source, "reconnects", 0)
-                self.stats.frames_in += 1
+                self.stats.note_in(frame.timestamp_ns)
                 self._put(out, (frame, time.perf_counter()))
                 if self.max_frames is not None and self.stats.frames_in >= self.max_frames:
                     break
@@ -339,6 +376,15 @@ class Session:
         if self.report:
             self.report(f"output {label} stopped ({reason}); {len(self.outputs)} other output(s) go on")
 
+    def _call(self, method: str, *args) -> None:
+        """`begin` or `end` on the outputs that keep time; one that fails is stopped alone, as on `write`."""
+        for output in list(self.outputs):
+            if hasattr(output, method):
+                try:
+                    getattr(output, method)(*args)
+                except OSError as exc:
+                    self._drop(output, exc)
+
     def run(self) -> Stats:
         frames, records = queue.Queue(maxsize=1), queue.Queue(maxsize=1)
         threads = [threading.Thread(target=self._capture, args=(frames,), daemon=True),
@@ -364,6 +410,8 @@ class Session:
                 pictures = self._pictures(frame, record, lines)
                 self.stats.stages["render"].append(time.perf_counter() - t)
                 t = time.perf_counter()
+                if not self.stats.out:
+                    self._call("begin", self.stats.first_ns, self.stats.fps)
                 for output in list(self.outputs):
                     try:
                         output.write(pictures)
@@ -374,7 +422,7 @@ class Session:
                 now = time.perf_counter()
                 self.stats.stages["output"].append(now - t)
                 self.stats.latency.append(now - captured)
-                self.stats.note_out(now)
+                self.stats.note_out(frame.timestamp_ns, now)
                 if self.report and now - last_report >= self.report_every_s:
                     self.report(self.stats.line())
                     last_report = now
@@ -386,11 +434,16 @@ class Session:
             self.source.close()
             for th in threads:
                 th.join(timeout=5)
+            # the outputs last as long as the source did: to its newest frame, dropped or not, except offline,
+            # where frames not yet worked on when the session stopped are not part of it
+            self._call("end", None if self.every_frame else self.stats.last_ns)
             for output in list(self.outputs):
                 try:
                     output.close()
                 except OSError as exc:
                     self._drop(output, exc)
+        repeats = [o.repeated for o in self._all_outputs if hasattr(o, "repeated")]
+        self.stats.repeated = max(repeats) if repeats else None
         for output in self._all_outputs:  # outputs that work on a thread of their own (video encoders)
             if getattr(output, "busy_s", None):
                 self.stats.stages.setdefault("encode", []).extend(output.busy_s)

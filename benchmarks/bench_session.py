@@ -1,13 +1,20 @@
-"""Replay of a 640x480 recording through tracker and renderer, headless: sustained output rate, end-to-end
-latency and the stage that bounds it. Paced at 30 fps like a camera (stale frames dropped), and every frame;
-with the meshes a CPU rasteriser gets by default (`--lod auto`: reduced on llvmpipe) beside the full meshes
-(the configuration before render/lod.py), and under a CPU load on every core (a machine about 2x slower).
+"""Replay of a 640x480 recording through tracker and renderer, headless: frames tracked and shown a second of
+the recording, end-to-end latency and the stage that bounds it, and the video's length against the recording's.
+Played as `retarget replay` plays it (at its own timestamps like a camera, stale frames dropped), and every
+frame; with the meshes a CPU rasteriser gets by default (`--lod auto`: reduced on llvmpipe) beside the full
+meshes (the configuration before render/lod.py), and under a CPU load on every core (a machine about 2x
+slower). Each run prints the summary line `retarget replay` prints; then `retarget replay` itself runs the
+same recording and rig into the avatar's video (with and without the load), so the two stand side by side.
+What a repeated video frame costs the encoder, beside a new one, comes first.
+
+    python benchmarks/bench_session.py [--seconds 5]
 
 Before and after those runs, the same recording through the code of `THEN` (issue 18's "today's configuration"
 when it was filed: its tracker, meshes and session, from a git worktree, driven by `session_then.py`), so its
 work a frame stands beside the current code's in the same run.
 """
 
+import argparse
 import contextlib
 import json
 import multiprocessing
@@ -18,17 +25,18 @@ import sys
 import tempfile
 from pathlib import Path
 
-from common import private_cache, machine
+from common import machine, median_time, private_cache
 
 private_cache()
 from app.demo import demo_avatar  # noqa: E402
 from app.outputs import VideoOutput  # noqa: E402
 from app.session import Session, Views  # noqa: E402
 from app.sources import load_source  # noqa: E402
+from keyshapes.model_io import save_model  # noqa: E402
 from keyshapes.pipeline import generate  # noqa: E402
 from render.context import headless_context  # noqa: E402
 from tracking.recording import Recording  # noqa: E402
-from tracking.sources import Paced  # noqa: E402
+from tracking.sources import open_replay  # noqa: E402
 from tracking.synthetic import Synthetic, write_synthetic  # noqa: E402
 from tracking.process import TrackerProcess  # noqa: E402
 from tracking.tracker import Tracker  # noqa: E402
@@ -83,15 +91,48 @@ class Load:
             p.join()
 
 
+def repeat_cost() -> None:
+    """The encoder's time for a 1600x480 side-by-side frame (mp4v), a new picture beside the same one again (a
+    dropped frame's repeat)."""
+    import cv2
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    base = cv2.GaussianBlur(rng.integers(0, 256, (480, 1600, 3), dtype=np.uint8), (31, 31), 0)
+    pictures = [np.roll(base, 3 * i, axis=1) for i in range(30)]
+    writer = cv2.VideoWriter(tempfile.mktemp(suffix=".mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 30, (1600, 480))
+    new, _ = median_time(lambda: [writer.write(p) for p in pictures], 5)
+    again, _ = median_time(lambda: [writer.write(pictures[0]) for _ in pictures], 5)
+    writer.release()
+    print(f"encoding a 1600x480 frame: new picture {1000 * new / 30:.2f} ms, repeated {1000 * again / 30:.2f} ms "
+          f"({again / new:.2f}x)")
+
+
+def cli_replay(rec: Path, rig: Path, out: Path, loaded: bool) -> None:
+    """`retarget replay REC --rig RIG --avatar-video OUT --no-calibrate` (the tracker as the runs above have it), as
+    a user runs it; its summary lines."""
+    with Load() if loaded else contextlib.nullcontext():
+        done = subprocess.run([sys.executable, "-m", "app", "replay", str(rec), "--rig", str(rig), "--avatar-video",
+                               str(out), "--no-calibrate"], cwd=HERE.parent, capture_output=True, text=True, check=True)
+    label = "cli avatar" + (", loaded" if loaded else "")
+    for line in done.stdout.splitlines():
+        if line.startswith(("done:", str(out))):
+            print(f"{label:16s} {line}")
+
+
 def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=5.0, help="the recording's length (default 5 s)")
+    args = parser.parse_args()
     machine()  # here, not at import: the tracker process imports this module again
-    N = 150
+    repeat_cost()
+    N = int(round(30 * args.seconds))
     source = load_source()
     rig, _ = generate(demo_avatar(source), source)
     root = Path(tempfile.mkdtemp(prefix="retarget-bench-session-"))
     write_synthetic(root / "rec", Synthetic(source, frames=N, seed=11))
     ctx = headless_context()
-    paced, whole = (lambda: Paced(Recording(root / "rec"))), (lambda: Recording(root / "rec"))
+    paced, whole = (lambda: open_replay(root / "rec")), (lambda: open_replay(root / "rec", every_frame=True))
     runs = [("paced, full", paced, False, "process", "side_by_side", "full", False),
             ("paced", paced, False, "process", "side_by_side", "auto", False),
             ("every frame", whole, True, "process", "side_by_side", "auto", False),
@@ -122,16 +163,18 @@ def main():
         # than its stage, which with two frames in flight is the wait from hand-over to record; stages summed too
         summed[label] = sum(v["median_ms"] for v in s["stages"].values())
         work[label] = summed[label] - s["stages"]["track"]["median_ms"] + s["tracker_ms"].get("total", 0.0)
-        print(f"{label:16s} out {s['out']}/{s['frames_in']} frames at {s['fps_out']:.1f} fps, dropped {s['dropped']}; "
-              f"latency median {s['latency']['median_ms']:.0f} ms, p95 {s['latency']['p95_ms']:.0f} ms; work a frame "
-              f"{work[label]:.1f} ms (stages summed {summed[label]:.1f} ms)")
-        print(" " * 17 + "stages median/p95 ms: " + ", ".join(f"{k} {v['median_ms']:.1f}/{v['p95_ms']:.1f}"
-                                                               for k, v in s["stages"].items()) + f"; bound by {bound}")
+        print(f"{label:16s} {stats.line()}")
+        print(" " * 17 + f"video {output.timeline.seconds(output.count):.2f} s of the recording's {s['source_s']:.2f} s "
+              f"({output.count} frames, {output.repeated} repeated); work a frame {work[label]:.1f} ms (stages summed "
+              f"{summed[label]:.1f} ms); bound by {bound}")
         print(" " * 17 + "inside the tracker, median ms: " + ", ".join(f"{k} {v:.1f}" for k, v in s["tracker_ms"].items()))
     print(f"work a frame, default / full meshes: side by side {work['paced'] / work['paced, full']:.2f}x, "
           f"avatar alone {work['avatar'] / work['avatar, full']:.2f}x (stages summed: "
           f"{summed['paced'] / summed['paced, full']:.2f}x, {summed['avatar'] / summed['avatar, full']:.2f}x; "
           f"target <= 0.5x)")
+    save_model(root / "rig.glb", rig)
+    for loaded in (False, True):
+        cli_replay(root / "rec", root / "rig.glb", root / "cli.mp4", loaded)
     thens.append(then(root / "rec", root))
     forget(root)
     for k, old in enumerate(thens):

@@ -60,6 +60,27 @@ def test_replay_every_frame_writes_a_video_and_frames(ict, rig, recording, tmp_p
     assert main(["replay", str(recording), "--rig", str(tmp_path / "rig.glb")]) == 2  # no output named
 
 
+def test_replay_plays_at_the_recordings_pace_and_its_video_lasts_as_long(ict, rig, recording, tmp_path, capsys):
+    """By default `replay` plays the recording as the camera gave it: the wall clock and the video both take the
+    recording's 8 frames' time, and the rate it reports is per second of the recording."""
+    from app.cli import main
+    from keyshapes.model_io import save_model
+
+    save_model(tmp_path / "rig.glb", rig)
+    code = main(["replay", str(recording), "--rig", str(tmp_path / "rig.glb"), "--avatar-video",
+                 str(tmp_path / "a.mp4"), "--no-calibrate"])
+    out = capsys.readouterr().out
+    assert code == 0
+    cap = cv2.VideoCapture(str(tmp_path / "a.mp4"))
+    n = 0
+    while cap.read()[0]:
+        n += 1
+    assert n == 8 and cap.get(cv2.CAP_PROP_FPS) == pytest.approx(30.0)
+    assert "in 8 (0.27 s at 30 fps)" in out and f"{tmp_path / 'a.mp4'}: 0.27 s, 8 frames at 30 fps" in out
+    shown = float(out.split("shown ")[1].split("(")[1].split("/s")[0])
+    assert 0 < shown <= 30.0
+
+
 def test_views_draw_only_the_pictures_asked_for(ict, rig, recording):
     from tracking.recording import Recording
 
@@ -96,6 +117,8 @@ def test_vmc_packets_reach_a_local_receiver(ict, rig, recording):
         server.shutdown()
     applies = sum(a == "/VMC/Ext/Blend/Apply" for a, _ in got)
     assert applies == 8
+    times = [args[0] for a, args in got if a == "/VMC/Ext/T"]  # each frame's capture time from the start
+    np.testing.assert_allclose(sorted(times), np.arange(8) / 30.0, atol=1e-6)
     values = [args for a, args in got if a == "/VMC/Ext/Blend/Val"]
     assert len(values) == 8 * 52 and {v[0] for v in values} == set(ARKIT_52)
     assert all(0.0 <= v[1] <= 1.0 for v in values)
@@ -408,16 +431,15 @@ def test_an_encoder_error_comes_back_on_a_later_write(tmp_path, monkeypatch):
     """The video encodes on its own thread: what goes wrong there is raised by a later write, and writes
     after it neither hang (the thread goes on draining) nor encode."""
     video = VideoOutput(tmp_path / "v.mp4", picture="p")
-    frame = {"p": np.zeros((48, 64, 3), np.uint8)}
     calls = []
 
-    def broken(image):
+    def broken(image, times):
         calls.append(image.shape)
         raise RuntimeError("the encoder broke")
 
     monkeypatch.setattr(video, "_encode", broken)
     with pytest.raises(RuntimeError, match="encoder broke"):
-        for _ in range(20):
-            video.write(frame)
+        for i in range(20):
+            video.write({"p": np.zeros((48, 64, 3), np.uint8), "record": {"frame": i, "timestamp_ns": i * 33_333_333}})
     video.close()  # already raised: closing says nothing more
     assert calls == [(48, 64, 3)] and not (tmp_path / "v.mp4").exists()

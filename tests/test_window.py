@@ -75,7 +75,7 @@ def replay(folder, display):
 def test_replay_in_a_window(display, replay_files):
     proc = replay(replay_files, display)
     assert proc.returncode == 0, proc.stderr
-    assert "out 5" in proc.stdout
+    assert "shown 5 (30.0/s)" in proc.stdout
 
 
 def test_no_display_is_one_clear_line(replay_files):

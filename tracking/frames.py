@@ -2,7 +2,8 @@
 
 `RGBDFrame`: colour `(H,W,3)` uint8 RGB, depth `(H,W)` float32 metres registered to the colour image (0 = no
 measurement), intrinsics (OpenCV convention), timestamp in ns, frame index. A `FrameSource` is an iterator of
-frames with `intrinsics` and `close()`.
+frames with `intrinsics` and `close()`, and `fps`, the rate its frames come at (outputs keep time by it; 30
+where a source does not say).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import numpy as np
 
 from render.camera import Intrinsics
 
-__all__ = ["FrameSource", "Intrinsics", "RGBDFrame"]
+__all__ = ["FrameSource", "Intrinsics", "RGBDFrame", "nominal_fps"]
 
 
 @dataclass
@@ -39,8 +40,17 @@ class RGBDFrame:
         return bool((self.depth > 0).any())
 
 
+def nominal_fps(timestamps_ns, default: float = 30.0) -> float:
+    """A sequence's frame rate from its timestamps (the median step, so a dropped frame or a stall does not
+    move it); `default` where there are fewer than two."""
+    steps = np.diff(np.asarray(timestamps_ns, dtype=np.int64))
+    steps = steps[steps > 0]
+    return float(1e9 / np.median(steps)) if len(steps) else default
+
+
 class FrameSource(Protocol):
     intrinsics: Intrinsics
+    fps: float
 
     def __iter__(self) -> Iterator[RGBDFrame]: ...
 

@@ -16,7 +16,7 @@ import numpy as np
 from keyshapes.atomic import atomic_path
 from keyshapes.errors import InputError
 
-from .frames import Intrinsics, RGBDFrame
+from .frames import Intrinsics, RGBDFrame, nominal_fps
 
 FORMAT = "retarget-rgbd/1"
 _INDEXED = re.compile(r"^(\d{6})\.(png|jpg)$")
@@ -209,6 +209,11 @@ class Recording:
 
     def __len__(self) -> int:
         return len(self.timestamps)
+
+    @property
+    def fps(self) -> float:
+        """The rate the recording was made at (from its timestamps)."""
+        return nominal_fps(self.timestamps)
 
     def __getitem__(self, i: int) -> RGBDFrame:
         if not -len(self) <= i < len(self):

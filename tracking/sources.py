@@ -39,22 +39,38 @@ def open_recording(path, strict: bool = False):
 
 
 class Paced:
-    """Any frame source delivered at a camera's rate (`fps`), as a live camera would: a replay or the demo then
-    measures what a live session shows (frames that come while the last is still being worked on are dropped
-    by the session, not queued)."""
+    """A recorded source delivered at its own timestamps, as the camera that recorded it delivered it (`speed`
+    2 twice as fast): a replay then shows what a live session shows, frames that come while the last is still
+    being worked on being dropped by the session, not queued. `fps` is the recording's own rate."""
 
-    def __init__(self, source, fps: float = 30.0):
-        self.source, self.fps, self.intrinsics = source, fps, source.intrinsics
+    def __init__(self, source, speed: float = 1.0):
+        if not speed > 0:
+            raise InputError(f"--speed {speed}: must be a positive number, e.g. 0.5 or 2")
+        self.source, self.speed, self.intrinsics = source, float(speed), source.intrinsics
+        self.fps = getattr(source, "fps", 30.0)
         self.damaged = getattr(source, "damaged", {})
 
     def __len__(self):
         return len(self.source)
 
     def __iter__(self):
-        start = time.perf_counter()
-        for i, frame in enumerate(self.source):
-            time.sleep(max(0.0, start + i / self.fps - time.perf_counter()))
+        start = first = None
+        for frame in self.source:
+            if start is None:
+                start, first = time.perf_counter(), frame.timestamp_ns
+            time.sleep(max(0.0, start + (frame.timestamp_ns - first) * 1e-9 / self.speed - time.perf_counter()))
             yield frame
 
     def close(self):
         self.source.close()
+
+
+def open_replay(path, every_frame: bool = False, speed: float = 1.0, strict: bool = False):
+    """A recording as `retarget replay`, the demo and the benchmarks play it: at its own timestamps like a camera
+    (`speed` times as fast), or with `every_frame` every frame as fast as the session takes them (offline)."""
+    recording = open_recording(path, strict=strict)
+    if every_frame:
+        if speed != 1.0:
+            raise InputError("--speed paces a replay; --every-frame does not pace it: give one or the other")
+        return recording
+    return Paced(recording, speed)

@@ -10,7 +10,7 @@ import numpy as np
 
 from keyshapes.errors import InputError
 
-from .frames import Intrinsics, RGBDFrame
+from .frames import Intrinsics, RGBDFrame, nominal_fps
 
 DEPTH_FACTOR = 5000.0
 # TUM's recommended values for data without its own calibration (the "ROS default" of the Kinect).
@@ -60,6 +60,10 @@ class TumSequence:
 
     def __len__(self) -> int:
         return len(self.pairs)
+
+    @property
+    def fps(self) -> float:
+        return nominal_fps([round(self.rgb[ci][0] * 1e9) for ci, _ in self.pairs])
 
     def __getitem__(self, i: int) -> RGBDFrame:
         ci, di = self.pairs[i]

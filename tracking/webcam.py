@@ -56,6 +56,8 @@ class Webcam:
         w = int(self.capture.get(cv2.CAP_PROP_FRAME_WIDTH)) or width
         h = int(self.capture.get(cv2.CAP_PROP_FRAME_HEIGHT)) or height
         self.intrinsics = load_calibration(calibration, w, h) if calibration else Intrinsics.from_fov(w, h, NOMINAL_FOV_DEG)
+        rate = self.capture.get(cv2.CAP_PROP_FPS)  # a video file's own rate, the device's mode; 0 where unknown
+        self.fps = float(rate) if 1 <= rate <= 240 else 30.0
         self.index = 0
 
     def __iter__(self):
