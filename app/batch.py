@@ -8,8 +8,9 @@ that cluster, whose nodes need the package installed and the catalogue's paths r
 
 Safe to stop and to rerun: every rig is written to a temporary name and renamed, an avatar whose rig is newer
 than its mesh and landmarks is skipped, a bad avatar fails alone with one line in the report, a task whose
-worker dies (killed, out of memory) runs again up to `RETRIES` times, and Ctrl-C cancels what is still running
-and keeps what finished.
+worker dies (killed, out of memory) runs again up to `RETRIES` times, Ctrl-C cancels what is still running
+and keeps what finished, and a cluster that goes away (its head stopped, its network gone) keeps what
+finished and reports the rest as unfinished: a rerun makes them.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import csv
 import json
 import os
 import resource
+import socket
 import time
 from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
@@ -31,6 +33,9 @@ from keyshapes.errors import InputError
 from keyshapes.mesh_io import MESH_SUFFIXES
 
 RETRIES = 2
+# how long a cluster's head may not answer before the batch gives it up: longer than a network's hiccup, shorter
+# than the minute after which Ray ends a driver whose head has gone (the process, with no report written)
+LOST_S = 10.0
 FIELDS = ["avatar", "status", "seconds", "vertices", "blink_left", "blink_right", "jaw_ratio", "drift",
           "peak_mb", "output", "error"]
 
@@ -160,10 +165,12 @@ def start_ray(address: str | None, workers: int):
     except ImportError:
         raise InputError("batch runs on Ray, which is not installed; pip install 'rgbd-retarget[cluster]'") from None
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # Ray would otherwise report usage over the network
+    # Ray's client waits 30 s for a head that went away; the batch's own watch (`Head`) waits `LOST_S`
+    os.environ.setdefault("RAY_CLIENT_RECONNECT_GRACE_PERIOD", str(int(LOST_S)))
     quiet = dict(include_dashboard=False, log_to_driver=False, logging_level="ERROR", ignore_reinit_error=True)
     try:
         if address:
-            ray.init(address=address, runtime_env={"env_vars": ONE_THREAD}, **quiet)
+            _join(ray, address, dict(runtime_env={"env_vars": ONE_THREAD}, **quiet))
         else:
             # a local Ray's workers inherit this environment; a runtime_env would leave the workers Ray starts
             # with it idle and start new ones at the first task (about 1 s of every batch, measured)
@@ -173,6 +180,21 @@ def start_ray(address: str | None, workers: int):
         raise InputError(f"cannot start or reach Ray at {address or 'this machine'} "
                          f"({str(exc).splitlines()[0][:160]}); for a cluster, run 'ray start --head' there first")
     return ray
+
+
+def _join(ray, address: str, options: dict, tries: int = 3) -> None:
+    """`ray.init(address)`, tried again where Ray's client server fails to start this client's own server (it
+    forks while its gRPC threads run, and the child sometimes dies at once: 'Initialization failure from
+    server'; seen in about one first connection in three to a head started a moment before)."""
+    for attempt in range(tries):
+        try:
+            ray.init(address=address, **options)
+            return
+        except ConnectionError as exc:
+            if attempt == tries - 1 or "Initialization failure" not in str(exc):
+                raise
+            ray.shutdown()
+            time.sleep(1.0)
 
 
 def run(items: list[Item], source_model, workers: int, address: str | None = None, method: str = "paper",
@@ -192,10 +214,15 @@ def run(items: list[Item], source_model, workers: int, address: str | None = Non
             source_ref = ray.put(prepared.result())
         task = _remote_task()
         pending = {task.remote([source_ref], items[i], method, names): i for i in todo}
+        head = Head(ray, address) if address else None
         failed = 0
         try:
             while pending:
-                ready, _ = ray.wait(list(pending), num_returns=1)
+                ready, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
+                if not ready:
+                    if head is not None:
+                        head.check()
+                    continue
                 i = pending.pop(ready[0])
                 try:
                     rows[i] = ray.get(ready[0])
@@ -212,10 +239,48 @@ def run(items: list[Item], source_model, workers: int, address: str | None = Non
                 # a task can finish its rig between the last result read and the Ctrl-C: that rig is done
                 rows.setdefault(i, item.row("done" if item.up_to_date() else "cancelled"))
             raise Interrupted([rows[i] for i in range(len(items))]) from None
+        except (ClusterLost, ConnectionError) as exc:  # Ray's client raises ConnectionError once it gives up
+            reason = str(exc).splitlines()[0][:200] if isinstance(exc, ClusterLost) else \
+                f"the Ray client lost the cluster ({str(exc).splitlines()[0][:120]})"
+            for i, item in enumerate(items):
+                rows.setdefault(i, item.row("done") if item.up_to_date() else
+                                item.row("unfinished", error=reason))
+            raise Lost([rows[i] for i in range(len(items))], reason) from None
         finally:
             if not address:
                 stop_local_ray(ray)
     return [rows[i] for i in range(len(items))]
+
+
+class ClusterLost(ConnectionError):
+    """The cluster's head has not answered for `LOST_S` seconds."""
+
+
+class Head:
+    """Whether a cluster's head still answers: a TCP connection to its GCS (or, through Ray's client, to its
+    client server), tried while the batch waits for results. Ray itself would wait a minute on a head that went
+    away and then end the driver's process, report unwritten."""
+
+    def __init__(self, ray, address: str):
+        if address.startswith("ray://"):
+            host, _, port = address[len("ray://"):].partition(":")
+            self.endpoint = (host, int(port or 10001))
+        else:
+            host, _, port = ray.get_runtime_context().gcs_address.rpartition(":")
+            self.endpoint = (host, int(port))
+        self.since = None
+
+    def check(self) -> None:
+        """Raise `ClusterLost` once the head has refused or ignored every try for `LOST_S` seconds."""
+        try:
+            socket.create_connection(self.endpoint, timeout=1.0).close()
+            self.since = None
+        except OSError as exc:
+            now = time.monotonic()
+            self.since = now if self.since is None else self.since
+            if now - self.since >= LOST_S:
+                raise ClusterLost(f"the cluster's head at {self.endpoint[0]}:{self.endpoint[1]} has not answered "
+                                  f"for {LOST_S:.0f} s ({exc.__class__.__name__})") from None
 
 
 def stop_local_ray(ray) -> None:
@@ -255,6 +320,14 @@ class Interrupted(KeyboardInterrupt):
     def __init__(self, rows: list[dict]):
         super().__init__()
         self.rows = rows
+
+
+class Lost(Exception):
+    """The cluster went away during a batch, with the rows so far (finished, failed, and the unfinished rest)."""
+
+    def __init__(self, rows: list[dict], reason: str):
+        super().__init__(reason)
+        self.rows, self.reason = rows, reason
 
 
 def write_report(rows: list[dict], csv_path: Path, json_path: Path | None = None) -> None:

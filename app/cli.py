@@ -296,8 +296,9 @@ def _part_kind(text: str) -> tuple[str, str]:
 
 
 def cmd_batch(args) -> int:
-    """Exit status: the number of avatars that failed (at most 100); 0 when every rig was made or up to date."""
-    from .batch import Interrupted, catalogue, run, summary, write_report
+    """Exit status: the number of avatars that failed or are unfinished (at most 100); 0 when every rig was made or
+    up to date."""
+    from .batch import Interrupted, Lost, catalogue, run, summary, write_report
     from .progress import Progress
     from .sources import load_source
 
@@ -315,6 +316,8 @@ def cmd_batch(args) -> int:
         bar.done()
         write_report(stop.rows, args.output / "report.csv", args.report)
         raise
+    except Lost as lost:  # the same, when the cluster went away
+        rows = lost.rows
     bar.done()
     write_report(rows, args.output / "report.csv", args.report)
     counts = summary(rows)
@@ -322,7 +325,10 @@ def cmd_batch(args) -> int:
         if row["status"] == "failed":
             print(f"  failed  {row['avatar']}: {row['error']}")
     print(f"{args.output / 'report.csv'}: {len(rows)} avatars, " + ", ".join(f"{v} {k}" for k, v in counts.items()))
-    return min(counts.get("failed", 0), 100)
+    if counts.get("unfinished"):
+        print(f"{counts['unfinished']} avatars unfinished: {rows[[r['status'] for r in rows].index('unfinished')]['error']}"
+              "; the finished rigs are kept, and running the same command again makes the rest", file=sys.stderr)
+    return min(counts.get("failed", 0) + counts.get("unfinished", 0), 100)
 
 
 def _subset(model, names):

@@ -36,8 +36,8 @@ def shelf(tmp_path_factory, skin):
     return folder
 
 
-def batch(*args, **kwargs):
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "RAY_USAGE_STATS_ENABLED": "0"}
+def batch(*args, env=None, **kwargs):
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "RAY_USAGE_STATS_ENABLED": "0", **(env or {})}
     # a suite started as a background job has SIGINT ignored, and Python keeps what it inherits: the batch gets
     # the default back, as a program started from a terminal has (else Ctrl-C is lost and the batch runs on)
     return subprocess.Popen([sys.executable, "-m", "app", "batch", *map(str, args)], cwd=ROOT, env=env,
@@ -191,3 +191,102 @@ print("processes", len(pids), "left", alive)
                           timeout=120)
     assert done.returncode == 0, done.stderr[-2000:]
     assert "monitor gone first: True" in done.stdout and "left []" in done.stdout, done.stdout
+
+
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))  # an ephemeral port: outside the 10002-19999 that Ray's workers take
+        return s.getsockname()[1]
+
+
+def ray_processes() -> list:
+    ps = subprocess.run(["ps", "-eo", "pid,args"], capture_output=True, text=True).stdout
+    return [line for line in ps.splitlines() if any(k in line for k in ("gcs_server", "raylet", "ray::", "ray.util.client"))]
+
+
+@pytest.fixture
+def cluster(tmp_path):
+    """A Ray head started as a cluster user starts one (`ray start --head`, with its client server), on 127.0.0.1,
+    and stopped (`ray stop`) whatever the test does. Ray's token authentication is on, the token given to the head
+    and the batch through the environment as on a real cluster. `start()` starts it (again)."""
+    import secrets
+
+    ray = Path(sys.executable).with_name("ray")
+    gcs, client = free_port(), free_port()
+    # Ray otherwise advertises the machine's network address, even when told --node-ip-address 127.0.0.1: with
+    # this, a one-node cluster stays on the loopback
+    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "RAY_AUTH_TOKEN": secrets.token_hex(32),
+           "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0", "PYTHONPATH": str(ROOT)}
+
+    def start():
+        subprocess.run([str(ray), "start", "--head", "--node-ip-address", "127.0.0.1", "--port", str(gcs),
+                        "--ray-client-server-port", str(client), "--num-cpus", "2", "--include-dashboard", "false",
+                        "--disable-usage-stats"], env=env, check=True, capture_output=True, timeout=120)
+
+    def stop():
+        subprocess.run([str(ray), "stop", "--force"], env=env, capture_output=True, timeout=120)
+
+    start()
+    try:
+        yield type("Cluster", (), {"client": f"ray://127.0.0.1:{client}", "env": env, "start": staticmethod(start),
+                                   "stop": staticmethod(stop)})
+    finally:
+        stop()
+        assert not ray_processes()  # nothing of that Ray is left
+
+
+def test_a_batch_runs_on_a_cluster_through_rays_client_and_through_auto(shelf, cluster, tmp_path):
+    from keyshapes.model_io import load_model
+
+    for address, out in ((cluster.client, tmp_path / "client"), ("auto", tmp_path / "auto")):
+        proc = batch(shelf, "-o", out, "--address", address, env=cluster.env)
+        stdout, stderr = proc.communicate(timeout=300)
+        assert proc.returncode == 1, stderr  # the broken avatar
+        assert {k: r["status"] for k, r in report(out).items()} == {
+            "a0": "done", "a1": "done", "a2": "done", "a3": "done", "broken": "failed"}, (address, stderr)
+        for k in ("a0", "a1", "a2", "a3"):
+            assert load_model(out / f"{k}.glb").n_shapes == 57
+
+
+def test_a_cluster_that_goes_away_keeps_the_finished_rigs_and_a_rerun_finishes(shelf, cluster, tmp_path):
+    """The head stopped mid-batch: the finished rigs are kept, the rest reported unfinished in one line, the exit
+    status non-zero; with the head started again, the same command makes the rest."""
+    import shutil
+
+    from keyshapes.model_io import load_model
+
+    many = tmp_path / "many"
+    many.mkdir()
+    for k in range(8):  # enough work that the head goes while some of it is left
+        for suffix in (".obj", ".json"):
+            shutil.copy(shelf / f"a{k % 4}{suffix}", many / f"b{k}{suffix}")
+    out = tmp_path / "rigs"
+    proc = batch(many, "-o", out, "--address", cluster.client, env=cluster.env)
+    end = time.time() + 180
+    while time.time() < end and not list(out.glob("[!.]*.glb")):
+        time.sleep(0.05)
+    cluster.stop()
+    t = time.time()
+    _, stderr = proc.communicate(timeout=120)
+    assert time.time() - t < 40  # the batch's own watch of the head, not Ray's minute
+    assert proc.returncode not in (0, 1), stderr  # 1 would be one avatar; here every unfinished one counts
+    rows = report(out)
+    statuses = [r["status"] for r in rows.values()]
+    assert "done" in statuses and "unfinished" in statuses and set(statuses) <= {"done", "unfinished"}, stderr
+    assert proc.returncode == statuses.count("unfinished")
+    lines = [line for line in stderr.splitlines() if "unfinished" in line]
+    assert len(lines) == 1 and "running the same command again" in lines[0] and "Traceback" not in stderr
+    done = {k for k, r in rows.items() if r["status"] == "done"}
+    stamps = {k: (out / f"{k}.glb").stat().st_mtime_ns for k in done}
+    cluster.start()
+    again = batch(many, "-o", out, "--address", cluster.client, env=cluster.env)
+    _, stderr = again.communicate(timeout=300)
+    assert again.returncode == 0, stderr
+    rows = report(out)
+    assert all(rows[k]["status"] == "skipped" for k in done)  # kept, not made again
+    assert all(r["status"] == "done" for k, r in rows.items() if k not in done)
+    assert {k: (out / f"{k}.glb").stat().st_mtime_ns for k in done} == stamps
+    for k in rows:
+        assert load_model(out / f"{k}.glb").n_shapes == 57
