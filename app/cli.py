@@ -177,6 +177,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--osc", nargs="?", const="127.0.0.1:39539", metavar="HOST:PORT",
                        help="stream VMC over OSC/UDP (default 127.0.0.1:39539)")
         p.add_argument("--window", action="store_true", help="show the session in a window")
+        p.add_argument("--serve", nargs="?", const="127.0.0.1:8765", metavar="HOST:PORT",
+                       help="drive the rig's own file (a VRM or GLB) live in a browser page at http://HOST:PORT/ "
+                            "(default 127.0.0.1:8765; add ?overlay for OBS's browser source)")
         p.add_argument("--lod", choices=["auto", "full", "visible", "reduced"], default="auto",
                        help="meshes drawn: full; visible (what a camera in front can see); reduced (that, decimated "
                             "to ~10k triangles, shaded like the full mesh); auto (default): reduced on a CPU "
@@ -610,8 +613,9 @@ def cmd_session(args) -> int:
     from .session import Session, Views
     from .sources import load_source
 
-    if not (args.video or args.avatar_video or args.frames_dir or args.osc or args.window):
-        raise InputError("no output: add --window, --video FILE, --avatar-video FILE, --frames DIR or --osc [HOST:PORT]")
+    if not (args.video or args.avatar_video or args.frames_dir or args.osc or args.window or args.serve):
+        raise InputError("no output: add --window, --video FILE, --avatar-video FILE, --frames DIR, --osc [HOST:PORT] "
+                         "or --serve [HOST:PORT]")
     rig = load_model(args.rig)
     source_model = load_source(args.source)
     # the source first: a recording refused at the door leaves no empty output behind
@@ -632,6 +636,13 @@ def cmd_session(args) -> int:
         outputs.append(FramesOutput(args.frames_dir))
     if args.osc:
         outputs.append(VmcOutput(args.osc))
+    page = None
+    if args.serve:
+        from .live import LiveOutput, LiveServer
+
+        page = LiveServer(args.rig, args.serve)
+        outputs.append(LiveOutput(page))
+        print(f"the avatar live: {page.url} (for OBS, a Browser source with {page.url}?overlay)", flush=True)
     ctx = None
     if args.window:
         from .window import WindowOutput
@@ -640,7 +651,7 @@ def cmd_session(args) -> int:
         window = WindowOutput(k.width * 3, k.height, title=f"retarget: {args.rig.name}")
         outputs.append(window)
         ctx = window.ctx  # one context: the views draw offscreen in the window's own
-    needs_pictures = any(not isinstance(o, VmcOutput) for o in outputs)
+    needs_pictures = any(getattr(o, "picture", None) for o in outputs)  # VMC and the page draw nothing here
     views = Views(ctx or headless_context(), source_model, rig, frames.intrinsics, lod=args.lod) \
         if needs_pictures else None
     # a live session keeps tracking with the template while the user's model is made; an offline render waits
@@ -650,6 +661,8 @@ def cmd_session(args) -> int:
                         new_context=None if ctx else headless_context).run()
     finally:
         tracker.close()
+        if page is not None:
+            page.close()
     summary = stats.summary()
     print(f"done: {stats.line()}")
     for video in (o for o in outputs if isinstance(o, VideoOutput) and o.count):

@@ -57,6 +57,7 @@ class Stats:
     started: float | None = None  # wall clock (perf_counter) at the first frame, and at the newest out
     last_out: float | None = None
     recent: deque = field(default_factory=lambda: deque(maxlen=256))  # capture times of the frames out lately
+    outputs: dict = field(default_factory=dict)  # what outputs say of themselves (a page's viewers, drops)
 
     def note_in(self, timestamp_ns: int) -> None:
         self.frames_in += 1
@@ -102,7 +103,8 @@ class Stats:
                 "failed_outputs": dict(self.failed_outputs), "restarts": self.restarts,
                 "reconnects": self.reconnects, "contexts": self.contexts,
                 "stages": {k: stat(v) for k, v in self.stages.items()}, "latency": stat(self.latency),
-                "tracker_ms": {k: round(float(np.median(v[-1000:])), 2) for k, v in self.tracker_ms.items()}}
+                "tracker_ms": {k: round(float(np.median(v[-1000:])), 2) for k, v in self.tracker_ms.items()},
+                "outputs": dict(self.outputs)}
 
     def overlay(self) -> str:
         """The per-frame caption: frames shown a second lately, of the source's, and the recent latency (cheap:
@@ -121,7 +123,9 @@ class Stats:
                 f"{f'reconnects {self.reconnects}  ' if self.reconnects else ''}"
                 f"{f'new GL contexts {self.contexts}  ' if self.contexts else ''}"
                 f"latency {s['latency']['median_ms']:.1f}/{s['latency']['p95_ms']:.1f} ms  "
-                f"{s['speed']:.2f}x real time  stages median/p95 ms: {stages}")
+                f"{s['speed']:.2f}x real time  stages median/p95 ms: {stages}"
+                + "".join(f"  {label}: " + ", ".join(f"{k} {v}" for k, v in said.items())
+                          for label, said in self.outputs.items()))
 
 
 ARKIT_ONLY = {n for n in ARKIT_52 if ict_name(n) != n}  # the names only an ARKit-named rig has
@@ -408,6 +412,7 @@ class Session:
                     self.views.follow(self.tracker.model)
                 lines = [self.stats.overlay(), record["status"]]
                 pictures = self._pictures(frame, record, lines)
+                pictures["captured"] = captured  # when the frame was taken (perf_counter), for outputs' latency
                 self.stats.stages["render"].append(time.perf_counter() - t)
                 t = time.perf_counter()
                 if not self.stats.out:
@@ -444,6 +449,7 @@ class Session:
                     self._drop(output, exc)
         repeats = [o.repeated for o in self._all_outputs if hasattr(o, "repeated")]
         self.stats.repeated = max(repeats) if repeats else None
+        self.stats.outputs = {o.label: o.summary() for o in self._all_outputs if hasattr(o, "summary")}
         for output in self._all_outputs:  # outputs that work on a thread of their own (video encoders)
             if getattr(output, "busy_s", None):
                 self.stats.stages.setdefault("encode", []).extend(output.busy_s)

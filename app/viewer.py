@@ -3,7 +3,8 @@ VRM expression, orbit controls, a tracking file to play, and the file's own anim
 
 The libraries come from `app/web/node_modules` (installed by the Makefile) through this server: the page
 fetches nothing from the internet. The server answers only 127.0.0.1/localhost on its own port and serves
-only the page, the avatar, the track and the library's JavaScript files.
+only the page, the avatar, the track and the library's JavaScript files. The same page follows a live session
+(`app.live`, `retarget live|replay --serve`).
 """
 
 from __future__ import annotations
@@ -48,16 +49,43 @@ def check_libraries() -> None:
         raise InputError(f"{WEB}: three.js is not installed there; run make setup (or: cd {WEB} && npm ci)")
 
 
+class Files:
+    """What the viewer's page may fetch, by path: the page, its config, the avatar, the track, the libraries'
+    JavaScript; `get(path)` is `(body, content type)` or None. `live` tells the page to follow a session's
+    stream (`app.live`)."""
+
+    def __init__(self, avatar, track=None, live: bool = False):
+        from keyshapes.vrm import PRESETS
+
+        check_libraries()
+        self.glb, vrm = avatar_glb(avatar)
+        self.curves = None
+        if track is not None:
+            from .tracks import load_track
+
+            self.curves = json.dumps(load_track(track).to_json()).encode()
+        # a VRM without ARKit's expressions is driven through its presets, made from ARKit's weights as
+        # `retarget keyshapes` makes them
+        self.config = json.dumps({"vrm": vrm, "track": self.curves is not None, "name": Path(avatar).name,
+                                  "live": live, "presets": PRESETS}).encode()
+
+    def get(self, path: str) -> tuple[bytes, str] | None:
+        if path == "/":
+            return PAGE.read_bytes(), "text/html; charset=utf-8"
+        if path == "/config.json":
+            return self.config, "application/json"
+        if path == "/avatar.glb":
+            return self.glb, "model/gltf-binary"
+        if path == "/track.json" and self.curves is not None:
+            return self.curves, "application/json"
+        if (file := library_file(path)) is not None:
+            return file.read_bytes(), "text/javascript; charset=utf-8"
+        return None
+
+
 def serve(avatar, track=None, port: int = 0) -> HTTPServer:
     """The viewer's server on 127.0.0.1 (a free port when `port` is 0); call `serve_forever()` on it."""
-    check_libraries()
-    glb, is_vrm = avatar_glb(avatar)
-    curves = None
-    if track is not None:
-        from .tracks import load_track
-
-        curves = json.dumps(load_track(track).to_json()).encode()
-    config = json.dumps({"vrm": is_vrm, "track": curves is not None, "name": Path(avatar).name}).encode()
+    files = Files(avatar, track)
 
     class Handler(LocalHandler):
         server_version = "retarget-viewer"
@@ -66,18 +94,10 @@ def serve(avatar, track=None, port: int = 0) -> HTTPServer:
         def do_GET(self):
             if self._refused(changes=False):
                 return
-            path = urllib.parse.urlsplit(self.path).path
-            if path == "/":
-                self._send(200, PAGE.read_bytes(), "text/html; charset=utf-8")
-            elif path == "/config.json":
-                self._send(200, config, "application/json")
-            elif path == "/avatar.glb":
-                self._send(200, glb, "model/gltf-binary")
-            elif path == "/track.json" and curves is not None:
-                self._send(200, curves, "application/json")
-            elif (file := library_file(path)) is not None:
-                self._send(200, file.read_bytes(), "text/javascript; charset=utf-8")
-            else:
+            found = files.get(urllib.parse.urlsplit(self.path).path)
+            if found is None:
                 self._json(404, {"ok": False, "reason": "not found"})
+            else:
+                self._send(200, *found)
 
     return HTTPServer(("127.0.0.1", port), Handler)

@@ -25,7 +25,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from common import machine, median_time, private_cache
+from common import machine, median_time, private_cache, tracker_alone, tracker_stages
 
 private_cache()
 from app.demo import demo_avatar  # noqa: E402
@@ -132,6 +132,8 @@ def main():
     root = Path(tempfile.mkdtemp(prefix="retarget-bench-session-"))
     write_synthetic(root / "rec", Synthetic(source, frames=N, seed=11))
     ctx = headless_context()
+    print(f"the tracker alone, every frame one after another (as retarget track), median ms: "
+          f"{tracker_stages(tracker_alone(root / 'rec', source))}")
     paced, whole = (lambda: open_replay(root / "rec")), (lambda: open_replay(root / "rec", every_frame=True))
     runs = [("paced, full", paced, False, "process", "side_by_side", "full", False),
             ("paced", paced, False, "process", "side_by_side", "auto", False),
@@ -167,7 +169,7 @@ def main():
         print(" " * 17 + f"video {output.timeline.seconds(output.count):.2f} s of the recording's {s['source_s']:.2f} s "
               f"({output.count} frames, {output.repeated} repeated); work a frame {work[label]:.1f} ms (stages summed "
               f"{summed[label]:.1f} ms); bound by {bound}")
-        print(" " * 17 + "inside the tracker, median ms: " + ", ".join(f"{k} {v:.1f}" for k, v in s["tracker_ms"].items()))
+        print(" " * 17 + f"inside the tracker in this session, median ms: {tracker_stages(s['tracker_ms'])}")
     print(f"work a frame, default / full meshes: side by side {work['paced'] / work['paced, full']:.2f}x, "
           f"avatar alone {work['avatar'] / work['avatar, full']:.2f}x (stages summed: "
           f"{summed['paced'] / summed['paced, full']:.2f}x, {summed['avatar'] / summed['avatar, full']:.2f}x; "

@@ -61,3 +61,21 @@ def median_time(fn, repeats=5):
         result = fn()
         times.append(time.perf_counter() - t)
     return statistics.median(times), result
+
+
+def tracker_alone(recording, source) -> dict:
+    """The tracker's stages (median ms) over every frame of a recording, one after another in this process, as
+    `retarget track` runs it: what a session's tracker stages stand beside."""
+    from tracking.recording import Recording
+    from tracking.tracker import Tracker
+
+    tracker, stages = Tracker(source), {}
+    tracker.prepare()
+    for frame in Recording(recording):
+        for part, ms in tracker.track(frame).get("timings_ms", {}).items():
+            stages.setdefault(part, []).append(ms)
+    return {k: statistics.median(v) for k, v in stages.items()}
+
+
+def tracker_stages(ms: dict) -> str:
+    return ", ".join(f"{k} {ms.get(k, 0):.1f}" for k in ("landmarks", "pupils", "fit", "total"))

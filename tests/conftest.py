@@ -64,3 +64,16 @@ def augmented(files, tmp_path_factory):
                      str(report), *names]) == 0
         done[kind] = target, json.loads(report.read_text())
     return done
+
+
+@pytest.fixture(scope="session")
+def browser():
+    """Debian's chromium, headless, WebGL on SwiftShader, driven by Playwright (which downloads no browser)."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        chromium = p.chromium.launch(executable_path="/usr/bin/chromium", headless=True, args=[
+            "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+            "--disable-background-networking", "--disable-component-update", "--no-first-run", "--disable-sync"])
+        yield chromium
+        chromium.close()

@@ -44,18 +44,6 @@ def track(tmp_path_factory):
     return path
 
 
-@pytest.fixture(scope="module")
-def browser():
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        chromium = p.chromium.launch(executable_path="/usr/bin/chromium", headless=True, args=[
-            "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-            "--disable-background-networking", "--disable-component-update", "--no-first-run", "--disable-sync"])
-        yield chromium
-        chromium.close()
-
-
 def open_viewer(browser, avatar, track=None):
     from app.viewer import serve
 
