@@ -5,6 +5,10 @@ headless), beside the same replay into the avatar's video (the session renders i
 Printed: the share of frames the session tracks and sends, what the page receives and draws (rate, drops) with
 capture-to-receive and capture-to-draw latency (median, p95) and the page's WebGL renderer, and the tracker's
 stages inside each session beside the same tracker run alone over the recording (as `retarget track` runs it).
+Here chromium draws with SwiftShader, on the same two cores as the session; each round runs the page twice,
+as it is and with the browser's threads at the lowest priority (nice 19), and once more with a WebSocket
+client in this process in the page's place (it reads the stream and draws nothing, as a page whose browser
+draws on a GPU takes nothing from the session's cores), so the stream's own figures and the contention show.
 
     python benchmarks/bench_live.py [--rounds 3] [--picture docs/live-overlay.png]
 
@@ -13,6 +17,7 @@ over a coloured background.
 """
 
 import argparse
+import json
 import statistics
 import tempfile
 import threading
@@ -35,6 +40,7 @@ from tracking.sources import open_replay  # noqa: E402
 from tracking.synthetic import Synthetic, write_synthetic  # noqa: E402
 
 N = 150
+SIZE = 320  # the page's size in pixels
 
 
 def quantiles(values) -> str:
@@ -44,14 +50,29 @@ def quantiles(values) -> str:
     return f"{statistics.median(ordered):.0f} / {ordered[int(0.95 * (len(ordered) - 1))]:.0f} ms"
 
 
-def stream(rec: Path, rig: Path, source, browser, picture: Path | None = None) -> dict:
-    """One paced replay into the page alone; the session's and the page's figures (and the page's last frame
-    over a coloured background into `picture`)."""
+def browser_priority(nice: int) -> None:
+    """Every thread of every chromium process at `nice` (0: as started; Linux keeps a nice value per thread)."""
+    import os
+    import subprocess
+
+    pids = subprocess.run(["pgrep", "-f", "chrom"], capture_output=True, text=True).stdout.split()
+    for pid in pids:
+        for tid in os.listdir(f"/proc/{pid}/task") if os.path.isdir(f"/proc/{pid}/task") else []:
+            try:
+                os.setpriority(os.PRIO_PROCESS, int(tid), nice)
+            except OSError:  # gone meanwhile
+                pass
+
+
+def stream(rec: Path, rig: Path, source, browser, nice: int, picture: Path | None = None) -> dict:
+    """One paced replay into the page alone, the browser at `nice`; the session's and the page's figures (and
+    the page's last frame over a coloured background into `picture`)."""
     server = LiveServer(rig, "127.0.0.1:0")
-    page = browser.new_page(viewport={"width": 640, "height": 640})
+    page = browser.new_page(viewport={"width": SIZE, "height": SIZE})
     try:
-        page.goto(server.url + "?overlay&size=640x640")
+        page.goto(server.url + f"?overlay&size={SIZE}x{SIZE}")
         page.wait_for_function("window.viewer && window.viewer.ready && window.viewer.live.connected", timeout=180_000)
+        browser_priority(nice)
         output = LiveOutput(server)
         tracker = TrackerProcess(source)
         try:
@@ -64,6 +85,7 @@ def stream(rec: Path, rig: Path, source, browser, picture: Path | None = None) -
         if picture is not None:
             over_colour(page.locator("#view").screenshot(omit_background=True), picture)
     finally:
+        browser_priority(0)
         page.close()
         server.close()
     span = (live["drawnAt"][-1] - live["drawnAt"][0]) / 1000 if len(live["drawnAt"]) > 1 else 0.0
@@ -85,6 +107,40 @@ def over_colour(png: bytes, path: Path) -> None:
     alpha = rgba[..., 3:] / 255.0
     save_png(path, (alpha * rgba[..., :3] + (1 - alpha) * scene).astype(np.uint8))
     print(f"{path}: the overlay's last frame")
+
+
+def reader(rec: Path, rig: Path, source) -> dict:
+    """One paced replay into the stream with a WebSocket client reading it in the page's place."""
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
+
+    server = LiveServer(rig, "127.0.0.1:0")
+    received, stop = [], threading.Event()
+    own = f"127.0.0.1:{server.port}"
+
+    def read():
+        with connect(f"ws://{own}/stream", origin=f"http://{own}") as ws:
+            while not stop.is_set():
+                try:
+                    doc = json.loads(ws.recv(timeout=0.5))
+                except TimeoutError:
+                    continue
+                except ConnectionClosed:
+                    return
+                received.append(1000 * time.time() - doc["capture_ms"])
+
+    thread = threading.Thread(target=read, daemon=True)
+    thread.start()
+    output = LiveOutput(server)
+    tracker = TrackerProcess(source)
+    try:
+        stats = Session(open_replay(rec), tracker, [output], None, report=None).run()
+    finally:
+        tracker.close()
+        stop.set()
+        server.close()
+        thread.join(timeout=5)
+    return {"stats": stats, "published": output.published, "received": received}
 
 
 def video(rec: Path, rig_model, source, ctx, out: Path) -> dict:
@@ -119,17 +175,27 @@ def main():
             "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
             "--disable-background-networking", "--disable-component-update", "--no-first-run", "--disable-sync"])
         for k in range(args.rounds):
-            s = stream(root / "rec", rig, source, browser, args.picture if k == 0 else None)
-            st, live = s["stats"], s["live"]
-            print(f"round {k + 1} page      session: tracked {st.tracked}/{st.frames_in}, sent {s['published']} "
-                  f"({100 * s['published'] / st.frames_in:.0f} %); page ({live['renderer']}): received "
-                  f"{live['received']}, drew {live['drawn']} at {s['draw_rate']:.1f} a second, capture to receive "
-                  f"{quantiles(live['receiveMs'])}, to draw {quantiles(live['drawMs'])} (median / p95)")
-            print(" " * 18 + f"inside the tracker, median ms: {tracker_stages(st.summary()['tracker_ms'])}")
+            for nice in (0, 19):
+                s = stream(root / "rec", rig, source, browser, nice, args.picture if k == 0 and nice == 0 else None)
+                report_page(k, nice, s)
+            r = reader(root / "rec", rig, source)
+            print(f"round {k + 1} reader         session: tracked {r['stats'].tracked}/{r['stats'].frames_in}, sent "
+                  f"{r['published']} ({100 * r['published'] / r['stats'].frames_in:.0f} %); received "
+                  f"{len(r['received'])}, capture to receive {quantiles(r['received'])} (median / p95)")
+            print(" " * 23 + f"inside the tracker, median ms: {tracker_stages(r['stats'].summary()['tracker_ms'])}")
             v = video(root / "rec", rig_model, source, ctx, root / "avatar.mp4")["stats"]
-            print(f"round {k + 1} video     {v.line()}")
-            print(" " * 18 + f"inside the tracker, median ms: {tracker_stages(v.summary()['tracker_ms'])}")
+            print(f"round {k + 1} video          {v.line()}")
+            print(" " * 23 + f"inside the tracker, median ms: {tracker_stages(v.summary()['tracker_ms'])}")
         browser.close()
+
+
+def report_page(k: int, nice: int, s: dict) -> None:
+    st, live = s["stats"], s["live"]
+    print(f"round {k + 1} page, nice {nice:2d} session: tracked {st.tracked}/{st.frames_in}, sent {s['published']} "
+          f"({100 * s['published'] / st.frames_in:.0f} %); page ({live['renderer']}): received {live['received']}, "
+          f"drew {live['drawn']} at {s['draw_rate']:.1f} a second, capture to receive {quantiles(live['receiveMs'])}, "
+          f"to draw {quantiles(live['drawMs'])} (median / p95)")
+    print(" " * 23 + f"inside the tracker, median ms: {tracker_stages(st.summary()['tracker_ms'])}")
 
 
 if __name__ == "__main__":  # the tracker process re-imports this module
