@@ -66,9 +66,10 @@ def augmented(files, tmp_path_factory):
     return done
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def browser():
-    """Debian's chromium, headless, WebGL on SwiftShader, driven by Playwright (which downloads no browser)."""
+    """Debian's chromium, headless, WebGL on SwiftShader, driven by Playwright (which downloads no browser). One a
+    module: a test that starts Playwright of its own (the picker's) cannot while another is running."""
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
