@@ -181,3 +181,16 @@ def test_the_server_answers_only_its_own_page(augmented):
             connect(f"ws://{own}/stream", open_timeout=10)  # no Origin: not a page at all
     finally:
         server.close()
+
+
+def test_replay_serve_from_the_command_line(augmented, performance, capsys):
+    """`retarget replay REC --rig FILE --serve HOST:PORT` streams alone (no picture output) and counts its page."""
+    from app.cli import main
+
+    assert main(["replay", str(performance), "--rig", str(augmented["glb"][0]), "--serve", "127.0.0.1:0",
+                 "--every-frame", "--no-calibrate"]) == 0
+    out = capsys.readouterr().out
+    assert "the avatar live: http://127.0.0.1:" in out and "?overlay" in out
+    assert "published 90, viewers 0" in out and "shown 90 (30.0/s)" in out
+    assert main(["replay", str(performance), "--rig", str(augmented["glb"][0]), "--serve", "0.0.0.0:8765"]) == 2
+    assert "not every address" in capsys.readouterr().err
