@@ -6,9 +6,10 @@ Printed: the share of frames the session tracks and sends, what the page receive
 capture-to-receive and capture-to-draw latency (median, p95) and the page's WebGL renderer, and the tracker's
 stages inside each session beside the same tracker run alone over the recording (as `retarget track` runs it).
 Here chromium draws with SwiftShader, on the same two cores as the session; each round runs the page twice,
-as it is and with the browser's threads at the lowest priority (nice 19), and once more with a WebSocket
-client in this process in the page's place (it reads the stream and draws nothing, as a page whose browser
-draws on a GPU takes nothing from the session's cores), so the stream's own figures and the contention show.
+as it is and with the browser at the lowest priority (nice 19, its threads and its scheduling group: the cores
+go to the session first, as they would where the browser draws on a GPU), and once more with a WebSocket
+client in this process in the page's place (it reads the stream and draws nothing), so the stream's own figures
+and the contention both show.
 
     python benchmarks/bench_live.py [--rounds 3] [--picture docs/live-overlay.png]
 
@@ -51,12 +52,18 @@ def quantiles(values) -> str:
 
 
 def browser_priority(nice: int) -> None:
-    """Every thread of every chromium process at `nice` (0: as started; Linux keeps a nice value per thread)."""
+    """Every thread of every chromium process at `nice` (0: as started), and their scheduling group too: Linux
+    keeps a nice value per thread, and where it groups processes by session (autogroup) it shares the cores
+    between groups first, so a niced browser in a group of its own would still take half of them."""
     import os
     import subprocess
 
     pids = subprocess.run(["pgrep", "-f", "chrom"], capture_output=True, text=True).stdout.split()
     for pid in pids:
+        try:
+            Path(f"/proc/{pid}/autogroup").write_text(str(nice))
+        except OSError:  # no autogroups here, or gone meanwhile
+            pass
         for tid in os.listdir(f"/proc/{pid}/task") if os.path.isdir(f"/proc/{pid}/task") else []:
             try:
                 os.setpriority(os.PRIO_PROCESS, int(tid), nice)
