@@ -51,6 +51,16 @@ def quantiles(values) -> str:
     return f"{statistics.median(ordered):.0f} / {ordered[int(0.95 * (len(ordered) - 1))]:.0f} ms"
 
 
+def streamed(rec: Path, server: LiveServer, source):
+    """The recording replayed as a camera through the tracker into `server`'s stream alone; (stats, output)."""
+    output = LiveOutput(server)
+    tracker = TrackerProcess(source)
+    try:
+        return Session(open_replay(rec), tracker, [output], None, report=None).run(), output
+    finally:
+        tracker.close()
+
+
 def browser_priority(nice: int) -> None:
     """Every thread of every chromium process at `nice` (0: as started), and their scheduling group too: Linux
     keeps a nice value per thread, and where it groups processes by session (autogroup) it shares the cores
@@ -80,12 +90,7 @@ def stream(rec: Path, rig: Path, source, browser, nice: int, picture: Path | Non
         page.goto(server.url + f"?overlay&size={SIZE}x{SIZE}")
         page.wait_for_function("window.viewer && window.viewer.ready && window.viewer.live.connected", timeout=180_000)
         browser_priority(nice)
-        output = LiveOutput(server)
-        tracker = TrackerProcess(source)
-        try:
-            stats = Session(open_replay(rec), tracker, [output], None, report=None).run()
-        finally:
-            tracker.close()
+        stats, output = streamed(rec, server, source)
         time.sleep(0.5)  # the last frames' draws
         live = page.evaluate("(({received, drawn, receiveMs, drawMs, drawnAt, renderer}) => "
                              "({received, drawn, receiveMs, drawMs, drawnAt, renderer}))(window.viewer.live)")
@@ -138,12 +143,9 @@ def reader(rec: Path, rig: Path, source) -> dict:
 
     thread = threading.Thread(target=read, daemon=True)
     thread.start()
-    output = LiveOutput(server)
-    tracker = TrackerProcess(source)
     try:
-        stats = Session(open_replay(rec), tracker, [output], None, report=None).run()
+        stats, output = streamed(rec, server, source)
     finally:
-        tracker.close()
         stop.set()
         server.close()
         thread.join(timeout=5)
