@@ -311,6 +311,7 @@ def cmd_batch(args) -> int:
     args.output.mkdir(parents=True, exist_ok=True)
     source = load_source(args.source)
     bar = Progress()
+    lost = None
     try:
         rows = run(items, source, args.workers, args.address, args.method, args.names,
                    progress=lambda done, failed, total: bar("batch", done, total,
@@ -319,8 +320,8 @@ def cmd_batch(args) -> int:
         bar.done()
         write_report(stop.rows, args.output / "report.csv", args.report)
         raise
-    except Lost as lost:  # the same, when the cluster went away
-        rows = lost.rows
+    except Lost as gone:  # the same, when the cluster went away
+        rows, lost = gone.rows, gone.reason
     bar.done()
     write_report(rows, args.output / "report.csv", args.report)
     counts = summary(rows)
@@ -328,9 +329,9 @@ def cmd_batch(args) -> int:
         if row["status"] == "failed":
             print(f"  failed  {row['avatar']}: {row['error']}")
     print(f"{args.output / 'report.csv'}: {len(rows)} avatars, " + ", ".join(f"{v} {k}" for k, v in counts.items()))
-    if counts.get("unfinished"):
-        print(f"{counts['unfinished']} avatars unfinished: {rows[[r['status'] for r in rows].index('unfinished')]['error']}"
-              "; the finished rigs are kept, and running the same command again makes the rest", file=sys.stderr)
+    if lost:
+        print(f"{counts.get('unfinished', 0)} avatars unfinished: {lost}; the finished rigs are kept, and running the "
+              "same command again makes the rest", file=sys.stderr)
     return min(counts.get("failed", 0) + counts.get("unfinished", 0), 100)
 
 

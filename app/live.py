@@ -23,30 +23,23 @@ import threading
 import time
 from http import HTTPStatus
 
-import numpy as np
-
 from keyshapes.arkit import to_arkit
 from keyshapes.errors import InputError
-from render.camera import MODEL_TO_CAMERA
 
-DEFAULT_ADDRESS = "127.0.0.1:8765"
+from .outputs import SinceStart, gaze_angles, head_quaternion
 
 
-def message(record: dict, captured_ms: float, first_ns: int) -> dict:
-    """The stream's message for one tracked record (see the module's docstring)."""
-    from scipy.spatial.transform import Rotation
-
-    out = {"frame": record["frame"], "t": round((record["timestamp_ns"] - first_ns) * 1e-9, 6),
-           "capture_ms": round(captured_ms, 3), "status": record["status"],
+def message(record: dict, captured_ms: float, t: float) -> dict:
+    """The stream's message for one tracked record captured `t` seconds after the session's start (see the
+    module's docstring)."""
+    out = {"frame": record["frame"], "t": round(t, 6), "capture_ms": round(captured_ms, 3), "status": record["status"],
            "weights": {k: round(float(v), 6) for k, v in {**to_arkit(record["weights"]), **record["weights"]}.items()},
            "head": None, "eyes": None}
     if record["status"] == "tracked":
-        q = Rotation.from_matrix(MODEL_TO_CAMERA.T @ np.asarray(record["pose"]["R"])).as_quat()
-        out["head"] = [round(float(c), 6) for c in (q if q[3] >= 0 else -q)]
+        out["head"] = [round(float(c), 6) for c in head_quaternion(record)]
         if "gaze" in record:
-            out["eyes"] = {side: [round(math.degrees(math.atan2(x, z)), 3),
-                                  round(math.degrees(math.asin(max(-1.0, min(1.0, y)))), 3)]
-                           for side, (x, y, z) in record["gaze"].items()}
+            out["eyes"] = {side: [round(math.degrees(a), 3) for a in gaze_angles(direction)]
+                           for side, direction in record["gaze"].items()}
     return out
 
 
@@ -74,7 +67,7 @@ class LiveServer:
     """The page (`app/viewer.html` in live mode) with `avatar` and the stream at `/stream`, on HOST:PORT (port
     0: a free one). `url` is the page's address; `close()` stops it."""
 
-    def __init__(self, avatar, address: str = DEFAULT_ADDRESS):
+    def __init__(self, avatar, address: str):
         from websockets.sync.server import serve
 
         from .viewer import Files
@@ -157,25 +150,20 @@ class LiveServer:
         self.thread.join(timeout=5)
 
 
-class LiveOutput:
+class LiveOutput(SinceStart):
     """A session's output that publishes each frame to a `LiveServer` (it draws nothing: the page does)."""
 
     picture = None
 
     def __init__(self, server: LiveServer):
         self.server, self.label = server, f"page {server.url}"
-        self.first_ns = None
         self.published = 0
-
-    def begin(self, first_ns: int, fps: float) -> None:
-        self.first_ns = first_ns
 
     def write(self, item: dict) -> None:
         record = item["record"]
-        first = record["timestamp_ns"] if self.first_ns is None else self.first_ns
         # the capture's moment on the wall clock, which the page's clock shares
         captured_ms = 1000.0 * (time.time() - (time.perf_counter() - item.get("captured", time.perf_counter())))
-        doc = message(record, captured_ms, first)
+        doc = message(record, captured_ms, self.since_start_s(record))
         doc["sent_ms"] = round(1000.0 * time.time(), 3)
         self.server.stream.publish(json.dumps(doc))
         self.published += 1

@@ -28,7 +28,22 @@ from render.images import save_png
 VMC_PORT = 39539
 
 
-class FramesOutput:
+class SinceStart:
+    """For outputs that give a frame's capture time from the session's first frame (`begin`; an output never
+    begun counts from the first frame it gets)."""
+
+    first_ns = None
+
+    def begin(self, first_ns: int, fps: float) -> None:
+        self.first_ns = first_ns
+
+    def since_start_s(self, record: dict) -> float:
+        if self.first_ns is None:
+            self.first_ns = record["timestamp_ns"]
+        return (record["timestamp_ns"] - self.first_ns) * 1e-9
+
+
+class FramesOutput(SinceStart):
     """PNG frames of one picture (default the side-by-side), each named by its source frame's index and its
     capture time from the session's start, `DIR/000042_001400ms.png`: a frame the session dropped has no file."""
 
@@ -37,15 +52,10 @@ class FramesOutput:
         self.label = str(self.folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.count = 0
-        self.first_ns = None
-
-    def begin(self, first_ns: int, fps: float) -> None:
-        self.first_ns = first_ns
 
     def write(self, item: dict) -> None:
         record = item["record"]
-        first = record["timestamp_ns"] if self.first_ns is None else self.first_ns
-        ms = max(0, round((record["timestamp_ns"] - first) * 1e-6))
+        ms = max(0, round(1000 * self.since_start_s(record)))
         save_png(self.folder / f"{record['frame']:06d}_{ms:06d}ms.png", item[self.picture])
         self.count += 1
 
@@ -192,14 +202,26 @@ class VideoOutput:
         self._raise()
 
 
+def head_quaternion(record: dict) -> np.ndarray:
+    """The tracked head's turn (x, y, z, w) in model space, relative to facing the camera (w >= 0): the turn an
+    avatar's head takes."""
+    from scipy.spatial.transform import Rotation
+
+    q = Rotation.from_matrix(MODEL_TO_CAMERA.T @ np.asarray(record["pose"]["R"])).as_quat()
+    return q if q[3] >= 0 else -q
+
+
+def gaze_angles(direction) -> tuple[float, float]:
+    """A gaze direction in the head's frame as (yaw, pitch) in radians: +yaw to the subject's left, +pitch up."""
+    x, y, z = direction
+    return math.atan2(x, z), math.asin(max(-1.0, min(1.0, y)))
+
+
 def head_pose_unity(record: dict) -> tuple[list, list]:
     """The head's position and rotation quaternion (x, y, z, w) in Unity's frame (left-handed, y up, metres),
     as VMC expects: model space is right-handed with +z toward the camera, so z flips."""
-    from scipy.spatial.transform import Rotation
-
-    r_model = MODEL_TO_CAMERA.T @ np.asarray(record["pose"]["R"])  # the head's rotation in model space
     t = MODEL_TO_CAMERA.T @ np.asarray(record["pose"]["t"])
-    qx, qy, qz, qw = Rotation.from_matrix(r_model).as_quat()
+    qx, qy, qz, qw = head_quaternion(record)
     return [float(t[0]), float(t[1]), float(-t[2])], [float(-qx), float(-qy), float(qz), float(qw)]
 
 
@@ -211,14 +233,13 @@ def eye_rotations_unity(record: dict) -> dict:
 
     out = {}
     for side, bone in (("left", "LeftEye"), ("right", "RightEye")):
-        x, y, z = record["gaze"][side]
-        yaw, pitch = math.atan2(x, z), math.asin(max(-1.0, min(1.0, y)))
+        yaw, pitch = gaze_angles(record["gaze"][side])
         qx, qy, qz, qw = Rotation.from_euler("YX", [yaw, -pitch]).as_quat()
         out[bone] = [float(-qx), float(-qy), float(qz), float(qw)]
     return out
 
 
-class VmcOutput:
+class VmcOutput(SinceStart):
     """The VMC protocol: `/VMC/Ext/T seconds` (the frame's capture time from the session's start), `/VMC/Ext/Blend/Val
     name value` for the 52 ARKit shapes, `/VMC/Ext/Blend/Apply`, and `/VMC/Ext/Bone/Pos Head px py pz qx qy qz
     qw` (with `LeftEye` and `RightEye`, rotations only, where the tracker gives gaze), in one OSC bundle per
@@ -233,10 +254,6 @@ class VmcOutput:
             self.client = SimpleUDPClient(host or "127.0.0.1", int(port))
         except (ValueError, OSError) as exc:
             raise InputError(f"--osc {address}: expected HOST:PORT ({exc})") from None
-        self.first_ns = None
-
-    def begin(self, first_ns: int, fps: float) -> None:
-        self.first_ns = first_ns
 
     def write(self, item: dict) -> None:
         from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
@@ -251,8 +268,7 @@ class VmcOutput:
                 m.add_arg(a)
             bundle.add_content(m.build())
 
-        first = record["timestamp_ns"] if self.first_ns is None else self.first_ns
-        message("/VMC/Ext/T", (record["timestamp_ns"] - first) * 1e-9)  # from the start: OSC's floats are 32-bit
+        message("/VMC/Ext/T", self.since_start_s(record))  # from the start: OSC's floats are 32-bit
         for name, value in to_arkit(record["weights"]).items():
             message("/VMC/Ext/Blend/Val", name, float(value))
         message("/VMC/Ext/Blend/Apply")

@@ -105,10 +105,9 @@ def test_a_replayed_performance_drives_a_vrm_in_the_page(ict, augmented, browser
         server.close()
     assert stats.out == len(records.records) and output.published == stats.out
     assert len(log) >= 5  # frames the page drew (as many as SwiftShader, on the CPU, keeps up with)
-    first = min(records.records.values(), key=lambda r: r["timestamp_ns"])["timestamp_ns"]
     compared = 0
     for shown in log:
-        sent = message(records.records[shown["frame"]], 0.0, first)
+        sent = message(records.records[shown["frame"]], 0.0, 0.0)
         for name, value in shown["weights"].items():
             assert value == pytest.approx(sent["weights"][name], abs=1e-3), (shown["frame"], name)
             compared += 1
