@@ -1,16 +1,23 @@
-"""The avatar's other parts and how each moves with the face's key shapes (DESIGN.md: parts have kinds).
+"""The avatar's parts and how each moves with the face's key shapes (DESIGN.md: parts have kinds).
 
-The skin (the part that carries the landmarks) deforms by the transfer. Every other connected piece gets a kind,
-from its name where the file names it and else from where it sits:
+Parts are the avatar's connected pieces once copies at one position are joined (`welded`): exporters split a
+skin along its UV and normal seams, and a seam is not a part. The *skin* is the piece that carries most of the
+landmarks and deforms by the transfer. Every other piece gets a kind, from its name where the file names it
+(``EyeIris``, ``FaceBrow``) and else from its geometry:
 
-- ``eye_left`` / ``eye_right``: an eyeball turns rigidly about its centre for the ``eyeLook*`` shapes, about the
-  axes of the avatar's own eye (an eye that faces sideways turns about its own up axis) and stays put otherwise;
-- ``jaw``: the lower teeth, gums and tongue move rigidly with the source's own jaw, carried onto the avatar's
-  mouth (or, for a source without teeth, with the rigid motion that best fits the skin under the lower lip),
-  the upper ones (``still``) with the skull;
-- ``follow``: anything that touches or nearly touches the skin (lashes, brows, a beard, an eye socket, a hat)
-  moves with the closest skin point, so nothing tears where two parts meet;
+- ``eye_left`` / ``eye_right``: an eyeball (a piece at an eye that a sphere fits) and what sits on its surface
+  (an iris, a highlight) turns rigidly about its centre for the ``eyeLook*`` shapes, about the axes of the
+  avatar's own eye (an eye that faces sideways turns about its own up axis) and stays put otherwise;
+- ``jaw``: the lower teeth, gums and tongue (pieces behind the lips) move rigidly with the source's own jaw,
+  carried onto the avatar's mouth (or, for a source without teeth, with the rigid motion that best fits the
+  skin under the lower lip), the upper ones (``still``) with the skull;
+- ``follow``: anything that touches or floats just over the skin (brows, lashes, an eyeline, a moustache, a
+  separate nose, an eye socket, a hat) moves with the closest skin point, so nothing tears where two parts meet;
 - ``still``: the rest (a body, a far-off prop, anything much bigger than the head, even where it meets the neck).
+
+Landmarks may lie on the skin and on pieces that follow it: such a landmark is carried to the skin point under
+it (`face_parts`), so the registration and the transfer see it where the piece rides. A landmark on an eyeball,
+a tooth or something that is not on the face is refused in one line.
 
 ICT's eyeballs do not move in its eyeLook shapes (engines turn them as bones); ARKit's eyeLook shapes do turn
 them, by an amount Apple does not state. `EYE_LOOK_DEGREES` is the turn at weight 1.
@@ -19,22 +26,53 @@ them, by an amount Apple does not state. `EYE_LOOK_DEGREES` is the turn at weigh
 from __future__ import annotations
 
 import re
+from dataclasses import dataclass
 
 import numpy as np
 
 from .closest import Surface, barycentric
+from .errors import InputError
 from .gradients import polar_rotation, vertex_components
-from .landmarks import PARTS, dlib
+from .landmarks import NAMES, PARTS, Landmarks, dlib
 
 EYE_LOOK_DEGREES = {"Up": 25.0, "Down": 30.0, "In": 30.0, "Out": 30.0}
-# Name hints, tried in order: a brow or lash named after the eye is not an eyeball.
+# Name hints, tried in order: a brow, lash or eyeline named after the eye is not an eyeball, a mouth socket is
+# skin; VRoid prefixes every face part with "Face", so the generic words come last.
 HINTS = [
-    ("follow", re.compile(r"lash|brow|beard|mustache|moustache|hair|occlusion|lacrimal|tear|blend|socket|skin|face")),
-    ("eye", re.compile(r"eye|iris|sclera|cornea|pupil")),
-    ("teeth", re.compile(r"teeth|tooth|tongue|gum|jaw")),
+    ("follow", re.compile(r"lash|brow|beard|mustache|moustache|eyeline|eye_line|liner|occlusion|lacrimal|tear|"
+                          r"blend|socket")),
+    ("eye", re.compile(r"eye|iris|sclera|cornea|pupil|highlight")),
+    ("teeth", re.compile(r"teeth|tooth|tongue|gum|jaw|mouth")),
+    ("follow", re.compile(r"hair|skin|face|head")),
 ]
 NAMED_KINDS = ("eye", "teeth", "follow", "still")  # what a user may call a part (`part_kinds`' `named`)
 TOUCH = 0.3  # eye widths: a piece this close to the skin follows it
+WELD = 1e-6  # of the avatar's size: copies of a vertex an exporter wrote at one position
+SPHERE = 0.05  # most of an eyeball's vertices lie within this fraction of its radius from the fitted sphere
+ON_EYE = (0.9, 1.15)  # an iris or a highlight lies between these multiples of an eyeball's radius from its centre
+
+
+def welded(vertices: np.ndarray, faces: np.ndarray, part: np.ndarray | None = None) \
+        -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The mesh with the copies of a vertex at one position (within `WELD` of its size) in one part (`part`
+    `(n,)`, by default all one) joined: vertices `(u,3)` (each position's first copy), faces `(m,3)` on them
+    (same order, so face indices keep their meaning), and the index `(n,)` of every original vertex's welded
+    one. Parts the file keeps apart stay apart where they touch: ICT's lashes share positions with its lids."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    n = len(vertices)
+    size = float(np.linalg.norm(np.ptp(vertices, axis=0))) if n else 0.0
+    pairs = cKDTree(vertices).query_pairs(WELD * size, output_type="ndarray") if n else np.zeros((0, 2), int)
+    if part is not None:
+        pairs = pairs[part[pairs[:, 0]] == part[pairs[:, 1]]]
+    label = connected_components(sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)),
+                                 directed=False)[1]
+    first = np.full(label.max() + 1 if n else 0, n)
+    np.minimum.at(first, label, np.arange(n))
+    keep, index = np.unique(first[label], return_inverse=True)
+    return vertices[keep], index[faces], index
 
 
 def face_frame(points: np.ndarray) -> np.ndarray:
@@ -47,47 +85,90 @@ def face_frame(points: np.ndarray) -> np.ndarray:
     return np.stack([x, y, np.cross(x, y)])
 
 
-def part_kinds(vertices: np.ndarray, faces: np.ndarray, skin: np.ndarray, points: np.ndarray,
-               part_names: list, vertex_part: np.ndarray, named: dict | None = None) -> np.ndarray:
-    """The kind ("skin", "eye_left", "eye_right", "jaw", "follow" or "still") of every vertex `(n,)`: "skin" on the vertices `skin` (bool `(n,)`), and for
-    each other connected piece by its part name, else by where it sits near the 51 landmark `points`. `named` maps
-    part names to a kind hint ("eye", "teeth", "follow", "still") that overrides the name's."""
-    n = len(vertices)
-    kind = np.full(n, "still", dtype=object)
-    kind[skin] = "skin"
+def piece_kinds(vertices: np.ndarray, faces: np.ndarray, skin: np.ndarray, points: np.ndarray,
+                part_names: list, vertex_part: np.ndarray, named: dict | None = None) -> tuple[np.ndarray, dict]:
+    """Each connected piece's kind: the piece label `(n,)` of every vertex and ``{label: kind}`` for the pieces
+    off the skin (bool `(n,)`), kind one of "eye_left", "eye_right", "teeth", "follow", "still", by the piece's
+    part name (`named` maps part names to one of `NAMED_KINDS` and overrides the name's hint), else by where it
+    sits near the 51 landmark `points`."""
+    label = vertex_components(faces, len(vertices))
+    kinds = {}
     if skin.all():
-        return kind
-    frame = face_frame(points)
+        return label, kinds
     eyes = {side: points[PARTS[f"eye_{side}"]] for side in ("left", "right")}
     eye_width = np.mean([np.linalg.norm(e[0] - e[3]) for e in eyes.values()])
-    mouth = points[PARTS["mouth"]]
-    lip_line = (points[dlib(62)] + points[dlib(66)]) / 2
+    frame, mouth = face_frame(points), points[PARTS["mouth"]]
     surface = Surface(vertices, faces[skin[faces].all(axis=1)])
-    label = vertex_components(faces, n)
     head_size = np.linalg.norm(np.ptp(vertices[skin], axis=0))
-    mouth_pieces = []
+    balls, undecided = {}, []
     for c in np.unique(label[~skin]):
-        idx = np.flatnonzero((label == c) & ~skin)
-        if len(idx) == 0:
-            continue
+        idx = np.flatnonzero(label == c)
         name = part_names[np.bincount(vertex_part[idx]).argmax()]
         hint = (named or {}).get(name) or next((k for k, pattern in HINTS if pattern.search(name.lower())), None)
+        kinds[c] = "still"
         if hint == "still" or hint is None and np.linalg.norm(np.ptp(vertices[idx], axis=0)) > 1.5 * head_size:
             continue
         centre = vertices[idx].mean(axis=0)
-        near_eye = min(eyes, key=lambda s: np.linalg.norm(centre - eyes[s].mean(axis=0)))
-        at_eye = np.linalg.norm(centre - eyes[near_eye].mean(axis=0)) < 0.8 * eye_width
-        compact = np.linalg.norm(vertices[idx] - centre, axis=1).max() < 1.2 * eye_width
+        side = min(eyes, key=lambda s: np.linalg.norm(centre - eyes[s].mean(axis=0)))
+        at_eye = np.linalg.norm(centre - eyes[side].mean(axis=0)) < 0.8 * eye_width and \
+            np.linalg.norm(vertices[idx] - centre, axis=1).max() < 1.2 * eye_width
         rel = (centre - mouth.mean(axis=0)) @ frame.T
         in_mouth = abs(rel[0]) < np.ptp(mouth @ frame[0]) and abs(rel[1]) < np.ptp(mouth @ frame[1]) and rel[2] < 0
         gap = np.linalg.norm(surface.closest(vertices[idx])[0] - vertices[idx], axis=1).min()
-        if hint == "eye" and at_eye and compact or hint is None and at_eye and compact and gap > 0:
-            kind[idx] = f"eye_{near_eye}"
+        ball = _sphere(vertices[idx]) if at_eye and len(idx) >= 8 else None
+        is_ball = ball is not None and 0.15 * eye_width < ball[1] < 1.5 * eye_width
+        if is_ball:
+            balls[c] = (side, *ball)
+        if at_eye and (hint == "eye" or hint is None and is_ball and gap > 0):
+            kinds[c] = f"eye_{side}"
         elif hint == "teeth" or hint is None and in_mouth:
+            kinds[c] = "teeth"
+        elif hint == "follow":
+            kinds[c] = "follow"
+        elif hint is None and at_eye:
+            undecided.append((idx, c, gap))
+        elif gap < TOUCH * eye_width:
+            kinds[c] = "follow"
+    for idx, c, gap in undecided:
+        # an iris or a highlight sits on an eyeball's surface; a lash or an eyeline on the lid, farther out
+        on = [s for b, (s, centre, radius) in balls.items() if kinds[b].startswith("eye") and np.all(
+            np.abs(np.linalg.norm(vertices[idx] - centre, axis=1) / radius - np.mean(ON_EYE)) <= np.ptp(ON_EYE) / 2)]
+        kinds[c] = f"eye_{on[0]}" if on else "follow" if gap < TOUCH * eye_width else "still"
+    return label, kinds
+
+
+def _sphere(points: np.ndarray) -> tuple[np.ndarray, float] | None:
+    """Centre and radius of the sphere that fits `points` within `SPHERE` of its radius, or None."""
+    centre = sphere_centre(points)
+    r = np.linalg.norm(points - centre, axis=1)
+    radius = float(np.median(r))
+    # most of it: a cornea bulges out of the eyeball's sphere
+    return (centre, radius) if np.quantile(np.abs(r - radius), 0.8) <= SPHERE * radius else None
+
+
+def part_kinds(vertices: np.ndarray, faces: np.ndarray, skin: np.ndarray, points: np.ndarray,
+               part_names: list, vertex_part: np.ndarray, named: dict | None = None) -> np.ndarray:
+    """The kind ("skin", "eye_left", "eye_right", "jaw", "follow" or "still") of every vertex `(n,)`: "skin" on
+    the vertices `skin` (bool `(n,)`), and for each other piece its `piece_kinds`, the teeth split into those
+    that move with the jaw and those that stay with the skull."""
+    return _vertex_kinds(vertices, skin, points, *piece_kinds(vertices, faces, skin, points, part_names, vertex_part,
+                                                              named))
+
+
+def _vertex_kinds(vertices: np.ndarray, skin: np.ndarray, points: np.ndarray, label: np.ndarray,
+                  kinds: dict) -> np.ndarray:
+    kind = np.full(len(vertices), "still", dtype=object)
+    kind[skin] = "skin"
+    mouth_pieces = []
+    for c, k in kinds.items():
+        idx = np.flatnonzero(label == c)
+        if k == "teeth":
             mouth_pieces.append(idx)
-        elif hint == "follow" or gap < TOUCH * eye_width:
-            kind[idx] = "follow"
+        else:
+            kind[idx] = k
     if mouth_pieces:
+        frame, mouth = face_frame(points), points[PARTS["mouth"]]
+        lip_line = (points[dlib(62)] + points[dlib(66)]) / 2
         width = np.ptp(mouth @ frame[0])
         teeth = [vertices[i].mean(axis=0) for i in mouth_pieces if np.ptp(vertices[i] @ frame[0]) < 0.5 * width]
         point, normal = _bite_plane(np.array(teeth).reshape(-1, 3), lip_line, frame)
@@ -99,6 +180,61 @@ def part_kinds(vertices: np.ndarray, faces: np.ndarray, skin: np.ndarray, points
                 below[:] = below.mean() > 0.5
             kind[idx] = np.where(below, "jaw", "still")
     return kind
+
+
+@dataclass
+class FaceParts:
+    """What `face_parts` finds: every vertex's kind `(n,)` and the landmarks carried onto the skin."""
+
+    kind: np.ndarray
+    landmarks: Landmarks
+
+    @property
+    def skin(self) -> np.ndarray:
+        return self.kind == "skin"
+
+
+WHY = {"eye_left": "an eyeball, which turns rigidly", "eye_right": "an eyeball, which turns rigidly",
+       "teeth": "teeth or a tongue, which move with the jaw",
+       "still": "not on the face (it neither touches nor floats over the skin)"}
+
+
+def face_parts(vertices: np.ndarray, faces: np.ndarray, landmarks: Landmarks, part_names: list,
+               vertex_part: np.ndarray, named: dict | None = None, refuse: bool = True) -> FaceParts:
+    """The skin (the piece with most of the landmarks), every vertex's kind (`part_kinds`) and the landmarks on
+    the skin: those on a piece that follows it (a brow strip, an eyeline, a moustache) carried to the closest skin
+    point. Welded meshes (`welded`) in, `(n,3)` and `(m,3)`. With `refuse`, landmarks on any other piece (an
+    eyeball, a tooth, a hat far from the face) are one line naming them; without, they stay where they are."""
+    label = vertex_components(faces, len(vertices))
+    on = label[faces[landmarks.face, 0]]
+    values, counts = np.unique(on, return_counts=True)
+    skin = label == values[np.argmax(counts)]
+    points = landmarks.positions(vertices, faces)
+    piece, kinds = piece_kinds(vertices, faces, skin, points, part_names, vertex_part, named)
+    kind = _vertex_kinds(vertices, skin, points, piece, kinds)
+    off = ~skin[faces[landmarks.face, 0]]
+    bad = {}
+    for i in np.flatnonzero(off):
+        k = kinds[piece[faces[landmarks.face[i], 0]]]
+        if k != "follow":
+            name = part_names[vertex_part[faces[landmarks.face[i], 0]]]
+            bad.setdefault((name, WHY[k]), []).append(NAMES[i])
+    if bad and refuse:
+        (name, why), which = next(iter(bad.items()))
+        more = sum(len(v) for v in bad.values()) - len(which)
+        raise InputError(f"{len(which)} landmark{'s' * (len(which) > 1)} ({'; '.join(which[:3])}"
+                         f"{', ...' if len(which) > 3 else ''}) lie on the part {name!r}, {why}"
+                         f"{f', and {more} more on other such parts' if more else ''}; put them on the face's skin "
+                         "or on what rides on it (retarget landmarks pick AVATAR --from FILE)")
+    carried = off & np.array([kinds.get(piece[faces[f, 0]]) == "follow" for f in landmarks.face])
+    marks = Landmarks(landmarks.face.copy(), landmarks.bary.copy(), landmarks.vertex.copy())
+    if carried.any():
+        skin_faces = np.flatnonzero(skin[faces].all(axis=1))
+        q, f = Surface(vertices, faces[skin_faces]).closest(points[carried])
+        marks.face[carried] = skin_faces[f]
+        marks.bary[carried] = barycentric(q, vertices[faces[skin_faces[f]]])
+        marks.vertex[carried] = -1
+    return FaceParts(kind, marks)
 
 
 def _bite_plane(centres: np.ndarray, lip_line: np.ndarray, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -210,12 +346,7 @@ def jaw_motion(model) -> tuple[np.ndarray, np.ndarray] | None:
     """The rigid motion of `model`'s own jaw (its lower teeth, gums and tongue, found as in `part_kinds`) in each
     key shape, ``x -> R x + t``: rotations `(k,3,3)`, translations `(k,3)`; None if it has none. ICT's jawOpen
     turns it 29°."""
-    from .pipeline import face_component
-
-    skin = np.zeros(model.n_vertices, dtype=bool)
-    skin[np.unique(model.faces[face_component(model)])] = True
-    kind = part_kinds(model.neutral, model.faces, skin, model.landmark_positions(), model.part_names,
-                      model.vertex_part)
+    kind = face_parts(model.neutral, model.faces, model.landmarks, model.part_names, model.vertex_part).kind
     jaw = np.flatnonzero(kind == "jaw")
     if len(jaw) < 3:
         return None

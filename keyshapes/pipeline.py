@@ -14,10 +14,9 @@ from .align import align_to_source
 from .closest import Surface, barycentric
 from .correspondence import correspondences, vertex_samples
 from .errors import InputError
-from .gradients import (deformation_gradients, face_areas, gradient_operator, local_maps, polar_rotation,
-                        vertex_components, vertex_normals)
+from .gradients import deformation_gradients, face_areas, gradient_operator, local_maps, polar_rotation, vertex_normals
 from .landmark_motion import carried_motion, part_maps
-from .parts import jaw_motion, part_kinds, part_motion
+from .parts import face_parts, jaw_motion, part_motion, welded
 from .landmarks import PARTS, Landmarks, dlib
 from .model import BlendshapeModel
 from .quality import shape_report
@@ -55,20 +54,6 @@ class Options:
 def mean_edge(vertices: np.ndarray, faces: np.ndarray) -> float:
     e = vertices[faces] - vertices[np.roll(faces, 1, axis=1)]
     return float(np.linalg.norm(e, axis=2).mean())
-
-
-def face_component(model: BlendshapeModel) -> np.ndarray:
-    """Faces of the connected part that carries the landmarks; refuses landmarks spread over several parts."""
-    f = model.faces
-    label = vertex_components(f, model.n_vertices)
-    marks = label[f[model.landmarks.face, 0]]
-    if len(np.unique(marks)) > 1:
-        counts = np.unique(marks, return_counts=True)[1]
-        raise InputError(
-            f"the landmarks lie on {len(counts)} separate parts of the avatar ({'+'.join(map(str, counts))} points); "
-            "put all 51 on the face surface"
-        )
-    return np.flatnonzero(label[f[:, 0]] == marks[0])
 
 
 def landmarks_on(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray) -> Landmarks:
@@ -197,20 +182,26 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
     if unknown:
         raise InputError(f"no part named {unknown[0]!r} in the avatar; its parts are: {', '.join(avatar.part_names)}")
 
-    # The face's part only: other parts (eyeballs, teeth, a hat) carry no landmarks; they move by kind below.
-    comp_faces = face_component(avatar)
-    used = np.unique(avatar.faces[comp_faces])
-    remap = np.full(avatar.n_vertices, -1)
+    # Seams joined, then the face's skin only: the other parts (eyeballs, teeth, a hat) move by kind below, and
+    # landmarks on what rides on the skin (a brow strip, an eyeline) are carried onto it.
+    neutral, all_faces, weld = welded(avatar.neutral, avatar.faces, avatar.vertex_part)
+    vertex_part = np.zeros(len(neutral), dtype=avatar.vertex_part.dtype)
+    vertex_part[weld] = avatar.vertex_part
+    given = Landmarks(avatar.landmarks.face, avatar.landmarks.bary, -np.ones(len(avatar.landmarks.face), int))
+    found = face_parts(neutral, all_faces, given, avatar.part_names, vertex_part, options.parts)
+    comp_faces = np.flatnonzero(found.skin[all_faces].all(axis=1))
+    used = np.flatnonzero(found.skin)
+    remap = np.full(len(neutral), -1)
     remap[used] = np.arange(len(used))
-    faces = remap[avatar.faces[comp_faces]]
-    face_pos = np.full(len(avatar.faces), -1)
+    faces = remap[all_faces[comp_faces]]
+    face_pos = np.full(len(all_faces), -1)
     face_pos[comp_faces] = np.arange(len(comp_faces))
-    marks = Landmarks(face_pos[avatar.landmarks.face], avatar.landmarks.bary, avatar.landmarks.vertex)
-    points = avatar.landmark_positions()
+    marks = Landmarks(face_pos[found.landmarks.face], found.landmarks.bary, found.landmarks.vertex)
+    points = found.landmarks.positions(neutral, all_faces)
 
     # Step 1: rescale (eq. 9) and align by the landmarks.
-    sim = align_to_source(avatar.neutral[used], points, source.model.neutral[source.model.surface], source.landmarks)
-    vertices = sim.apply(avatar.neutral[used])
+    sim = align_to_source(neutral[used], points, source.model.neutral[source.model.surface], source.landmarks)
+    vertices = sim.apply(neutral[used])
     aligned_points = sim.apply(points)
     eye = np.linalg.norm(aligned_points[dlib(36)] - aligned_points[dlib(39)]) + np.linalg.norm(
         aligned_points[dlib(42)] - aligned_points[dlib(45)])
@@ -239,18 +230,16 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
     lap("transfer")
 
     # The other parts: eyeballs turn, the lower teeth follow the chin, what touches the skin follows it.
-    everything = sim.apply(avatar.neutral)
-    skin = np.zeros(avatar.n_vertices, dtype=bool)
-    skin[used] = True
-    kind = part_kinds(everything, avatar.faces, skin, aligned_points, avatar.part_names, avatar.vertex_part,
-                      options.parts)
-    aligned = np.zeros((k, avatar.n_vertices, 3))
+    everything = sim.apply(neutral)
+    kind = found.kind
+    aligned = np.zeros((k, len(neutral), 3))
     aligned[:, used] = solved[:, :n_original]
-    if not skin.all():
+    if not found.skin.all():
         maps = part_maps(source.landmarks, aligned_points, {part: np.eye(3) for part in PARTS})
         eyes = {side: polar_rotation(maps[f"eye_{side}"]).T for side in ("left", "right")}
-        aligned = part_motion(everything, avatar.faces, kind, aligned, source.model.names, aligned_points, eyes,
+        aligned = part_motion(everything, all_faces, kind, aligned, source.model.names, aligned_points, eyes,
                               _carried_jaw(source, maps["mouth"], aligned_points))
+    aligned, kind = aligned[:, weld], kind[weld]  # every copy of a seam vertex moves as one
     deltas = sim.inverse_vectors(aligned)
     lap("parts")
     if not np.isfinite(deltas).all():

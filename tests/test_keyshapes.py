@@ -176,7 +176,7 @@ def test_bad_landmarks_are_refused_in_one_line(skin, source):
     idx = skin.landmarks.vertex.copy()
     idx[0] = skin.n_vertices
     two = BlendshapeModel(hat_v, hat_f, landmarks=Landmarks.from_vertices(idx, hat_f))
-    with pytest.raises(InputError, match="separate parts"):
+    with pytest.raises(InputError, match="not on the face"):
         generate(two, source)
     no_marks = BlendshapeModel(skin.neutral, skin.faces)
     with pytest.raises(InputError, match="--landmarks"):
