@@ -18,6 +18,8 @@ from keyshapes.errors import InputError
 from keyshapes.landmarks import NAMES, Landmarks, dlib
 from keyshapes.model import BlendshapeModel
 from keyshapes.closest import barycentric
+from keyshapes.gradients import vertex_components
+from keyshapes.parts import face_parts, welded
 from render.camera import Intrinsics, look_at_model
 from render.renderer import Renderer
 
@@ -96,6 +98,9 @@ def find_landmarks(ctx, avatar: BlendshapeModel, detector=None, size: int = 640)
                          "'retarget landmarks pick AVATAR'")
     points = separate(detector.landmarks(gray, found[0])[17:])
     marks, confidence = cast_to_mesh(centred, points, k, r, t, found[1])
+    face = face_surface(avatar, marks)
+    if not face.all():  # the eyes, teeth and hair were drawn for the detector; the landmarks go on the face
+        marks, confidence = cast_to_mesh(centred, points, k, r, t, found[1], face)
     for p in detector.landmarks(gray, found[0]):
         cv2.circle(image, (int(p[0]), int(p[1])), 2, (60, 230, 90), -1, cv2.LINE_AA)
     warnings = contour_warnings(marks.positions(centred.neutral, centred.faces))
@@ -139,9 +144,27 @@ def contour_warnings(points: np.ndarray) -> list:
     return out
 
 
+def face_surface(avatar: BlendshapeModel, marks: Landmarks) -> np.ndarray:
+    """The faces `(m,)` bool that landmarks may lie on: the skin that carries most of `marks` and the pieces
+    that ride on it and are smaller than the head (brows, lashes, an eyeline, a moustache), not an eyeball, an
+    iris, a tooth, a tongue, the hair or a hat (`keyshapes.parts.face_parts`, the pieces welded at seams)."""
+    vertices, faces, weld = welded(avatar.neutral, avatar.faces, avatar.vertex_part)
+    part = np.zeros(len(vertices), dtype=avatar.vertex_part.dtype)
+    part[weld] = avatar.vertex_part
+    found = face_parts(vertices, faces, marks, avatar.part_names, part, refuse=False)
+    head = np.linalg.norm(np.ptp(vertices[found.skin], axis=0))
+    label = vertex_components(faces, len(vertices))
+    ok = found.skin.copy()
+    for c in np.unique(label[found.kind == "follow"]):
+        idx = label == c
+        ok[idx] = np.linalg.norm(np.ptp(vertices[idx], axis=0)) < 0.5 * head
+    return ok[faces].all(axis=1)
+
+
 def cast_to_mesh(model: BlendshapeModel, points: np.ndarray, k: Intrinsics, r: np.ndarray, t: np.ndarray,
-                 score: float) -> tuple[Landmarks, np.ndarray]:
-    """Rays through the pixels `points (51,2)` onto the mesh posed at (r, t): surface landmarks and confidences.
+                 score: float, on: np.ndarray | None = None) -> tuple[Landmarks, np.ndarray]:
+    """Rays through the pixels `points (51,2)` onto the mesh posed at (r, t), or onto its faces `on` (bool
+    `(m,)`) alone: surface landmarks and confidences.
 
     Confidence falls with the detector's doubt (its score), with grazing surfaces (a point near the silhouette
     moves far on the mesh for a pixel of error) and to 0 for rays that miss.
@@ -149,13 +172,15 @@ def cast_to_mesh(model: BlendshapeModel, points: np.ndarray, k: Intrinsics, r: n
     import open3d as o3d
 
     cam = model.neutral @ r.T + t
+    kept = np.arange(len(model.faces)) if on is None else np.flatnonzero(on)
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(cam.astype(np.float32)), o3d.core.Tensor(model.faces.astype(np.uint32)))
+    scene.add_triangles(o3d.core.Tensor(cam.astype(np.float32)),
+                        o3d.core.Tensor(model.faces[kept].astype(np.uint32)))
     dirs = k.unproject(points[:, 0], points[:, 1], np.ones(len(points)))
     rays = np.c_[np.zeros((len(points), 3)), dirs].astype(np.float32)
     hit = scene.cast_rays(o3d.core.Tensor(rays))
     t_hit = hit["t_hit"].numpy()
-    face = hit["primitive_ids"].numpy().astype(np.int64)
+    face = kept[np.minimum(hit["primitive_ids"].numpy().astype(np.int64), len(kept) - 1)]  # a miss: no id
     normals = hit["primitive_normals"].numpy()
     view = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
     facing = -(normals * view).sum(axis=1)
@@ -183,7 +208,7 @@ def cast_to_mesh(model: BlendshapeModel, points: np.ndarray, k: Intrinsics, r: n
     if gap.any():
         near = scene.compute_closest_points(o3d.core.Tensor(p[gap].astype(np.float32)))
         p[gap] = near["points"].numpy()
-        face[gap] = near["primitive_ids"].numpy()
+        face[gap] = kept[near["primitive_ids"].numpy().astype(np.int64)]
     bary = barycentric(p, cam[model.faces[face]])
     confidence = np.clip(facing, 0, 1) * (1 / (1 + np.exp(-2 * score)))
     confidence[gap] = 0.1

@@ -280,6 +280,46 @@ def node_matrix(node: dict) -> np.ndarray:
     return m
 
 
+def check_node_tree(gltf: dict, where: str) -> None:
+    """Refuse a node tree glTF forbids: a child index past the nodes, or a node that is its own ancestor (a
+    loop, which tools that walk the tree never leave)."""
+    nodes = gltf.get("nodes", [])
+    state = [0] * len(nodes)  # 0 unseen, 1 on the current path, 2 done
+    for root in range(len(nodes)):
+        stack = [(root, iter(nodes[root].get("children", [])))] if state[root] == 0 else []
+        state[root] = state[root] or 1
+        while stack:
+            i, children = stack[-1]
+            c = next(children, None)
+            if c is None:
+                state[i] = 2
+                stack.pop()
+            elif not isinstance(c, int) or not 0 <= c < len(nodes):
+                raise InputError(f"{where}: node {i} names child {c!r}, but the file has nodes 0..{len(nodes) - 1}; "
+                                 "the file is damaged (the Khronos glTF validator says where)")
+            elif state[c] == 1:
+                raise InputError(f"{where}: node {c} ({nodes[c].get('name', 'unnamed')}) is its own ancestor, a loop "
+                                 "in the node tree glTF forbids; export the avatar again")
+            elif state[c] == 0:
+                state[c] = 1
+                stack.append((c, iter(nodes[c].get("children", []))))
+
+
+def check_targets(doc: "Document", mesh: int, p: int, prim: dict, n: int) -> None:
+    """Refuse morph targets whose POSITION or NORMAL is not a float VEC3 with one entry per vertex (`n`)."""
+    accessors = doc.json.get("accessors", [])
+    for t, target in enumerate(prim.get("targets", [])):
+        for attribute in ("POSITION", "NORMAL"):
+            if attribute not in target:
+                continue
+            a = target[attribute]
+            acc = accessors[a] if isinstance(a, int) and 0 <= a < len(accessors) else {}
+            if acc.get("type") != "VEC3" or acc.get("componentType") != 5126 or acc.get("count") != n:
+                raise InputError(f"{doc.path}: mesh {mesh} primitive {p}: morph target {t}'s {attribute} is accessor "
+                                 f"{a} ({acc.get('type', 'missing')}, {acc.get('count', 0)} entries), but the "
+                                 f"primitive has {n} vertices and targets need float VEC3s; the file is damaged")
+
+
 def scene_nodes(gltf: dict) -> list[tuple[int, np.ndarray]]:
     """(node, world matrix) for every node of the default scene, depth first in the file's order."""
     nodes = gltf.get("nodes", [])
@@ -290,7 +330,7 @@ def scene_nodes(gltf: dict) -> list[tuple[int, np.ndarray]]:
     while stack:
         i, parent = stack.pop()
         if i in seen or i >= len(nodes):
-            continue  # a cycle or a dangling index: glTF forbids both; skip rather than loop
+            continue  # a node under two parents (glTF forbids it; `check_node_tree` refuses loops): drawn once
         seen.add(i)
         world = parent @ node_matrix(nodes[i])
         out.append((i, world))
@@ -303,6 +343,7 @@ def scene_pieces(doc: Document) -> list[Piece]:
     matrices times the inverse bind matrices, blended by the vertex weights; the mesh node's own transform is
     ignored, as glTF says)."""
     gltf = doc.json
+    check_node_tree(gltf, doc.path)
     world = dict(scene_nodes(gltf))
     pieces = []
     for i, matrix in world.items():
@@ -315,6 +356,7 @@ def scene_pieces(doc: Document) -> list[Piece]:
                 continue
             local = doc.read(prim["attributes"]["POSITION"])
             n = len(local)
+            check_targets(doc, node["mesh"], p, prim, n)
             faces = (doc.read(prim["indices"]).reshape(-1, 3) if "indices" in prim
                      else np.arange(n - n % 3).reshape(-1, 3)).astype(np.int64)
             if faces.size and (faces.max() >= n):
@@ -372,6 +414,8 @@ def scene_model(doc: Document):
     accessor, skin or material, a wrong type) is refused in one line instead of a traceback."""
     try:
         return _scene_model(doc)
+    except InputError:
+        raise
     except (KeyError, IndexError, TypeError, ValueError) as exc:
         raise InputError(f"{doc.path}: the glTF is malformed ({exc.__class__.__name__}: {str(exc)[:100]}); "
                          "the Khronos glTF validator says where") from None

@@ -148,6 +148,41 @@ def test_bad_avatar_files_get_one_line(tmp_path, capsys):
     assert not (tmp_path / "o.vrm").exists() and not (tmp_path / "o.glb").exists()
 
 
+def test_documents_the_validator_rejects_are_refused_not_written_back(files, tmp_path, capsys):
+    """Two damages the reader once took and wrote back with their errors kept: a loop in the node tree and a
+    morph target whose POSITION is an accessor of the wrong type and count."""
+    avatar, marks = files["glb"]
+    good = Document.load(avatar).json
+
+    def damaged(name, change):
+        doc = Document.load(avatar)
+        change(doc.json)
+        path = tmp_path / f"{name}.glb"
+        doc.save(path)
+        return path
+
+    def loop(gltf):
+        head = next(i for i, n in enumerate(gltf["nodes"]) if n.get("name") == "head")
+        gltf["nodes"][head].setdefault("children", []).append(next(
+            i for i, n in enumerate(gltf["nodes"]) if n.get("name") == "Armature"))
+
+    def flat_target(gltf):
+        prim = gltf["meshes"][0]["primitives"][0]
+        prim["targets"] = [{"POSITION": prim["attributes"]["TEXCOORD_0"]}]  # VEC2, and the skin's count
+        gltf["meshes"][0]["primitives"][1]["targets"] = [{"POSITION": prim["attributes"]["POSITION"]}]
+        gltf["meshes"][0].setdefault("extras", {})["targetNames"] = ["broken"]
+
+    for name, change, says in (("loop", loop, "is its own ancestor"), ("target", flat_target, "morph target 0")):
+        path = damaged(name, change)
+        assert validate(path)[0]["errors"] > 0  # the Khronos validator rejects it too
+        out = tmp_path / f"{name}-out.glb"
+        assert main(["keyshapes", str(path), "--landmarks", str(marks), "-o", str(out)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert says in err and len(err.splitlines()) == 1 and "Traceback" not in err, err
+        assert not out.exists() and not list(tmp_path.glob(f"{name}-out*"))
+    assert good == Document.load(avatar).json  # the avatar itself untouched
+
+
 def _as_gltf(glb, folder):
     """The GLB as a .gltf with its binary and its image in files beside it, as many exporters write it."""
     doc = Document.load(glb)
