@@ -515,7 +515,7 @@ def cmd_landmarks(args) -> int:
         return _pick(args, avatar)
     if args.output is None:
         raise InputError("name the landmark file to write with -o landmarks.json")
-    found = find_landmarks(headless_context(), avatar)
+    found = find_landmarks(headless_context(), avatar, focus=_face_focus(args.avatar))
     save_landmarks(args.output, found.landmarks)
     if args.preview:
         save_png(args.preview, found.image)
@@ -525,6 +525,15 @@ def cmd_landmarks(args) -> int:
     for line in found.warnings:
         print(f"  warning: {line}".replace("AVATAR", str(args.avatar)).replace("FILE", str(args.output)))
     return 0
+
+
+def _face_focus(path):
+    """Where a VRM's face is (`keyshapes.vrm.head_focus`), for the landmark search; None for other files."""
+    from keyshapes.gltf_document import Document
+    from keyshapes.mesh_io import GLTF_SUFFIXES
+    from keyshapes.vrm import head_focus
+
+    return head_focus(Document.load(path)) if Path(path).suffix.lower() in GLTF_SUFFIXES else None
 
 
 def _pick(args, avatar) -> int:
@@ -541,7 +550,7 @@ def _pick(args, avatar) -> int:
         start = load_landmarks(args.start, avatar.faces, avatar.n_vertices)
     else:
         try:
-            start = find_landmarks(ctx, avatar).landmarks
+            start = find_landmarks(ctx, avatar, focus=_face_focus(args.avatar)).landmarks
             print("starting from the automatic landmarks")
         except InputError:
             start = None

@@ -58,16 +58,23 @@ SLIT_DEPTH = 0.25  # an opening's widths behind its corners: deeper than any lid
 MIN_SCORE = 0.5  # HOG scores of statues and clay heads run 1-2; animal heads give false faces under 0.5
 
 
-def find_landmarks(ctx, avatar: BlendshapeModel, detector=None, size: int = 640) -> AutoLandmarks:
+def find_landmarks(ctx, avatar: BlendshapeModel, detector=None, size: int = 640, focus=None) -> AutoLandmarks:
+    """The avatar's 51 landmarks, found in the view the detector likes best. `focus`: (centre `(3,)`, radius),
+    where the face is (a VRM's head, `keyshapes.vrm.head_focus`): only what lies within it is drawn."""
     from tracking.detector import Dlib68
 
     detector = detector or Dlib68(min_score=MIN_SCORE)
     centred = BlendshapeModel(avatar.neutral - avatar.neutral.mean(axis=0), avatar.faces)
+    shown = centred
+    if focus is not None:
+        near = np.linalg.norm(avatar.neutral - focus[0], axis=1) < focus[1]
+        if near[avatar.faces].all(axis=1).sum() >= 100:
+            shown = BlendshapeModel(centred.neutral, centred.faces[near[avatar.faces].all(axis=1)])
     small = Intrinsics.from_fov(256, 256, 30.0)
-    renderer = Renderer(ctx, centred, small, background=(0.35, 0.36, 0.38))
+    renderer = Renderer(ctx, shown, small, background=(0.35, 0.36, 0.38))
 
     def score(rot, k, r):
-        r.draw(None, *look_at_model(centred.neutral, k, rot, margin=1.1))
+        r.draw(None, *look_at_model(shown.neutral[np.unique(shown.faces)], k, rot, margin=1.1))
         found = detector.find(cv2.cvtColor(r.read_color(), cv2.COLOR_RGB2GRAY))
         return -np.inf if found is None else found[1]
 
@@ -87,8 +94,8 @@ def find_landmarks(ctx, avatar: BlendshapeModel, detector=None, size: int = 640)
                 if s > best:
                     best_rot, best = rot, s
     k = Intrinsics.from_fov(size, size, 30.0)
-    big = Renderer(ctx, centred, k, background=(0.35, 0.36, 0.38))
-    r, t = look_at_model(centred.neutral, k, best_rot, margin=1.1)
+    big = Renderer(ctx, shown, k, background=(0.35, 0.36, 0.38))
+    r, t = look_at_model(shown.neutral[np.unique(shown.faces)], k, best_rot, margin=1.1)
     big.draw(None, r, t)
     image = big.read_color().copy()
     gray = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)

@@ -49,7 +49,7 @@ NAMED_KINDS = ("eye", "teeth", "follow", "still")  # what a user may call a part
 TOUCH = 0.3  # eye widths: a piece this close to the skin follows it
 WELD = 1e-6  # of the avatar's size: copies of a vertex an exporter wrote at one position
 SPHERE = 0.05  # most of an eyeball's vertices lie within this fraction of its radius from the fitted sphere
-ON_EYE = (0.9, 1.15)  # an iris or a highlight lies between these multiples of an eyeball's radius from its centre
+ON_EYE = 1.15  # an iris, a highlight or a lens lies within this multiple of an eyeball's radius from its centre
 
 
 def welded(vertices: np.ndarray, faces: np.ndarray, part: np.ndarray | None = None) \
@@ -130,20 +130,27 @@ def piece_kinds(vertices: np.ndarray, faces: np.ndarray, skin: np.ndarray, point
         elif gap < TOUCH * eye_width:
             kinds[c] = "follow"
     for idx, c, gap in undecided:
-        # an iris or a highlight sits on an eyeball's surface; a lash or an eyeline on the lid, farther out
-        on = [s for b, (s, centre, radius) in balls.items() if kinds[b].startswith("eye") and np.all(
-            np.abs(np.linalg.norm(vertices[idx] - centre, axis=1) / radius - np.mean(ON_EYE)) <= np.ptp(ON_EYE) / 2)]
+        # an iris or a highlight sits on an eyeball's surface, a lens inside it; a lash or an eyeline on the lid,
+        # farther out
+        on = [s for b, (s, centre, radius) in balls.items() if kinds[b].startswith("eye") and
+              np.linalg.norm(vertices[idx] - centre, axis=1).max() <= ON_EYE * radius]
         kinds[c] = f"eye_{on[0]}" if on else "follow" if gap < TOUCH * eye_width else "still"
     return label, kinds
 
 
 def _sphere(points: np.ndarray) -> tuple[np.ndarray, float] | None:
-    """Centre and radius of the sphere that fits `points` within `SPHERE` of its radius, or None."""
+    """Centre and radius of the sphere that most of `points` lie on (within `SPHERE` of its radius), or None.
+    Fitted twice, the second time to the points near the first fit: a cornea bulges out of an eyeball's sphere."""
     centre = sphere_centre(points)
+    for _ in range(2):
+        r = np.linalg.norm(points - centre, axis=1)
+        near = np.abs(r - np.median(r)) <= SPHERE * np.median(r)
+        if near.mean() < 0.6 or near.sum() < 8:
+            return None
+        centre = sphere_centre(points[near])
     r = np.linalg.norm(points - centre, axis=1)
     radius = float(np.median(r))
-    # most of it: a cornea bulges out of the eyeball's sphere
-    return (centre, radius) if np.quantile(np.abs(r - radius), 0.8) <= SPHERE * radius else None
+    return (centre, radius) if (np.abs(r - radius) <= SPHERE * radius).mean() >= 0.6 else None
 
 
 def part_kinds(vertices: np.ndarray, faces: np.ndarray, skin: np.ndarray, points: np.ndarray,

@@ -48,6 +48,25 @@ def is_vrm(gltf: dict) -> bool:
     return bool({"VRMC_vrm", "VRM"} & set(gltf.get("extensions", {})))
 
 
+def head_focus(doc) -> tuple | None:
+    """Where a VRM's face is: a sphere (centre `(3,)`, radius) in the scene's metres around its humanoid head
+    bone (VRM 1.0 or 0.x), raised to the face; None for a file with no such bone. A full-body avatar's face is
+    a few pixels of a view of the whole body, too small for a face detector."""
+    from .gltf_document import scene_nodes
+
+    gltf = doc.json
+    ext = gltf.get("extensions", {})
+    if "VRMC_vrm" in ext:
+        node = ext["VRMC_vrm"].get("humanoid", {}).get("humanBones", {}).get("head", {}).get("node")
+    else:
+        node = next((b.get("node") for b in ext.get("VRM", {}).get("humanoid", {}).get("humanBones", [])
+                     if b.get("bone") == "head"), None)
+    world = dict(scene_nodes(gltf))
+    if node not in world:
+        return None
+    return world[node][:3, 3] + [0.0, 0.1, 0.0], 0.25  # VRM is in metres with +y up; a head is ~0.25 m tall
+
+
 def _shapes(arkit: str, binds: dict) -> list:
     """The file's shapes that make ARKit shape `arkit`: itself, or its ICT name, or ICT's two halves."""
     if arkit in binds:

@@ -32,6 +32,7 @@ BONES = [
 ]
 NOD = 8.0  # degrees the neck is bent forward in the scene, away from the bind pose
 UNKNOWN = "EXT_rgbd_retarget_test_unknown"
+COLOURS = {"Eyes": (0.95, 0.95, 0.95, 1), "Teeth": (0.9, 0.88, 0.8, 1)}
 
 
 def _quat_x(degrees: float) -> list:
@@ -53,44 +54,154 @@ def head_parts(ict):
     return [(name, v + LIFT, f) for name, v, f in parts], skin.landmarks
 
 
-def build(ict, folder, kind: str = "glb"):
+def vroid_parts(ict):
+    """A head laid out as VRoid Studio exports one (its material names, eight face primitives): the skin with a
+    UV seam down the back of the head, brows, eyelashes and eyelines floating just over the skin, eye whites,
+    irises and highlights on the eyeballs, teeth, a tongue, and hair bigger than the head; MToon materials.
+    (parts, landmarks) for `build`: the landmarks are the truth that `landmarks auto` is measured against."""
+    from keyshapes.gradients import vertex_normals
+    from keyshapes.landmarks import dlib
+
+    (_, skin_v, skin_f), (_, eyes_v, eyes_f), (_, teeth_v, teeth_f) = head_parts(ict)[0]
+    marks = head_parts(ict)[1]
+    points = marks.positions(skin_v, skin_f)
+    normals = vertex_normals(skin_v, skin_f)
+    chain = lambda *ids: points[[dlib(i) for i in ids]]  # noqa: E731
+
+    def strip(line, radius, lift, above=0.0):
+        """Skin faces within `radius` of the polyline `line` (and at least `above` over it), copied `lift`
+        metres off the skin along its normals: a piece that floats just in front of the face."""
+        a, b = line[:-1], line[1:]
+        c = skin_v[skin_f].mean(axis=1)
+        t = np.clip(np.einsum("fsk,sk->fs", c[:, None] - a, b - a) / ((b - a) ** 2).sum(1), 0, 1)
+        near = a + t[..., None] * (b - a)
+        d = np.linalg.norm(c[:, None] - near, axis=2)
+        s = np.argmin(d, axis=1)
+        keep = (d.min(axis=1) < radius) & (c[:, 1] - near[np.arange(len(c)), s, 1] >= above)
+        used, faces = np.unique(skin_f[keep], return_inverse=True)
+        return skin_v[used] + lift * normals[used], faces.reshape(-1, 3)
+
+    brows = [strip(chain(17, 18, 19, 20, 21), 0.005, 0.0015), strip(chain(22, 23, 24, 25, 26), 0.005, 0.0015)]
+    lashes = [strip(chain(36, 37, 38, 39), 0.0022, 0.0012, 0.0005), strip(chain(42, 43, 44, 45), 0.0022, 0.0012,
+                                                                                0.0005)]
+    lines = [strip(chain(36, 37, 38, 39), 0.0015, 0.0006), strip(chain(42, 43, 44, 45), 0.0015, 0.0006)]
+    whites, irises, highlights = [], [], []
+    for side in (eyes_v[:, 0] > 0, eyes_v[:, 0] < 0):
+        faces = eyes_f[side[eyes_f].all(axis=1)]
+        used, f = np.unique(faces, return_inverse=True)
+        v, f = eyes_v[used], f.reshape(-1, 3)
+        centre = v.mean(axis=0)
+        radius = np.median(np.linalg.norm(v - centre, axis=1))
+        whites.append((v, f))
+        for out, direction, angle, scale in ((irises, (0, 0, 1), 24, 1.012), (highlights, (0.3, 0.35, 1), 7, 1.03)):
+            direction = np.asarray(direction) / np.linalg.norm(direction)
+            inside = ((v - centre) / np.linalg.norm(v - centre, axis=1, keepdims=True)) @ direction > \
+                np.cos(np.radians(angle))
+            cap_used, cap_f = np.unique(f[inside[f].all(axis=1)], return_inverse=True)
+            out.append((centre + scale * (v[cap_used] - centre), cap_f.reshape(-1, 3)))
+        del radius
+    tongue_keep = np.isin(ict.vertex_part[ict.faces[:, 0]], [ict.part_names.index("gums_and_tongue")])
+    tongue, _ = ict.restricted(np.flatnonzero(tongue_keep))
+    # hair: the top and back of the head, an eighth bigger, hanging to the shoulders behind the neck
+    centre = skin_v.mean(axis=0)
+    rel = skin_v - centre
+    crown = (rel[:, 1] > points[dlib(19)][1] - centre[1] + 0.02) | (rel[:, 2] < -0.03)
+    used, f = np.unique(skin_f[crown[skin_f].all(axis=1)], return_inverse=True)
+    hair_v = centre + 1.12 * rel[used] + [0, 0.01, -0.01]
+    hair_v[:, 1] -= 0.25 * np.clip(-(hair_v[:, 2] - centre[2]) / 0.1, 0, 1) * (hair_v[:, 1] < centre[1])
+    hair = (hair_v, f.reshape(-1, 3))
+    skin = _seamed(skin_v, skin_f)
+    mtoon = {"mtoon": True}
+    dark = {"mtoon": True, "colour": (0.15, 0.1, 0.08, 1)}
+    parts = [("N00_000_00_Face_00_SKIN (Instance)", skin[0], skin_f if skin[1] is None else skin[1], skin[2], mtoon)]
+    for name, pieces, extra in (("N00_000_00_FaceBrow_00_FACE (Instance)", brows, dark),
+                                ("N00_000_00_FaceEyelash_00_FACE (Instance)", lashes, dark),
+                                ("N00_000_00_FaceEyeline_00_FACE (Instance)", lines, dark),
+                                ("N00_000_00_EyeWhite_00_EYE (Instance)", whites, {"mtoon": True,
+                                                                                   "colour": (1, 1, 1, 1)}),
+                                ("N00_000_00_EyeIris_00_EYE (Instance)", irises, {"mtoon": True,
+                                                                                  "colour": (0.3, 0.2, 0.5, 1)}),
+                                ("N00_000_00_EyeHighlight_00_EYE (Instance)", highlights,
+                                 {"mtoon": True, "colour": (1, 1, 1, 1)})):
+        parts.append((name, *_joined(pieces), None, extra))
+    parts += [("N00_000_00_FaceMouth_00_FACE (Instance)", teeth_v, teeth_f, None, {"mtoon": True}),
+              ("Tongue", tongue.neutral + LIFT, tongue.faces, None, {"mtoon": True, "colour": (0.8, 0.4, 0.4, 1)}),
+              ("N00_000_Hair_00_HAIR (Instance)", *hair, None, {"mtoon": True, "colour": (0.35, 0.2, 0.12, 1)})]
+    return parts, marks
+
+
+def _joined(pieces):
+    """One primitive of several pieces `[(v, f), ...]`."""
+    offsets = np.cumsum([0] + [len(v) for v, _ in pieces])
+    return np.concatenate([v for v, _ in pieces]), np.concatenate([f + o for (_, f), o in zip(pieces, offsets)])
+
+
+def _seamed(v, f):
+    """A cylindrical UV map of a head, cut down the back as exporters cut it: the vertices of faces across the
+    cut are copied (the copies carry u + 1), so the skin is one piece in space and two edges in its UVs. The
+    face indices do not change (landmark files still name the same faces). (vertices, faces, uv)."""
+    centre = v.mean(axis=0)
+    u = np.arctan2(v[:, 0] - centre[0], -(v[:, 2] - centre[2])) / (2 * np.pi) + 0.5  # 0 and 1 meet at the back
+    across = np.ptp(u[f], axis=1) > 0.5
+    low = np.unique(f[across][u[f[across]] < 0.5])
+    copy = np.full(len(v), -1)
+    copy[low] = len(v) + np.arange(len(low))
+    f = f.copy()
+    rows = np.flatnonzero(across)
+    corner = f[rows]
+    f[rows] = np.where(u[corner] < 0.5, copy[corner], corner)
+    uv_u = np.r_[u, u[low] + 1.0]
+    height = np.r_[v[:, 1], v[low, 1]]
+    uv = np.stack([uv_u / 2, (height - height.min()) / np.ptp(height)], axis=1)
+    return np.r_[v, v[low]], f, uv
+
+
+def build(ict, folder, kind: str = "glb", head=None, name: str = "avatar"):
     """Write the avatar (`kind`: "glb", "vrm1" or "vrm0") and its landmark file into `folder`; return both
-    paths."""
-    parts, landmarks = head_parts(ict)
+    paths. `head`: (parts, landmarks) as `head_parts` gives them (the default) or `vroid_parts`; a part is (name,
+    vertices, faces) or (name, vertices, faces, uv, material extras)."""
+    parts, landmarks = head or head_parts(ict)
+    parts = [p if len(p) == 5 else (*p, None, {}) for p in parts]
     # VRM 0.x avatars face -z (VRM 1.0 and glTF: +z): the same avatar turned half round about y
     turn = np.diag([-1.0, 1.0, -1.0]) if kind == "vrm0" else np.eye(3)
     sign = -1.0 if kind == "vrm0" else 1.0  # a turn about x, seen from behind, is the opposite turn
-    parts = [(name, v @ turn, f) for name, v, f in parts]
-    bones = [(name, parent, tuple(np.asarray(at) @ turn)) for name, parent, at in BONES]
+    parts = [(part, v @ turn, f, uv, extra) for part, v, f, uv, extra in parts]
+    bones = [(bone_name, parent, tuple(np.asarray(at) @ turn)) for bone_name, parent, at in BONES]
     doc = Document({"asset": {"version": "2.0", "generator": "rgbd-retarget tests"}, "scene": 0,
                     "extensionsUsed": [UNKNOWN]}, path="test avatar")
     gltf = doc.json
-    bone = {name: i for i, (name, _, _) in enumerate(BONES)}
+    bone = {bone_name: i for i, (bone_name, _, _) in enumerate(BONES)}
     nodes = []
-    for name, parent, at in bones:
+    for bone_name, parent, at in bones:
         offset = np.subtract(at, bones[bone[parent]][2]) if parent else np.asarray(at)
-        nodes.append({"name": name, "translation": [float(x) for x in offset]})
+        nodes.append({"name": bone_name, "translation": [float(x) for x in offset]})
         if parent:
-            nodes[bone[parent]].setdefault("children", []).append(bone[name])
+            nodes[bone[parent]].setdefault("children", []).append(bone[bone_name])
     nodes[bone["neck"]]["rotation"] = _quat_x(sign * NOD)
-    bind_world = {name: np.eye(4) for name, _, _ in BONES}
-    for name, _, at in bones:
-        bind_world[name][:3, 3] = at
-    ibm = np.stack([np.linalg.inv(bind_world[name]).T for name, _, _ in BONES]).astype(np.float32)
+    bind_world = {bone_name: np.eye(4) for bone_name, _, _ in BONES}
+    for bone_name, _, at in bones:
+        bind_world[bone_name][:3, 3] = at
+    ibm = np.stack([np.linalg.inv(bind_world[bone_name]).T for bone_name, _, _ in BONES]).astype(np.float32)
 
     images = [_png()]
     gltf["images"] = [{"bufferView": doc._view(images[0]), "mimeType": "image/png", "name": "skin"}]
     gltf["samplers"] = [{"magFilter": 9729, "minFilter": 9729}]
     gltf["textures"] = [{"source": 0, "sampler": 0}]
-    gltf["materials"] = [
-        {"name": "Skin", "pbrMetallicRoughness": {"baseColorTexture": {"index": 0}, "metallicFactor": 0.0}},
-        {"name": "Eyes", "pbrMetallicRoughness": {"baseColorFactor": [0.95, 0.95, 0.95, 1], "metallicFactor": 0.0}},
-        {"name": "Teeth", "pbrMetallicRoughness": {"baseColorFactor": [0.9, 0.88, 0.8, 1], "metallicFactor": 0.0}},
-        {"name": "Body", "pbrMetallicRoughness": {"baseColorFactor": [0.2, 0.3, 0.6, 1], "metallicFactor": 0.0}},
-    ]
+    gltf["materials"] = []
+    for part, _, _, uv, extra in parts:
+        pbr = {"baseColorTexture": {"index": 0}} if part == "Skin" or uv is not None else \
+            {"baseColorFactor": list(extra.get("colour", COLOURS.get(part, (0.9, 0.9, 0.9, 1))))}
+        material = {"name": part, "pbrMetallicRoughness": {**pbr, "metallicFactor": 0.0}}
+        if extra.get("mtoon"):
+            material["extensions"] = {"VRMC_materials_mtoon": {"specVersion": "1.0", "shadeColorFactor": [0.7, 0.55,
+                                                                                                        0.55]}}
+            doc.add_extension("VRMC_materials_mtoon")
+        gltf["materials"].append(material)
+    gltf["materials"].append({"name": "Body", "pbrMetallicRoughness": {"baseColorFactor": [0.2, 0.3, 0.6, 1],
+                                                                       "metallicFactor": 0.0}})
     primitives = []
     neck_y, head_y = BONES[bone["neck"]][2][1], BONES[bone["head"]][2][1]
-    for m, (name, v, f) in enumerate(parts):
+    for m, (part, v, f, uv, _) in enumerate(parts):
         # the lower neck blends into the neck bone: a real skin, not one rigid bone
         w_head = np.clip((v[:, 1] - neck_y) / (head_y - neck_y), 0, 1)
         weights = np.stack([w_head, 1 - w_head, 0 * w_head, 0 * w_head], 1).astype(np.float32)
@@ -101,8 +212,9 @@ def build(ict, folder, kind: str = "glb"):
             "JOINTS_0": doc.add_accessor(joints.astype(np.uint16), "VEC4"),
             "WEIGHTS_0": doc.add_accessor(weights, "VEC4"),
         }
-        if name == "Skin":  # a front projection: enough to see the texture ride on the face
+        if part == "Skin" and uv is None:  # a front projection: enough to see the texture ride on the face
             uv = (v[:, :2] - v[:, :2].min(0)) / np.ptp(v[:, :2], axis=0)
+        if uv is not None:
             attributes["TEXCOORD_0"] = doc.add_accessor((uv * [1, -1] + [0, 1]).astype(np.float32), "VEC2")
         primitives.append({"attributes": attributes, "material": m,
                            "indices": doc.add_accessor(f.astype(np.uint32).ravel(), "SCALAR",
@@ -113,7 +225,7 @@ def build(ict, folder, kind: str = "glb"):
                                                                          np.uint16), (len(body_v), 1)), "VEC4"),
                            "WEIGHTS_0": doc.add_accessor(np.tile(np.array([0.5, 0.5, 0, 0], np.float32),
                                                                  (len(body_v), 1)), "VEC4")},
-            "indices": doc.add_accessor(body_f, "SCALAR", ELEMENT_ARRAY_BUFFER), "material": 3}
+            "indices": doc.add_accessor(body_f, "SCALAR", ELEMENT_ARRAY_BUFFER), "material": len(parts)}
     gltf["meshes"] = [{"name": "Head", "primitives": primitives, "extras": {"artist": "tests"}},
                       {"name": "Body", "primitives": [body]}]
     joints = list(range(len(BONES)))
@@ -151,9 +263,9 @@ def build(ict, folder, kind: str = "glb"):
             "blendShapeMaster": {"blendShapeGroups": []},
         }}
     suffix = ".glb" if kind == "glb" else ".vrm"
-    path = folder / f"avatar-{kind}{suffix}"
+    path = folder / f"{name}-{kind}{suffix}"
     doc.save(path)
-    marks = folder / f"avatar-{kind}.json"
+    marks = folder / f"{name}-{kind}.json"
     save_landmarks(marks, landmarks)  # on the skin, the scene's first primitive: its face indices are the scene's
     return path, marks
 
