@@ -131,6 +131,39 @@ def separate(points: np.ndarray, min_px: float = 1.0) -> np.ndarray:
 OFF_CURVE = 0.3  # a contour point farther than this many contour widths from its neighbours' midpoint is suspect
 
 
+def _on_margin(cam: np.ndarray, faces: np.ndarray, kept: np.ndarray, dirs: np.ndarray, depth: np.ndarray,
+               near: np.ndarray, near_face: np.ndarray, samples: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """Points `(k,3)` and faces `(k,)` on the margin of an opening (the surface's boundary edges, camera space
+    `cam`) nearest to the rays `dirs (k,3)`, among margin points no farther from where each ray crosses its
+    opening's `depth` than twice the surface point `near` is; where no margin is that close, `near`, `near_face`.
+    A lid seen through its slit is the slit's edge, not the nearest lid surface, which can be the lid's front."""
+    f = welded(cam, faces)[2][faces[kept]]  # a UV seam is no margin
+    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    owner = np.tile(kept, 3)
+    _, first, count = np.unique(edges[:, 0] * (len(cam) + 1) + edges[:, 1], return_index=True, return_counts=True)
+    border = first[count == 1]
+    if not len(border):
+        return near, near_face
+    t = (np.arange(samples) + 0.5) / samples
+    position = np.zeros_like(cam)
+    position[f.ravel()] = cam[faces[kept].ravel()]
+    a, b = position[edges[border, 0]], position[edges[border, 1]]
+    pts = (a[:, None] * (1 - t)[None, :, None] + b[:, None] * t[None, :, None]).reshape(-1, 3)
+    own = np.repeat(owner[border], samples)
+    out_p, out_f = near.copy(), near_face.copy()
+    for i, (d, z) in enumerate(zip(dirs, depth)):
+        u = d / np.linalg.norm(d)
+        crossing = d * z
+        reach = 2 * np.linalg.norm(near[i] - crossing) + 1e-12
+        close = np.linalg.norm(pts - crossing, axis=1) < reach
+        if not close.any():
+            continue
+        off = pts[close] - np.outer(pts[close] @ u, u)  # distance of each margin point from the ray
+        j = np.flatnonzero(close)[np.argmin(np.linalg.norm(off, axis=1))]
+        out_p[i], out_f[i] = pts[j], own[j]
+    return out_p, out_f
+
+
 def contour_warnings(points: np.ndarray) -> list:
     """One line for each eye or lip contour point of the 51 `(51,3)` that sits far from the curve through its two
     neighbours (its distance from their midpoint, in widths of its contour): a point cast through a slit onto
@@ -195,27 +228,34 @@ def cast_to_mesh(model: BlendshapeModel, points: np.ndarray, k: Intrinsics, r: n
     if front.sum() < 10:
         raise InputError("the detected landmarks do not fall on the avatar; place them with 'retarget landmarks pick'")
     # A ray through an opening (an open mouth, an eye hole) misses or meets the inside of the head: take the
-    # surface point nearest to where the ray passes at the depth of the other landmarks. A lid or inner-lip
-    # point whose ray goes through the slit and on to the socket or the mouth behind it is one too: its hit
-    # lies deeper than the corners of its own opening, and its point belongs on the margin of the slit, the
-    # surface nearest to where the ray crosses the corners' depth.
+    # surface point nearest to where the ray passes at the depth of its opening's landmarks (its nearest hit:
+    # the lids or lips themselves; the nose and mouth stand centimetres in front of an eye), or of the other
+    # landmarks for a ray in no opening. A lid or inner-lip point whose ray goes through the slit and on to the
+    # socket or the mouth behind it is one too: its hit lies deeper than its opening, and its point belongs on
+    # the margin of the slit, the surface nearest to where the ray crosses the opening's depth.
     depth = np.where(front, t_hit, np.median(t_hit[front]))
-    gap = ~front
+    gap, margin = ~front, np.zeros(len(points), dtype=bool)
     for corners, rim in OPENINGS:
-        ok = front[corners]
-        if not ok.any():
+        group = np.r_[corners, rim]
+        if not front[group].any():
             continue
-        ref = t_hit[corners][ok].mean()
-        width = np.linalg.norm(dirs[corners[0]] * t_hit[corners[0]] - dirs[corners[1]] * t_hit[corners[1]]) \
-            if ok.all() else np.inf
+        ref = t_hit[corners][front[corners]].mean() if front[corners].any() else t_hit[group][front[group]].min()
+        width = np.linalg.norm(dirs[corners[0]] - dirs[corners[1]]) * ref
         through = front[rim] & (t_hit[rim] > ref + SLIT_DEPTH * width)
         depth[rim[through]] = ref
         gap[rim[through]] = True
+        depth[group[~front[group]]] = ref
+        slit = np.r_[rim[through], group[~front[group]]]
+        if len(slit):
+            margin[slit] = True
     p = dirs * depth[:, None]
     if gap.any():
         near = scene.compute_closest_points(o3d.core.Tensor(p[gap].astype(np.float32)))
         p[gap] = near["points"].numpy()
         face[gap] = kept[near["primitive_ids"].numpy().astype(np.int64)]
+    if margin.any():
+        p[margin], face[margin] = _on_margin(cam, model.faces, kept, dirs[margin], depth[margin], p[margin],
+                                             face[margin])
     bary = barycentric(p, cam[model.faces[face]])
     confidence = np.clip(facing, 0, 1) * (1 / (1 + np.exp(-2 * score)))
     confidence[gap] = 0.1

@@ -130,6 +130,75 @@ def vroid_parts(ict):
     return parts, marks
 
 
+def game_character(ict, folder) -> tuple[Path, np.ndarray]:
+    """A low-poly game character as an OBJ with its materials and two textures: the ICT skin decimated to ~1.2k
+    vertices and cut into UV charts (every chart's vertices its own, so the file holds dozens of pieces that
+    meet only by position), low-poly eyeballs in the sockets, brows and a moustache floating over the skin and a
+    hat, with generic names (geometry, not names, must say what each piece is). Returns the OBJ's path and the
+    51 landmark points `(51,3)` of the decimated skin (the landmarks published with the character)."""
+    import cv2
+    from scipy.cluster.vq import kmeans2
+
+    from keyshapes.gradients import vertex_normals
+    import trimesh
+
+    from keyshapes.landmarks import dlib
+    from keyshapes.parts import sphere_centre
+    from keyshapes.variants import remeshed, skin_avatar
+
+    skin, _ = remeshed(skin_avatar(ict), 1 / 8)
+    v, f = skin.neutral, skin.faces
+    points = skin.landmark_positions()
+    normals = vertex_normals(v, f)
+    centres = v[f].mean(axis=1)
+    _, chart = kmeans2(centres, 40, seed=7, minit="++")
+    pieces = []  # (material, vertices, faces, uv per vertex)
+    for c in np.unique(chart):
+        used, faces = np.unique(f[chart == c], return_inverse=True)
+        uv = (v[used, :2] - v[:, :2].min(0)) / np.ptp(v[:, :2], axis=0)
+        pieces.append(("skin", v[used], faces.reshape(-1, 3), uv))
+
+    def over(ids, radius, lift):
+        line = points[[dlib(i) for i in ids]]
+        d = np.min(np.linalg.norm(centres[:, None] - line[None], axis=2), axis=1)
+        used, faces = np.unique(f[d < radius], return_inverse=True)
+        return v[used] + lift * normals[used], faces.reshape(-1, 3)
+
+    for ids in ((17, 18, 19, 20, 21), (22, 23, 24, 25, 26)):
+        bv, bf = over(ids, 0.006, 0.003)
+        pieces.append(("gear", bv, bf, np.full((len(bv), 2), 0.25)))
+    mv, mf = over((31, 32, 33, 34, 35), 0.009, 0.004)
+    mv = mv - [0, 0.006, 0]  # under the nose, over the upper lip
+    pieces.append(("gear", mv, mf, np.full((len(mv), 2), 0.25)))
+    for name in ("eyeball_left", "eyeball_right"):  # where ICT's are, as low-poly spheres
+        eye = ict.neutral[ict.vertex_part == ict.part_names.index(name)]
+        centre = sphere_centre(eye)
+        radius = np.median(np.linalg.norm(eye - centre, axis=1))
+        ball = trimesh.creation.icosphere(subdivisions=2, radius=radius)
+        pieces.append(("eyes", ball.vertices + centre, ball.faces, (ball.vertices[:, :2] / (2 * radius) + 0.5)))
+    top = v[:, 1].max()
+    hat = trimesh.creation.cylinder(radius=0.1, height=0.06, sections=12)
+    hat.vertices = hat.vertices[:, [0, 2, 1]] + [v[:, 0].mean(), top + 0.005, v[:, 2].mean() - 0.01]
+    hat.faces = hat.faces[:, ::-1]
+    pieces.append(("gear", hat.vertices, hat.faces, np.full((len(hat.vertices), 2), 0.75)))
+    lines, vt, offset = ["mtllib character.mtl"], [], 1
+    for k, (material, pv, pf, uv) in enumerate(pieces):
+        lines.append(f"o Object.{k:03d}")
+        lines.append(f"usemtl {material}")
+        lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in pv]
+        lines += [f"vt {a:.5f} {b:.5f}" for a, b in uv]
+        lines += [f"f {a}/{a} {b}/{b} {c}/{c}" for a, b, c in pf + offset]
+        offset += len(pv)
+    folder = Path(folder)
+    (folder / "character.obj").write_text("\n".join(lines) + "\n")
+    (folder / "character.mtl").write_text("".join(f"newmtl {m}\nKd 1 1 1\nmap_Kd {m}.png\n\n"
+                                                  for m in ("skin", "gear", "eyes")))
+    for m, colour in (("skin", (120, 160, 215)), ("gear", (40, 60, 90)), ("eyes", (235, 235, 235))):
+        image = np.zeros((32, 32, 3), np.uint8) + np.array(colour, np.uint8)
+        cv2.imwrite(str(folder / f"{m}.png"), image)
+    return folder / "character.obj", points
+
+
 def _joined(pieces):
     """One primitive of several pieces `[(v, f), ...]`."""
     offsets = np.cumsum([0] + [len(v) for v, _ in pieces])

@@ -1,0 +1,171 @@
+"""Avatars laid out as artists export them, the way a user takes them: `retarget landmarks auto`, then
+`retarget keyshapes --names arkit`, then the Khronos validator and three.js / three-vrm in chromium. A VRoid-like
+VRM 1.0 (eight face primitives over a seamed skin, eyes in three layers, teeth, tongue, hair) and a low-poly game
+character (an OBJ cut into UV charts, with eyeballs, brows, a moustache and a hat under generic names)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from app.cli import main
+from keyshapes.landmarks import NAMES, Landmarks, dlib, load_landmarks, save_landmarks
+from keyshapes.model_io import load_model
+from keyshapes.parts import face_parts, welded
+
+from avatar_files import build, game_character, validate, vroid_parts
+from test_viewer import open_viewer, picture
+
+EYE_KINDS = ("eye_left", "eye_right")
+
+
+@pytest.fixture(scope="module")
+def vroid(ict, tmp_path_factory):
+    """The VRoid-like head through the CLI: (avatar, truth landmark file, automatic landmark file, rig, report)."""
+    folder = tmp_path_factory.mktemp("vroid")
+    avatar, truth = build(ict, folder, "vrm1", vroid_parts(ict), "vroid")
+    auto, rig, report = folder / "auto.json", folder / "rig.vrm", folder / "report.json"
+    assert main(["landmarks", "auto", str(avatar), "-o", str(auto)]) == 0
+    assert main(["keyshapes", str(avatar), "--landmarks", str(auto), "-o", str(rig), "--names", "arkit",
+                 "--report", str(report)]) == 0
+    return avatar, truth, auto, rig, json.loads(report.read_text())
+
+
+@pytest.fixture(scope="module")
+def character(ict, tmp_path_factory):
+    """The game character: (avatar, automatic landmark file, given landmark file, rig, report); the rig made
+    with the landmarks published with it."""
+    from keyshapes.pipeline import landmarks_on
+
+    folder = tmp_path_factory.mktemp("character")
+    avatar, points = game_character(ict, folder)
+    model = load_model(avatar)
+    skin = np.flatnonzero(model.vertex_part[model.faces[:, 0]] == model.part_names.index("skin"))
+    given = landmarks_on(model.neutral, model.faces[skin], points)
+    given.face = skin[given.face]
+    save_landmarks(folder / "given.json", given)
+    auto, rig, report = folder / "auto.json", folder / "rig.glb", folder / "report.json"
+    assert main(["landmarks", "auto", str(avatar), "-o", str(auto)]) == 0
+    assert main(["keyshapes", str(avatar), "--landmarks", str(folder / "given.json"), "-o", str(rig), "--names",
+                 "arkit", "--report", str(report)]) == 0
+    return avatar, auto, folder / "given.json", rig, json.loads(report.read_text())
+
+
+def _kinds(report, word):
+    return {k for name, kinds in report["parts"].items() if word in name for k in kinds}
+
+
+def _landmark_parts(avatar, marks_file):
+    model = load_model(avatar)
+    marks = load_landmarks(marks_file, model.faces, model.n_vertices)
+    return model, marks, [model.part_names[model.vertex_part[model.faces[f, 0]]] for f in marks.face]
+
+
+def test_a_vroid_like_head_goes_from_automatic_landmarks_to_a_vrm_with_arkit_shapes(vroid):
+    avatar, truth, auto, rig, report = vroid
+    model, marks, parts = _landmark_parts(avatar, auto)
+    # never on an eyeball, an iris, a highlight, a tooth or the tongue: on the skin and what rides on it
+    assert all(("SKIN" in p or "Brow" in p or "Eyelash" in p or "Eyeline" in p) for p in parts), parts
+    found, right = marks.positions(model.neutral, model.faces), load_landmarks(truth, model.faces,
+                                                                              model.n_vertices)
+    truth_points = right.positions(model.neutral, model.faces)
+    span = np.linalg.norm(truth_points[dlib(36)] - truth_points[dlib(45)])
+    assert np.median(np.linalg.norm(found - truth_points, axis=1)) < 0.06 * span
+    # each part's kind, from its name and its place
+    assert _kinds(report, "EyeWhite") == _kinds(report, "EyeIris") == _kinds(report, "EyeHighlight") == \
+        set(EYE_KINDS)
+    assert _kinds(report, "FaceMouth") == _kinds(report, "Tongue") == {"jaw", "still"}
+    for word in ("FaceBrow", "FaceEyelash", "FaceEyeline", "Hair"):
+        assert _kinds(report, word) == {"follow"}, word
+    shapes = report["shapes"]
+    assert shapes["eyeBlink_L"]["eyelid_gap_ratio"] <= 0.2 and shapes["eyeBlink_R"]["eyelid_gap_ratio"] <= 0.2
+    assert 0.75 <= shapes["jawOpen"]["jaw_open_ratio"] / shapes["jawOpen"]["source_jaw_open_ratio"] <= 1.33
+    assert validate(rig)[0]["errors"] == 0
+    # the skin's seam: both copies of a vertex move as one in every shape
+    out = load_model(rig)
+    _, _, weld = welded(out.neutral, out.faces, out.vertex_part)
+    copies = np.flatnonzero(np.bincount(weld)[weld] > 1)
+    assert len(copies) > 50
+    first = np.unique(weld[copies], return_index=True)[1]
+    moved = out.deltas[:, copies] - out.deltas[:, copies[first]][:, np.searchsorted(weld[copies[first]],
+                                                                                     weld[copies])]
+    assert np.abs(moved).max() < 1e-6
+
+
+def test_the_parts_kinds_come_from_geometry_when_the_names_say_nothing(vroid):
+    avatar, _, auto, _, report = vroid
+    model = load_model(avatar)
+    vertices, faces, weld = welded(model.neutral, model.faces, model.vertex_part)
+    part = np.zeros(len(vertices), dtype=model.vertex_part.dtype)
+    part[weld] = model.vertex_part
+    marks = load_landmarks(auto, model.faces, model.n_vertices)
+    generic = [f"Material.{i:03d}" for i in range(len(model.part_names))]
+    kind = face_parts(vertices, faces, marks, generic, part).kind[weld]
+    for k, name in enumerate(model.part_names):
+        if "Hair" in name or "Body" in name:
+            continue  # unnamed, hair that floats a centimetre off the skin is as still as a body
+        assert set(kind[model.vertex_part == k]) == set(report["parts"][name]), name
+
+
+def test_a_landmark_on_an_eyeball_or_a_tooth_is_one_line(vroid, tmp_path, capsys):
+    avatar, truth, _, _, _ = vroid
+    model = load_model(avatar)
+    marks = load_landmarks(truth, model.faces, model.n_vertices)
+    for part, point in (("EyeWhite", dlib(37)), ("FaceMouth", dlib(66))):
+        k = next(i for i, n in enumerate(model.part_names) if part in n)
+        faces = np.flatnonzero(model.vertex_part[model.faces[:, 0]] == k)
+        target = marks.positions(model.neutral, model.faces)[point]
+        face = faces[np.argmin(np.linalg.norm(model.neutral[model.faces[faces]].mean(axis=1) - target, axis=1))]
+        moved = Landmarks(marks.face.copy(), marks.bary.copy(), marks.vertex.copy())
+        moved.face[point], moved.bary[point], moved.vertex[point] = face, [1 / 3] * 3, -1
+        save_landmarks(tmp_path / "bad.json", moved)
+        out = tmp_path / "out.vrm"
+        assert main(["keyshapes", str(avatar), "--landmarks", str(tmp_path / "bad.json"), "-o", str(out)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and NAMES[point] in err and part in err, err
+        assert ("eyeball" if part == "EyeWhite" else "teeth") in err and not out.exists()
+
+
+def test_a_low_poly_game_character_in_uv_charts(character):
+    avatar, auto, _, rig, report = character
+    model, _, parts = _landmark_parts(avatar, auto)
+    assert "eyes" not in parts  # the eyeballs, seen through the lids, carry none
+    assert report["parts"]["eyes"].keys() == set(EYE_KINDS)  # low-poly spheres, by geometry alone
+    assert report["parts"]["gear"].keys() == {"follow", "still"}  # brows and moustache; the hat stands off
+    shapes = report["shapes"]
+    # measured: 0.14 / 0.21 (an eye a few faces wide, subdivided once)
+    assert shapes["eyeBlink_L"]["eyelid_gap_ratio"] <= 0.25 and shapes["eyeBlink_R"]["eyelid_gap_ratio"] <= 0.25
+    assert 0.6 <= shapes["jawOpen"]["jaw_open_ratio"] / shapes["jawOpen"]["source_jaw_open_ratio"] <= 1.33
+    assert validate(rig)[0]["errors"] == 0
+    assert model.n_vertices > 1.2 * len(welded(model.neutral, model.faces)[0])  # the charts' copies
+
+
+def _moves(page, name):
+    """Set key shape `name` to 1: the mean row of the pixels that change (a fraction of the height), and the
+    picture after."""
+    before = picture(page)
+    page.evaluate(f"window.viewer.setWeight({json.dumps(name)}, 1)")
+    after = picture(page)
+    page.evaluate(f"window.viewer.setWeight({json.dumps(name)}, 0)")
+    moved = np.abs(before - after).sum(axis=2) > 30
+    assert moved.sum() > 150, (name, moved.sum())
+    return np.nonzero(moved)[0].mean() / moved.shape[0], after
+
+
+@pytest.mark.parametrize("which", ["vroid", "character"])
+def test_the_blink_shuts_and_the_jaw_opens_in_the_browser(browser, vroid, character, which, tmp_path):
+    import cv2
+
+    rig = (vroid if which == "vroid" else character)[3]
+    page, server, _, outside = open_viewer(browser, rig)
+    try:
+        names = page.evaluate("window.viewer.names")
+        assert {"eyeBlinkLeft", "eyeBlinkRight", "jawOpen"} <= set(names)
+        (left, shut), (right, _), (jaw, open_) = (_moves(page, n) for n in ("eyeBlinkLeft", "eyeBlinkRight",
+                                                                             "jawOpen"))
+        cv2.imwrite(str(tmp_path / f"{which}.png"), np.hstack([shut, open_]).astype(np.uint8))
+        assert abs(left - right) < 0.05 and max(left, right) + 0.05 < jaw  # the eyes, above the mouth
+        assert not outside
+    finally:
+        page.close()
+        server.shutdown()
