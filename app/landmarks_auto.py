@@ -105,9 +105,10 @@ def find_landmarks(ctx, avatar: BlendshapeModel, detector=None, size: int = 640,
                          "'retarget landmarks pick AVATAR'")
     points = separate(detector.landmarks(gray, found[0])[17:])
     marks, confidence = cast_to_mesh(centred, points, k, r, t, found[1])
-    face = face_surface(avatar, marks)
+    face, skin = face_surface(avatar, marks)
     if not face.all():  # the eyes, teeth and hair were drawn for the detector; the landmarks go on the face
         marks, confidence = cast_to_mesh(centred, points, k, r, t, found[1], face)
+    marks = lids_on_margins(avatar.neutral, avatar.faces, skin, marks)
     for p in detector.landmarks(gray, found[0]):
         cv2.circle(image, (int(p[0]), int(p[1])), 2, (60, 230, 90), -1, cv2.LINE_AA)
     warnings = contour_warnings(marks.positions(centred.neutral, centred.faces))
@@ -184,10 +185,11 @@ def contour_warnings(points: np.ndarray) -> list:
     return out
 
 
-def face_surface(avatar: BlendshapeModel, marks: Landmarks) -> np.ndarray:
+def face_surface(avatar: BlendshapeModel, marks: Landmarks) -> tuple[np.ndarray, np.ndarray]:
     """The faces `(m,)` bool that landmarks may lie on: the skin that carries most of `marks` and the pieces
     that ride on it and are smaller than the head (brows, lashes, an eyeline, a moustache), not an eyeball, an
-    iris, a tooth, a tongue, the hair or a hat (`keyshapes.parts.face_parts`, the pieces welded at seams)."""
+    iris, a tooth, a tongue, the hair or a hat (`keyshapes.parts.face_parts`, the pieces welded at seams); and
+    the skin's faces alone `(m,)` bool."""
     vertices, faces, weld = welded(avatar.neutral, avatar.faces, avatar.vertex_part)
     part = np.zeros(len(vertices), dtype=avatar.vertex_part.dtype)
     part[weld] = avatar.vertex_part
@@ -198,7 +200,118 @@ def face_surface(avatar: BlendshapeModel, marks: Landmarks) -> np.ndarray:
     for c in np.unique(label[found.kind == "follow"]):
         idx = label == c
         ok[idx] = np.linalg.norm(np.ptp(vertices[idx], axis=0)) < 0.5 * head
-    return ok[faces].all(axis=1)
+    return ok[faces].all(axis=1), found.skin[faces].all(axis=1)
+
+
+def lids_on_margins(vertices: np.ndarray, faces: np.ndarray, skin: np.ndarray, marks: Landmarks) -> Landmarks:
+    """`marks` with each eye's six points on the margin of its opening where the skin (faces `skin`, bool
+    `(m,)`) has one (an avatar with separate eyeballs has a hole at each eye): the corners at the opening's
+    points nearest them, each lid point on its own lid's arc at its place between the corners. A detector
+    places a lid by shading, which an untextured low-poly lid gives little of (the game character's lower lids
+    came out mid-eye); the margin is where the lid is. Eyes with no opening near them keep their points."""
+    from keyshapes.parts import face_frame
+
+    v, f, _ = welded(vertices, faces)
+    f_skin = f[skin]
+    loops = _boundary_loops(f_skin)
+    if not loops:
+        return marks
+    points = marks.positions(vertices, faces)
+    up = face_frame(points)[1]
+    out = Landmarks(marks.face.copy(), marks.bary.copy(), marks.vertex.copy())
+    owner = _edge_owner(f_skin, np.flatnonzero(skin))
+    for eye in (np.arange(36, 42), np.arange(42, 48)):
+        idx = eye - 17
+        e = points[idx]
+        width = np.linalg.norm(e[0] - e[3])
+        loop = min(loops, key=lambda lp: _to_polyline(e, v[lp]).mean())
+        if _to_polyline(e, v[loop]).mean() > 0.25 * width or np.linalg.norm(np.ptp(v[loop], axis=0)) > 2 * width:
+            continue
+        ring = v[loop]
+        a, b = (int(np.argmin(np.linalg.norm(ring - e[j], axis=1))) for j in (0, 3))
+        if a == b:
+            continue
+        arcs = [np.r_[np.arange(a, b + 1 if b > a else len(loop)), np.arange(0, b + 1) if b < a else []],
+                np.r_[np.arange(b, a + 1 if a > b else len(loop)), np.arange(0, a + 1) if a < b else []][::-1]]
+        arcs = [arc.astype(int) for arc in arcs]
+        upper, lower = sorted(arcs, key=lambda arc: -(ring[arc] @ up).mean())
+        axis = ring[b] - ring[a]
+        for j, arc in ((1, upper), (2, upper), (4, lower), (5, lower), (0, None), (3, None)):
+            if arc is None:
+                at = ring[a if j == 0 else b]
+                edge = (loop[a if j == 0 else b], loop[(a if j == 0 else b) + 1 - len(loop)])
+            else:
+                at, edge = _at_fraction(ring[arc], loop[arc], (e[j] - ring[a]) @ axis / (axis @ axis), ring[a], axis)
+            face = owner[tuple(sorted(edge))]
+            out.face[idx[j]] = face
+            out.bary[idx[j]] = barycentric(at[None], vertices[faces[face]][None])[0]
+            out.vertex[idx[j]] = -1
+    return out
+
+
+def _to_polyline(p: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """Distances `(k,)` of points `p` to a closed polyline's vertices (enough for choosing a loop)."""
+    return np.min(np.linalg.norm(p[:, None] - line[None], axis=2), axis=1)
+
+
+def _at_fraction(arc: np.ndarray, ids: np.ndarray, s: float, origin: np.ndarray, axis: np.ndarray):
+    """The point on the polyline `arc (k,3)` whose projection on `axis` from `origin` is the fraction `s`
+    (clipped inside the arc), and the arc's edge `(i, j)` (vertex ids `ids`) it lies on."""
+    t = (arc - origin) @ axis / (axis @ axis)
+    s = float(np.clip(s, min(t[0], t[-1]) + 0.02, max(t[0], t[-1]) - 0.02))
+    for i in range(len(arc) - 1):
+        lo, hi = sorted((t[i], t[i + 1]))
+        if lo <= s <= hi and hi > lo:
+            w = (s - t[i]) / (t[i + 1] - t[i])
+            return arc[i] + w * (arc[i + 1] - arc[i]), (ids[i], ids[i + 1])
+    i = int(np.argmin(np.abs(t - s)))
+    j = min(i + 1, len(arc) - 1) if i < len(arc) - 1 else i - 1
+    return arc[i], (ids[i], ids[j])
+
+
+def _edge_owner(f: np.ndarray, face_index: np.ndarray) -> dict:
+    """{(i, j) with i < j: the face (index `face_index`) that owns that edge} for faces `f` (last owner wins)."""
+    out = {}
+    for k, tri in zip(face_index, f):
+        for a, b in ((tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0])):
+            out[(min(a, b), max(a, b))] = int(k)
+    return out
+
+
+def _boundary_loops(f: np.ndarray) -> list:
+    """The closed loops of boundary edges (edges of one face) of a triangle mesh, each as its vertex ids in
+    order; loops that branch (non-manifold rims) are left out."""
+    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+    uniq, count = np.unique(edges, axis=0, return_counts=True)
+    border = uniq[count == 1]
+    nxt = {}
+    for a, b in border:
+        nxt.setdefault(int(a), []).append(int(b))
+        nxt.setdefault(int(b), []).append(int(a))
+    if any(len(n) != 2 for n in nxt.values()):
+        nxt = {k: n for k, n in nxt.items() if len(n) == 2}
+    loops, seen = [], set()
+    for start in nxt:
+        if start in seen:
+            continue
+        loop, prev, cur = [start], None, start
+        seen.add(start)
+        while True:
+            options = [n for n in nxt.get(cur, []) if n != prev]
+            if not options or options[0] not in nxt:
+                loop = None
+                break
+            prev, cur = cur, options[0]
+            if cur == start:
+                break
+            if cur in seen:
+                loop = None
+                break
+            seen.add(cur)
+            loop.append(cur)
+        if loop and len(loop) >= 4:
+            loops.append(np.array(loop))
+    return loops
 
 
 def cast_to_mesh(model: BlendshapeModel, points: np.ndarray, k: Intrinsics, r: np.ndarray, t: np.ndarray,

@@ -33,8 +33,8 @@ def vroid(ict, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def character(ict, tmp_path_factory):
-    """The game character: (avatar, automatic landmark file, given landmark file, rig, report); the rig made
-    with the landmarks published with it."""
+    """The game character through the CLI: (avatar, automatic landmark file, the landmark file published with
+    it, rig, report)."""
     from keyshapes.pipeline import landmarks_on
 
     folder = tmp_path_factory.mktemp("character")
@@ -46,8 +46,8 @@ def character(ict, tmp_path_factory):
     save_landmarks(folder / "given.json", given)
     auto, rig, report = folder / "auto.json", folder / "rig.glb", folder / "report.json"
     assert main(["landmarks", "auto", str(avatar), "-o", str(auto)]) == 0
-    assert main(["keyshapes", str(avatar), "--landmarks", str(folder / "given.json"), "-o", str(rig), "--names",
-                 "arkit", "--report", str(report)]) == 0
+    assert main(["keyshapes", str(avatar), "--landmarks", str(auto), "-o", str(rig), "--names", "arkit",
+                 "--report", str(report)]) == 0
     return avatar, auto, folder / "given.json", rig, json.loads(report.read_text())
 
 
@@ -66,11 +66,8 @@ def test_a_vroid_like_head_goes_from_automatic_landmarks_to_a_vrm_with_arkit_sha
     model, marks, parts = _landmark_parts(avatar, auto)
     # never on an eyeball, an iris, a highlight, a tooth or the tongue: on the skin and what rides on it
     assert all(("SKIN" in p or "Brow" in p or "Eyelash" in p or "Eyeline" in p) for p in parts), parts
-    found, right = marks.positions(model.neutral, model.faces), load_landmarks(truth, model.faces,
-                                                                              model.n_vertices)
-    truth_points = right.positions(model.neutral, model.faces)
-    span = np.linalg.norm(truth_points[dlib(36)] - truth_points[dlib(45)])
-    assert np.median(np.linalg.norm(found - truth_points, axis=1)) < 0.06 * span
+    median, most = _error(model, marks, load_landmarks(truth, model.faces, model.n_vertices))
+    assert median < 0.05 and most < 0.15, (median, most)  # measured 0.033 / 0.104
     # each part's kind, from its name and its place
     assert _kinds(report, "EyeWhite") == _kinds(report, "EyeIris") == _kinds(report, "EyeHighlight") == \
         set(EYE_KINDS)
@@ -126,15 +123,24 @@ def test_a_landmark_on_an_eyeball_or_a_tooth_is_one_line(vroid, tmp_path, capsys
         assert ("eyeball" if part == "EyeWhite" else "teeth") in err and not out.exists()
 
 
+def _error(model, found, truth):
+    """Median and largest distance `(2,)` of the landmarks `found` from `truth`, in eye spans (corner to corner)."""
+    a, t = found.positions(model.neutral, model.faces), truth.positions(model.neutral, model.faces)
+    d = np.linalg.norm(a - t, axis=1) / np.linalg.norm(t[dlib(36)] - t[dlib(45)])
+    return np.median(d), d.max()
+
+
 def test_a_low_poly_game_character_in_uv_charts(character):
-    avatar, auto, _, rig, report = character
-    model, _, parts = _landmark_parts(avatar, auto)
+    avatar, auto, given, rig, report = character
+    model, marks, parts = _landmark_parts(avatar, auto)
     assert "eyes" not in parts  # the eyeballs, seen through the lids, carry none
+    # measured 0.043 / 0.130; the lids on their slits' margins (without: lower lids mid-eye, up to 0.25)
+    median, most = _error(model, marks, load_landmarks(given, model.faces, model.n_vertices))
+    assert median < 0.06 and most < 0.2, (median, most)
     assert report["parts"]["eyes"].keys() == set(EYE_KINDS)  # low-poly spheres, by geometry alone
     assert report["parts"]["gear"].keys() == {"follow", "still"}  # brows and moustache; the hat stands off
     shapes = report["shapes"]
-    # measured: 0.14 / 0.21 (an eye a few faces wide, subdivided once)
-    assert shapes["eyeBlink_L"]["eyelid_gap_ratio"] <= 0.25 and shapes["eyeBlink_R"]["eyelid_gap_ratio"] <= 0.25
+    assert shapes["eyeBlink_L"]["eyelid_gap_ratio"] <= 0.2 and shapes["eyeBlink_R"]["eyelid_gap_ratio"] <= 0.2
     assert 0.6 <= shapes["jawOpen"]["jaw_open_ratio"] / shapes["jawOpen"]["source_jaw_open_ratio"] <= 1.33
     assert validate(rig)[0]["errors"] == 0
     assert model.n_vertices > 1.2 * len(welded(model.neutral, model.faces)[0])  # the charts' copies
