@@ -45,3 +45,39 @@ for identity in (0, 1, 3, 9):
     err = np.linalg.norm(got[lids] - true[lids], axis=1) / np.linalg.norm(true[dlib(36)] - true[dlib(39)])
     print(f"identity {identity}, empty sockets: lid points off the lid by median {np.median(err):.2f}, worst "
           f"{err.max():.2f} eye widths; {len(found.warnings)} contour warnings")
+
+# Avatars laid out as artists export them (tests/avatar_files.py), the user's path (`retarget landmarks auto`):
+# error against the landmarks made with them, and how many land on a part that is not the face's.
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from avatar_files import build, game_character, vroid_parts  # noqa: E402
+from app.cli import _face_focus  # noqa: E402
+from keyshapes.landmarks import load_landmarks  # noqa: E402
+from keyshapes.model_io import load_model  # noqa: E402
+from keyshapes.parts import face_parts, welded  # noqa: E402
+
+with tempfile.TemporaryDirectory() as folder:
+    vroid, vroid_truth = build(model, Path(folder), "vrm1", vroid_parts(model), "vroid")
+    character, points = game_character(model, folder)
+    for name, path in (("VRoid-like VRM 1.0", vroid), ("low-poly game character", character)):
+        avatar = load_model(path)
+        t = time.perf_counter()
+        found = find_landmarks(ctx, avatar, focus=_face_focus(path))
+        seconds = time.perf_counter() - t
+        if path == vroid:
+            true = load_landmarks(vroid_truth, avatar.faces, avatar.n_vertices).positions(avatar.neutral, avatar.faces)
+        else:
+            true = points
+        got = found.landmarks.positions(avatar.neutral, avatar.faces)
+        err = np.linalg.norm(got - true, axis=1) / np.linalg.norm(true[dlib(36)] - true[dlib(45)])
+        vertices, faces, weld = welded(avatar.neutral, avatar.faces, avatar.vertex_part)
+        part = np.zeros(len(vertices), dtype=avatar.vertex_part.dtype)
+        part[weld] = avatar.vertex_part
+        kind = face_parts(vertices, faces, found.landmarks, avatar.part_names, part, refuse=False).kind
+        off = int(np.isin(kind[faces[found.landmarks.face, 0]].astype(str), ["eye_left", "eye_right", "jaw"]).sum()
+                  + (kind[faces[found.landmarks.face, 0]] == "still").sum())
+        print(f"{name:24s} error / inter-ocular: median {np.median(err):.3f}, worst {err.max():.3f}; "
+              f"{off} of 51 on an eyeball, iris, tooth, tongue or off the face; {seconds:.1f} s")
