@@ -48,9 +48,36 @@ def part_maps(source_landmarks: np.ndarray, avatar_landmarks: np.ndarray, priors
     return maps
 
 
-def carried_motion(maps: dict, source_motion: np.ndarray) -> np.ndarray:
-    """Eq. 16's targets ``M_k u_i`` for source landmark motions `(..., 51, 3)`."""
+# (upper, lower) lid landmark pairs, dlib numbering: the gaps a blink closes.
+LID_PAIRS = [(37, 41), (38, 40), (43, 47), (44, 46)]
+
+
+def carried_motion(maps: dict, source_motion: np.ndarray, source_landmarks: np.ndarray | None = None,
+                   avatar_landmarks: np.ndarray | None = None) -> np.ndarray:
+    """Eq. 16's targets ``M_k u_i`` for source landmark motions `(k, 51, 3)`; given both models' landmarks
+    `(51,3)`, each lid pair's gap then closes (or opens) by the source's own fraction of it (`lid_gaps`)."""
     out = np.zeros_like(source_motion)
     for part, idx in PARTS.items():
         out[..., idx, :] = source_motion[..., idx, :] @ maps[part].T
+    if source_landmarks is not None:
+        lid_gaps(out, source_motion, source_landmarks, avatar_landmarks)
     return out
+
+
+def lid_gaps(carried: np.ndarray, source_motion: np.ndarray, source: np.ndarray, avatar: np.ndarray) -> None:
+    """Correct the carried lid motion `(k, 51, 3)` in place so that each lid pair's gap, measured along the
+    avatar's own rest gap, changes by the fraction the source's changes along its own: a blink shuts the
+    avatar's lids as far as the source's shut. A fitted map is right for the eye as a whole, not for the gap
+    between two of its six points: on the goat (eyes that face sideways) it left 0.11 and 0.18 of the gaps open
+    where ICT's blink leaves 0.05. The correction moves the two lids along the avatar's gap in the proportion
+    the source's lids moved along theirs (the upper lid does most of a blink)."""
+    for upper, lower in LID_PAIRS:
+        u, lo = dlib(upper), dlib(lower)
+        g_s, g_a = source[u] - source[lo], avatar[u] - avatar[lo]
+        want = (source_motion[:, u] - source_motion[:, lo]) @ g_s / (g_s @ g_s)  # (k,) the source's change
+        have = (carried[:, u] - carried[:, lo]) @ g_a / (g_a @ g_a)
+        moved_u, moved_l = np.abs(source_motion[:, u] @ g_s), np.abs(source_motion[:, lo] @ g_s)
+        share = np.divide(moved_u, moved_u + moved_l, out=np.full(len(want), 0.5), where=moved_u + moved_l > 0)
+        fix = (want - have)[:, None] * g_a
+        carried[:, u] += share[:, None] * fix
+        carried[:, lo] -= (1 - share)[:, None] * fix

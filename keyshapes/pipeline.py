@@ -95,7 +95,8 @@ def correspond(vertices: np.ndarray, faces: np.ndarray, registered: np.ndarray, 
     targets = SampledTargets(g, faces, sample, sampled, carry, area, source.model.deltas, options.weights,
                              registered, apart, paired)
     priors = {part: carry[landmark_faces[idx]].mean(axis=0) for part, idx in PARTS.items()}
-    return g, targets, carried_motion(part_maps(source.landmarks, landmarks, priors), source.landmark_motion)
+    return g, targets, carried_motion(part_maps(source.landmarks, landmarks, priors), source.landmark_motion,
+                                      source.landmarks, landmarks)
 
 
 class Source:

@@ -3,7 +3,7 @@
 Unknown: the displacement Δ `(n,3)` of the avatar's vertices for one key shape. Energy (eq. 19 plus ES):
 
     wd·Ed   Σ_f a_f ‖Ŝ_f P_f − T_f‖²      the source's deformation on each avatar face (eq. 15)
-  + wl·El   Σ_i ‖M_k u_i − ũ_i‖²          the landmark motion carried into the avatar's parts (eqs. 16-18)
+  + wl·El   Σ_i ‖M_k u_i − ũ_i‖²          the landmark motion carried into the parts (eqs. 16-18), lids heavier
   + wv·Ev   Σ_v a_v ‖J_v d_v − Δ_v‖²      every vertex as a weak landmark (the paper method only, see below)
   + ws·ES   Σ_adj ‖(T_i − Ŝ_i) − (T_j − Ŝ_j)‖²   smoothness of the departure from the transferred gradients (eq. 10)
   + wi·EI   Σ_unpaired a_f ‖T_f − P_f‖²   faces no correspondence reaches keep their shape (eq. 11)
@@ -18,6 +18,13 @@ not position; on a coarse mesh a small error in each face's gradient adds up ove
 landmark. Ev ties every vertex weakly to where the source says it goes (ICT identity 1, cartoon at 1/3 of the
 faces: mean error 0.233 -> 0.188, at full resolution 0.192 -> 0.171). Five times heavier it gained another
 0.01 and folded the statues' stretched lips (Demosthenes' jawOpen: 84 flipped triangles against 31).
+
+Why the lids weigh more in El (`TransferWeights.lids`, five times the other landmarks): a lid is a few faces
+between two landmarks a few millimetres apart, and Ed, sampled from a registration that aligns a sideways eye
+only roughly, pulls it back open. On the goat (eyes that face sideways) the blink left 0.37 / 0.26 of the lid
+gap open with its targets shut to ICT's 0.05 (`landmark_motion.lid_gaps`); five times heavier, 0.15 / 0.12
+(six triangles flip on the left lid's coarse faces). The truth benchmark pays a little: ICT identity 5, cartoon
+at 1/3 of the faces, mean error 0.196 -> 0.200 (the identity's own blink leaves 0.20 of its gap, ICT's 0.05).
 
 Why ES and EI are measured from Ŝ: taken literally, ‖T_i − T_j‖² and ‖T_i − I‖² penalise the right answer
 (the source's own deformation varies from face to face and is not the identity) and shrink every key shape
@@ -42,6 +49,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from .gradients import smoothness_operator, unique_edges
+from .landmark_motion import LID_PAIRS
+from .landmarks import dlib
 from .solver import Factorised
 
 
@@ -55,11 +64,12 @@ class TransferWeights:
     wi: float = 1.0
     wv: float = 0.02
     anchor: float = 1.0
+    lids: float = 5.0  # El's weight on the eight lid points, relative to the other landmarks'
 
     @staticmethod
     def sumner() -> "TransferWeights":
         """Sumner & Popović 2004: the deformation term alone (with the same translation fix)."""
-        return TransferWeights(wl=0.0, ws=0.0, wv=0.0)
+        return TransferWeights(wl=0.0, ws=0.0, wv=0.0, lids=1.0)
 
 
 def far_weights(vertices: np.ndarray, landmarks: np.ndarray) -> np.ndarray:
@@ -202,7 +212,10 @@ class Transfer:
     def __init__(self, g: sp.csr_matrix, faces: np.ndarray, landmark_matrix: sp.spmatrix, targets, length: float,
                  weights: TransferWeights = TransferWeights(), anchor: np.ndarray | None = None):
         n, m = g.shape[1], len(faces)
-        self.landmark_matrix = sp.csr_matrix(landmark_matrix)
+        # each landmark's row scaled by the square root of its weight (the lids' `weights.lids`, the rest 1)
+        self._landmark_scale = np.ones(landmark_matrix.shape[0])
+        self._landmark_scale[[dlib(i) for pair in LID_PAIRS for i in pair]] = np.sqrt(weights.lids)
+        self.landmark_matrix = sp.diags(self._landmark_scale) @ sp.csr_matrix(landmark_matrix)
         self.g, self.targets = g, targets
         metric = sp.diags(np.repeat(targets.weight, 3))
         if weights.ws > 0:
@@ -230,7 +243,8 @@ class Transfer:
         if positions is not None:
             b += self._pos_wv[:, None] * positions
         if self._pos_wl:
-            b += self._pos_wl * (self.landmark_matrix.T @ np.moveaxis(landmark_motion[chunk], 0, 1).reshape(-1, 3 * c))
+            motion = np.moveaxis(landmark_motion[chunk], 0, 1).reshape(-1, 3 * c) * self._landmark_scale[:, None]
+            b += self._pos_wl * (self.landmark_matrix.T @ motion)
         return b
 
     def solve(self, landmark_motion: np.ndarray, batch: int = 8, progress=None) -> np.ndarray:

@@ -210,7 +210,7 @@ def _seamed(v, f):
     cut are copied (the copies carry u + 1), so the skin is one piece in space and two edges in its UVs. The
     face indices do not change (landmark files still name the same faces). (vertices, faces, uv)."""
     centre = v.mean(axis=0)
-    u = np.arctan2(v[:, 0] - centre[0], -(v[:, 2] - centre[2])) / (2 * np.pi) + 0.5  # 0 and 1 meet at the back
+    u = np.arctan2(v[:, 0] - centre[0], v[:, 2] - centre[2]) / (2 * np.pi) + 0.5  # 0 and 1 meet at the back
     across = np.ptp(u[f], axis=1) > 0.5
     low = np.unique(f[across][u[f[across]] < 0.5])
     copy = np.full(len(v), -1)

@@ -185,6 +185,33 @@ def test_bad_landmarks_are_refused_in_one_line(skin, source):
         Options(method="magic")
 
 
+def test_the_lids_close_by_the_sources_fraction_of_their_own_gap(source):
+    """The carried lid motion shuts each lid pair's gap, along the avatar's own gap, by the fraction the
+    source's shuts along its own, for an eye turned to face sideways and squashed; on the source itself the
+    correction changes nothing."""
+    from keyshapes.landmark_motion import LID_PAIRS, carried_motion, part_maps
+    from keyshapes.landmarks import PARTS, dlib
+
+    s, motion = source.landmarks, source.landmark_motion
+    identity = {part: np.eye(3) for part in PARTS}
+    same = carried_motion(part_maps(s, s, identity), motion, s, s)
+    np.testing.assert_allclose(same, motion, atol=1e-12)
+    avatar = s.copy()
+    for part in ("eye_left", "eye_right"):
+        idx = PARTS[part]
+        centre = s[idx].mean(axis=0)
+        turn = Rotation.from_euler("y", 80 if part == "eye_left" else -80, degrees=True).as_matrix()
+        avatar[idx] = centre + ((s[idx] - centre) * [1.3, 0.6, 1.0]) @ turn.T
+    carried = carried_motion(part_maps(s, avatar, identity), motion, s, avatar)
+    for upper, lower in LID_PAIRS:
+        u, lo = dlib(upper), dlib(lower)
+        g_s, g_a = s[u] - s[lo], avatar[u] - avatar[lo]
+        want = (motion[:, u] - motion[:, lo]) @ g_s / (g_s @ g_s)
+        np.testing.assert_allclose((carried[:, u] - carried[:, lo]) @ g_a / (g_a @ g_a), want, atol=1e-9)
+    blink = source.model.index("eyeBlink_L")
+    assert abs(want[blink]) > 0.5  # a blink shuts most of the gap, so the test is not of nothing
+
+
 def test_batched_back_substitution_equals_per_shape_solves(skin, source):
     import scipy.sparse.linalg as spla
 

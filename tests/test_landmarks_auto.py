@@ -64,8 +64,12 @@ def test_picked_goat_gets_key_shapes_and_paper_beats_sumner(source):
     paper, _ = generate(goat, source)
     sumner, _ = generate(goat, source, Options(method="sumner"))
     assert np.isfinite(paper.deltas).all()
-    # a goat's eyes have no slit to close: the lids come down part way, further than Sumner's
-    assert blink_ratio(paper, "eyeBlink_L", "L") < blink_ratio(sumner, "eyeBlink_L", "L") - 0.1
+    # eyes that face sideways shut (measured 0.15 / 0.12 of the lid gap left; 0.41 / 0.34 before the lids'
+    # own gaps were carried and weighed), and each blink leaves the other eye open
+    for side, other in (("L", "R"), ("R", "L")):
+        assert blink_ratio(paper, f"eyeBlink_{side}", side) <= 0.2
+        assert blink_ratio(paper, f"eyeBlink_{side}", other) > 0.9
+        assert blink_ratio(paper, f"eyeBlink_{side}", side) < blink_ratio(sumner, f"eyeBlink_{side}", side) - 0.1
     assert jaw_ratio(paper) > 0.3
 
 
