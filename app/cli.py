@@ -528,7 +528,7 @@ def cmd_landmarks(args) -> int:
 
 
 def _face_focus(path):
-    """Where a VRM's face is (`keyshapes.vrm.head_focus`), for the landmark search; None for other files."""
+    """Where a glTF avatar's face is (`keyshapes.vrm.head_focus`), for the landmark search; None for other files."""
     from keyshapes.gltf_document import Document
     from keyshapes.mesh_io import GLTF_SUFFIXES
     from keyshapes.vrm import head_focus

@@ -49,9 +49,12 @@ def is_vrm(gltf: dict) -> bool:
 
 
 def head_focus(doc) -> tuple | None:
-    """Where a VRM's face is: a sphere (centre `(3,)`, radius) in the scene's metres around its humanoid head
-    bone (VRM 1.0 or 0.x), raised to the face; None for a file with no such bone. A full-body avatar's face is
-    a few pixels of a view of the whole body, too small for a face detector."""
+    """Where a glTF avatar's face is: a sphere (centre `(3,)`, radius) in the scene's metres around its head
+    bone (a VRM's humanoid head, VRM 1.0 or 0.x; else a node named "head" or "...Head", as Mixamo, VRoid and
+    Blender's rigs name it), raised to the face; None for a file with no such bone. A full-body avatar's face
+    is a few pixels of a view of the whole body, too small for a face detector."""
+    import re
+
     from .gltf_document import scene_nodes
 
     gltf = doc.json
@@ -61,10 +64,13 @@ def head_focus(doc) -> tuple | None:
     else:
         node = next((b.get("node") for b in ext.get("VRM", {}).get("humanoid", {}).get("humanBones", [])
                      if b.get("bone") == "head"), None)
+    if node is None:
+        node = next((i for i, n in enumerate(gltf.get("nodes", []))
+                     if re.search(r"(^|[^a-z])head$", str(n.get("name", "")).lower())), None)
     world = dict(scene_nodes(gltf))
     if node not in world:
         return None
-    return world[node][:3, 3] + [0.0, 0.1, 0.0], 0.25  # VRM is in metres with +y up; a head is ~0.25 m tall
+    return world[node][:3, 3] + [0.0, 0.1, 0.0], 0.25  # glTF is in metres with +y up; a head is ~0.25 m tall
 
 
 def _shapes(arkit: str, binds: dict) -> list:

@@ -175,3 +175,22 @@ def test_the_blink_shuts_and_the_jaw_opens_in_the_browser(browser, vroid, charac
     finally:
         page.close()
         server.shutdown()
+
+
+@pytest.mark.parametrize("kind", ["glb", "vrm1", "vrm0"])
+def test_the_skinned_test_avatars_go_from_automatic_landmarks_too(files, kind, tmp_path):
+    """The skinned head with a body (GLB, VRM 1.0, VRM 0.x facing -z): its face framed by the head bone, the
+    points on the skin (none on the eyeballs or teeth), close to the landmarks it was made with, and a rig whose
+    eyes shut and jaw opens."""
+    avatar, given = files[kind]
+    auto, report = tmp_path / "auto.json", tmp_path / "report.json"
+    assert main(["landmarks", "auto", str(avatar), "-o", str(auto)]) == 0
+    model, marks, parts = _landmark_parts(avatar, auto)
+    assert set(parts) == {"Skin"}, parts
+    median, most = _error(model, marks, load_landmarks(given, model.faces, model.n_vertices))
+    assert median < 0.05 and most < 0.15, (median, most)
+    assert main(["keyshapes", str(avatar), "--landmarks", str(auto), "-o", str(tmp_path / f"rig{avatar.suffix}"),
+                 "--report", str(report)]) == 0
+    shapes = json.loads(report.read_text())["shapes"]
+    assert shapes["eyeBlink_L"]["eyelid_gap_ratio"] <= 0.2 and shapes["eyeBlink_R"]["eyelid_gap_ratio"] <= 0.2
+    assert 0.75 <= shapes["jawOpen"]["jaw_open_ratio"] / shapes["jawOpen"]["source_jaw_open_ratio"] <= 1.33
