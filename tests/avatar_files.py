@@ -1,7 +1,8 @@
 """Avatar files of our own making, as people bring them: the ICT head (from the sample data, decimated) split
 into three primitives (skin, eyeballs, teeth) of one skinned mesh, a body of its own, a small humanoid
 skeleton posed away from its bind pose, a texture, an animation, extras and an extension no tool knows; as GLB,
-VRM 1.0 (``VRMC_vrm``) or VRM 0.x (``VRM``)."""
+VRM 1.0 (``VRMC_vrm``) or VRM 0.x (``VRM``). The same skinned file with a head laid out as VRoid Studio exports
+one (`vroid_parts`), and a low-poly game character as an OBJ in UV charts (`game_character`)."""
 
 from __future__ import annotations
 
