@@ -89,6 +89,33 @@ def test_a_vroid_like_head_goes_from_automatic_landmarks_to_a_vrm_with_arkit_sha
     assert np.abs(moved).max() < 1e-6
 
 
+def test_what_rides_on_the_skin_stays_on_it_and_the_eyes_turn_as_one(vroid):
+    """Brows, lashes and eyelines keep their distance to the skin under them as it moves (nothing tears); the
+    eye white, iris and highlight of an eye turn by one rigid motion in its look shapes and not in a blink."""
+    from keyshapes.closest import Surface
+
+    rig = load_model(vroid[3])
+    part = {name: np.flatnonzero(rig.vertex_part == k) for k, name in enumerate(rig.part_names)}
+    named = lambda word: np.concatenate([v for n, v in part.items() if word in n])  # noqa: E731
+    skin_faces = rig.faces[np.isin(rig.faces, named("SKIN")).all(axis=1)]
+    riders = np.concatenate([named("FaceBrow"), named("FaceEyelash"), named("FaceEyeline")])
+    before = np.linalg.norm(Surface(rig.neutral, skin_faces).closest(rig.neutral[riders])[0] - rig.neutral[riders],
+                            axis=1)
+    for name in ("eyeBlinkLeft", "browInnerUp", "browOuterUpRight", "eyeWideLeft"):
+        shape = rig.shape(name)
+        after = np.linalg.norm(Surface(shape, skin_faces).closest(shape[riders])[0] - shape[riders], axis=1)
+        assert np.median(np.abs(after - before)) < 5e-5 and np.abs(after - before).max() < 1e-3, name
+    left_eye = np.concatenate([named(w) for w in ("EyeWhite", "EyeIris", "EyeHighlight")])
+    left_eye = left_eye[rig.neutral[left_eye, 0] > 0]  # the subject's left is +x
+    rest = rig.neutral[left_eye]
+    moved = rig.shape("eyeLookUpLeft")[left_eye]
+    a, b = rest - rest.mean(axis=0), moved - moved.mean(axis=0)
+    u, _, vt = np.linalg.svd(b.T @ a)
+    assert np.abs(a @ (u @ vt).T - b).max() < 1e-6  # one rigid turn for white, iris and highlight
+    assert np.abs(moved - rest).max() > 1e-3  # and a turn it is
+    assert np.abs(rig.deltas[rig.index("eyeBlinkLeft"), left_eye]).max() == 0
+
+
 def test_the_parts_kinds_come_from_geometry_when_the_names_say_nothing(vroid):
     avatar, _, auto, _, report = vroid
     model = load_model(avatar)
