@@ -17,6 +17,7 @@ from .errors import InputError
 from .gradients import deformation_gradients, face_areas, gradient_operator, local_maps, polar_rotation, vertex_normals
 from .landmark_motion import carried_motion, part_maps
 from .parts import face_parts, jaw_motion, part_motion, welded
+from .proxy import carry_matrix, decimated
 from .landmarks import PARTS, Landmarks, dlib
 from .model import BlendshapeModel
 from .quality import shape_report
@@ -42,6 +43,7 @@ class Options:
     pair_distance: float = 5.0  # correspondences farther apart than this many source edge lengths are dropped
     min_edges_per_eye: float = 4.0  # up-sample until an eye is at least this many avatar edges wide
     max_upsample: int = 1  # each level quadruples the faces: one is enough for the landmarks to find a place
+    proxy: int | None = 40_000  # a skin of more vertices is solved on a decimated proxy (`proxy.py`) of half as many
     parts: dict = field(default_factory=dict)  # part name -> one of parts.NAMED_KINDS: overrides the guess
 
     def __post_init__(self):
@@ -185,6 +187,7 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
 
     # Seams joined, then the face's skin only: the other parts (eyeballs, teeth, a hat) move by kind below, and
     # landmarks on what rides on the skin (a brow strip, an eyeline) are carried onto it.
+    say("seams", 0, 1)
     neutral, all_faces, weld = welded(avatar.neutral, avatar.faces, avatar.vertex_part)
     vertex_part = np.zeros(len(neutral), dtype=avatar.vertex_part.dtype)
     vertex_part[weld] = avatar.vertex_part
@@ -206,6 +209,14 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
     aligned_points = sim.apply(points)
     eye = np.linalg.norm(aligned_points[dlib(36)] - aligned_points[dlib(39)]) + np.linalg.norm(
         aligned_points[dlib(42)] - aligned_points[dlib(45)])
+    full = None
+    if options.proxy is not None and len(vertices) > options.proxy:
+        full = vertices, faces
+        say("proxy", 0, 1)
+        vertices, faces = decimated(vertices, faces, options.proxy // 2)
+        say("proxy", 1, 1)
+        marks = landmarks_on(vertices, faces, aligned_points)
+        lap("proxy")
     n_original = len(vertices)
     vertices, faces, levels = upsample(vertices, faces, options, eye / 2)
     if levels:
@@ -234,24 +245,36 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
     everything = sim.apply(neutral)
     kind = found.kind
     aligned = np.zeros((k, len(neutral), 3))
-    aligned[:, used] = solved[:, :n_original]
+    if full is None:
+        aligned[:, used] = solved[:, :n_original]
+    else:
+        carry = carry_matrix(vertices, faces, *full)
+        for i in range(k):  # a shape at a time: no (k, n, 3) array beyond the output
+            aligned[i, used] = carry @ solved[i]
+            say("carry", i + 1, k)
+        lap("carry")
     if not found.skin.all():
         maps = part_maps(source.landmarks, aligned_points, {part: np.eye(3) for part in PARTS})
         eyes = {side: polar_rotation(maps[f"eye_{side}"]).T for side in ("left", "right")}
         aligned = part_motion(everything, all_faces, kind, aligned, source.model.names, aligned_points, eyes,
                               _carried_jaw(source, maps["mouth"], aligned_points))
-    aligned, kind = aligned[:, weld], kind[weld]  # every copy of a seam vertex moves as one
-    deltas = sim.inverse_vectors(aligned)
+    kind = kind[weld]
+    # every copy of a seam vertex moves as one; back into the avatar's frame a shape at a time, in place
+    deltas = aligned if np.array_equal(weld, np.arange(len(weld))) else aligned[:, weld]
+    for d in deltas:
+        d[:] = sim.inverse_vectors(d)
     lap("parts")
     if not np.isfinite(deltas).all():
         raise InputError("the transfer produced non-finite vertices; check the avatar mesh (retarget info)")
 
     rig = avatar.with_shapes(deltas, source.model.names)
+    say("report", 0, 1)
     report = {
         "method": options.method,
         "weights": asdict(options.weights),
         "avatar": {"vertices": avatar.n_vertices, "faces": len(avatar.faces), "face_part_vertices": int(len(used)),
-                   "upsample_levels": levels, "scale_to_source": sim.scale},
+                   "upsample_levels": levels, "scale_to_source": sim.scale,
+                   "proxy_vertices": None if full is None else int(n_original)},
         "unpaired_faces": int((~targets.paired).sum()),
         "faces_across_a_jump": int(targets.jumps.sum()),
         "parts": _part_report(avatar, kind),

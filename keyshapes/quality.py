@@ -52,23 +52,37 @@ class _Flips:
     """Counts the faces a displacement turns over (their normal against the rest normal), looking only at faces
     it could: with edges e1, e2 and their displacements' differences d1, d2 (each at most twice the corners'
     largest displacement δ), ``n'·n ≥ |n|² − |n|(|e1||d2| + |d1||e2| + |d1||d2|)``, so a face with
-    ``2δ(|e1| + |e2|) + 4δ² < |n|`` cannot flip. A key shape moves a few faces; the report then skips the rest."""
+    ``2δ(|e1| + |e2|) + 4δ² < |n|`` cannot flip: below its root δ*_f it is safe. A vertex that moves less than
+    the smallest δ* of its faces flips none of them, so a key shape, which moves a few vertices, is checked on
+    the faces around those alone (a 714k-vertex scan: the faces are tiny, the moving vertices a region)."""
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray):
-        self.v, self.f = vertices, faces
+        self.f0, self.f1, self.f2 = (np.ascontiguousarray(faces[:, k]) for k in range(3))  # rows reduce slowly
         e1, e2 = vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]]
-        self.n = np.cross(e1, e2)
-        self.size = np.linalg.norm(self.n, axis=1)
-        self.reach = np.linalg.norm(e1, axis=1) + np.linalg.norm(e2, axis=1)
+        n = np.cross(e1, e2)
+        # the flip test in single precision (half the memory to gather); only a face turned within 1e-7 of
+        # edge-on could come out otherwise, and one edge-on is no flip worth counting either way
+        self.e1, self.e2, self.n32 = e1.astype(np.float32), e2.astype(np.float32), n.astype(np.float32)
+        size = np.linalg.norm(n, axis=1)
+        reach = np.linalg.norm(e1, axis=1) + np.linalg.norm(e2, axis=1)
+        self.safe = (np.sqrt(4 * reach**2 + 16 * size) - 2 * reach) / 8  # δ*_f, the root of 4δ² + 2δ·reach = |n|
+        self.vertex_safe = np.full(len(vertices), np.inf)
+        for k in range(3):
+            np.minimum.at(self.vertex_safe, faces[:, k], self.safe)
 
     def __call__(self, deltas: np.ndarray, disp: np.ndarray) -> int:
         """Flipped faces under `deltas (n,3)`, whose lengths `disp (n,)` are given."""
-        most = disp[self.f].max(axis=1)
-        could = 2 * most * self.reach + 4 * most**2 >= self.size
-        f = self.f[could]
-        moved = self.v[f] + deltas[f]
-        turned = np.cross(moved[:, 1] - moved[:, 0], moved[:, 2] - moved[:, 0])
-        return int((np.einsum("fi,fi->f", turned, self.n[could]) < 0).sum())
+        hot = disp >= self.vertex_safe
+        if not hot.any():
+            return 0
+        near = np.flatnonzero(hot[self.f0] | hot[self.f1] | hot[self.f2])
+        a, b, c = self.f0[near], self.f1[near], self.f2[near]
+        keep = np.maximum(np.maximum(disp[a], disp[b]), disp[c]) >= self.safe[near]
+        near, a, b, c = near[keep], a[keep], b[keep], c[keep]
+        single = deltas.astype(np.float32)
+        d0 = single[a]
+        turned = np.cross(self.e1[near] + single[b] - d0, self.e2[near] + single[c] - d0)
+        return int((np.einsum("fi,fi->f", turned, self.n32[near]) < 0).sum())
 
 
 def shape_report(rig: BlendshapeModel, source: BlendshapeModel) -> dict:

@@ -261,6 +261,31 @@ def test_paper_method_beats_sumner_against_ground_truth(truth_results, warp, bou
     assert paper["blink"] <= 0.2 and 0.75 <= paper["jaw"] <= 1.33, paper
 
 
+def test_a_big_avatar_is_solved_on_a_proxy_as_well_as_in_full(ict, source):
+    """A held-out person's skin subdivided once (44.8k vertices, above `Options.proxy`): the answer carried back
+    from a 20k-vertex proxy scores within 10 % of the full-resolution solve against the truth (the subdivided
+    expressions, exact), and the progress line names the proxy's stages."""
+    import trimesh
+
+    from app.data import ict_dir
+    from keyshapes.groundtruth import identity_skin, relative_errors
+    from keyshapes.pipeline import landmarks_on
+
+    skin = identity_skin(ict, ict_dir(), 2)
+    flat = np.moveaxis(skin.deltas, 0, 1).reshape(skin.n_vertices, -1)
+    v, f, attributes = trimesh.remesh.subdivide(skin.neutral, skin.faces, vertex_attributes={"d": flat})
+    truth = np.moveaxis(attributes["d"].reshape(len(v), -1, 3), 1, 0)
+    avatar = BlendshapeModel(v, f, landmarks=landmarks_on(v, f, skin.landmark_positions()))
+    movers = np.abs(truth).max(axis=(1, 2)) >= 1e-6
+    stages = set()
+    proxy, report = generate(avatar, source, progress=lambda stage, done, total: stages.add(stage))
+    full, _ = generate(avatar, source, Options(proxy=None))
+    assert 15_000 < report["avatar"]["proxy_vertices"] < 25_000 and {"carry", "transfer"} <= stages
+    e_proxy = relative_errors(proxy.deltas, truth)[movers].mean()
+    e_full = relative_errors(full.deltas, truth)[movers].mean()
+    assert e_proxy <= 1.1 * e_full, (e_proxy, e_full)
+
+
 def test_remeshing_leaves_the_answer_where_it_was(ict, source):
     """The cartoon of ICT identity 2 at full resolution and at 1/3 of its faces: at the coarse vertices, the coarse
     answer is as good as the full-resolution one sampled there (measured: 0.2035 both; the plain means over
