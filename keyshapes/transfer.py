@@ -3,7 +3,7 @@
 Unknown: the displacement Δ `(n,3)` of the avatar's vertices for one key shape. Energy (eq. 19 plus ES):
 
     wd·Ed   Σ_f a_f ‖Ŝ_f P_f − T_f‖²      the source's deformation on each avatar face (eq. 15)
-  + wl·El   Σ_i ‖M_k u_i − ũ_i‖²          the landmark motion carried into the parts (eqs. 16-18), lids heavier
+  + wl·El   Σ_i ‖M_k u_i − ũ_i‖²          landmark motion carried into the parts (eqs. 16-18), lids heavier
   + wv·Ev   Σ_v a_v ‖J_v d_v − Δ_v‖²      every vertex as a weak landmark (the paper method only, see below)
   + ws·ES   Σ_adj ‖(T_i − Ŝ_i) − (T_j − Ŝ_j)‖²   smoothness of the departure from the transferred gradients (eq. 10)
   + wi·EI   Σ_unpaired a_f ‖T_f − P_f‖²   faces no correspondence reaches keep their shape (eq. 11)
