@@ -505,6 +505,7 @@ def cmd_track(args) -> int:
 def cmd_landmarks(args) -> int:
     from keyshapes.landmarks import save_landmarks
     from keyshapes.model_io import load_model
+    from keyshapes.vrm import head_focus
     from render.context import headless_context
     from render.images import save_png
 
@@ -515,7 +516,7 @@ def cmd_landmarks(args) -> int:
         return _pick(args, avatar)
     if args.output is None:
         raise InputError("name the landmark file to write with -o landmarks.json")
-    found = find_landmarks(headless_context(), avatar, focus=_face_focus(args.avatar))
+    found = find_landmarks(headless_context(), avatar, focus=head_focus(args.avatar))
     save_landmarks(args.output, found.landmarks)
     if args.preview:
         save_png(args.preview, found.image)
@@ -527,17 +528,9 @@ def cmd_landmarks(args) -> int:
     return 0
 
 
-def _face_focus(path):
-    """Where a glTF avatar's face is (`keyshapes.vrm.head_focus`), for the landmark search; None for other files."""
-    from keyshapes.gltf_document import Document
-    from keyshapes.mesh_io import GLTF_SUFFIXES
-    from keyshapes.vrm import head_focus
-
-    return head_focus(Document.load(path)) if Path(path).suffix.lower() in GLTF_SUFFIXES else None
-
-
 def _pick(args, avatar) -> int:
     from keyshapes.landmarks import load_landmarks
+    from keyshapes.vrm import head_focus
     from render.context import headless_context
 
     from .landmarks_auto import find_landmarks
@@ -550,7 +543,7 @@ def _pick(args, avatar) -> int:
         start = load_landmarks(args.start, avatar.faces, avatar.n_vertices)
     else:
         try:
-            start = find_landmarks(ctx, avatar, focus=_face_focus(args.avatar)).landmarks
+            start = find_landmarks(ctx, avatar, focus=head_focus(args.avatar)).landmarks
             print("starting from the automatic landmarks")
         except InputError:
             start = None

@@ -18,8 +18,8 @@ from keyshapes.errors import InputError
 from keyshapes.landmarks import NAMES, Landmarks, dlib
 from keyshapes.model import BlendshapeModel
 from keyshapes.closest import barycentric
-from keyshapes.gradients import vertex_components
-from keyshapes.parts import face_parts, welded
+from keyshapes.gradients import boundary_edges
+from keyshapes.parts import face_parts, welded, welded_model
 from render.camera import Intrinsics, look_at_model
 from render.renderer import Renderer
 
@@ -104,11 +104,12 @@ def find_landmarks(ctx, avatar: BlendshapeModel, detector=None, size: int = 640,
         raise InputError("the face was found in a small view but not in the full one; place the landmarks with "
                          "'retarget landmarks pick AVATAR'")
     points = separate(detector.landmarks(gray, found[0])[17:])
-    marks, confidence = cast_to_mesh(centred, points, k, r, t, found[1])
+    weld = welded(avatar.neutral, avatar.faces)[2]  # openings' rims are where the welded mesh has them
+    marks, confidence = cast_to_mesh(centred, points, k, r, t, found[1], weld=weld)
     face, skin = face_surface(avatar, marks)
     if not face.all():  # the eyes, teeth and hair were drawn for the detector; the landmarks go on the face
-        marks, confidence = cast_to_mesh(centred, points, k, r, t, found[1], face)
-    marks = lids_on_margins(avatar.neutral, avatar.faces, skin, marks)
+        marks, confidence = cast_to_mesh(centred, points, k, r, t, found[1], face, weld)
+    marks = lids_on_margins(avatar.neutral, avatar.faces, skin, marks, weld)
     for p in detector.landmarks(gray, found[0]):
         cv2.circle(image, (int(p[0]), int(p[1])), 2, (60, 230, 90), -1, cv2.LINE_AA)
     warnings = contour_warnings(marks.positions(centred.neutral, centred.faces))
@@ -132,25 +133,24 @@ def separate(points: np.ndarray, min_px: float = 1.0) -> np.ndarray:
 OFF_CURVE = 0.3  # a contour point farther than this many contour widths from its neighbours' midpoint is suspect
 
 
-def _on_margin(cam: np.ndarray, faces: np.ndarray, kept: np.ndarray, dirs: np.ndarray, depth: np.ndarray,
-               near: np.ndarray, near_face: np.ndarray, samples: int = 8) -> tuple[np.ndarray, np.ndarray]:
+def _on_margin(cam: np.ndarray, faces: np.ndarray, kept: np.ndarray, weld: np.ndarray, dirs: np.ndarray,
+               depth: np.ndarray, near: np.ndarray, near_face: np.ndarray,
+               samples: int = 8) -> tuple[np.ndarray, np.ndarray]:
     """Points `(k,3)` and faces `(k,)` on the margin of an opening (the surface's boundary edges, camera space
     `cam`) nearest to the rays `dirs (k,3)`, among margin points no farther from where each ray crosses its
     opening's `depth` than twice the surface point `near` is; where no margin is that close, `near`, `near_face`.
-    A lid seen through its slit is the slit's edge, not the nearest lid surface, which can be the lid's front."""
-    f = welded(cam, faces)[2][faces[kept]]  # a UV seam is no margin
-    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-    owner = np.tile(kept, 3)
-    _, first, count = np.unique(edges[:, 0] * (len(cam) + 1) + edges[:, 1], return_index=True, return_counts=True)
-    border = first[count == 1]
+    `weld` `(n,)`: each vertex's welded one (`welded`), so a UV seam is no margin. A lid seen through its slit
+    is the slit's edge, not the nearest lid surface, which can be the lid's front."""
+    f = weld[faces[kept]]
+    border, owner = boundary_edges(f)
     if not len(border):
         return near, near_face
     t = (np.arange(samples) + 0.5) / samples
     position = np.zeros_like(cam)
     position[f.ravel()] = cam[faces[kept].ravel()]
-    a, b = position[edges[border, 0]], position[edges[border, 1]]
+    a, b = position[border[:, 0]], position[border[:, 1]]
     pts = (a[:, None] * (1 - t)[None, :, None] + b[:, None] * t[None, :, None]).reshape(-1, 3)
-    own = np.repeat(owner[border], samples)
+    own = np.repeat(kept[owner], samples)
     out_p, out_f = near.copy(), near_face.copy()
     for i, (d, z) in enumerate(zip(dirs, depth)):
         u = d / np.linalg.norm(d)
@@ -190,36 +190,36 @@ def face_surface(avatar: BlendshapeModel, marks: Landmarks) -> tuple[np.ndarray,
     that ride on it and are smaller than the head (brows, lashes, an eyeline, a moustache), not an eyeball, an
     iris, a tooth, a tongue, the hair or a hat (`keyshapes.parts.face_parts`, the pieces welded at seams); and
     the skin's faces alone `(m,)` bool."""
-    vertices, faces, weld = welded(avatar.neutral, avatar.faces, avatar.vertex_part)
-    part = np.zeros(len(vertices), dtype=avatar.vertex_part.dtype)
-    part[weld] = avatar.vertex_part
+    vertices, faces, _, part = welded_model(avatar)
     found = face_parts(vertices, faces, marks, avatar.part_names, part, refuse=False)
     head = np.linalg.norm(np.ptp(vertices[found.skin], axis=0))
-    label = vertex_components(faces, len(vertices))
     ok = found.skin.copy()
-    for c in np.unique(label[found.kind == "follow"]):
-        idx = label == c
+    for c in np.unique(found.piece[found.kind == "follow"]):
+        idx = found.piece == c
         ok[idx] = np.linalg.norm(np.ptp(vertices[idx], axis=0)) < 0.5 * head
     return ok[faces].all(axis=1), found.skin[faces].all(axis=1)
 
 
-def lids_on_margins(vertices: np.ndarray, faces: np.ndarray, skin: np.ndarray, marks: Landmarks) -> Landmarks:
+def lids_on_margins(vertices: np.ndarray, faces: np.ndarray, skin: np.ndarray, marks: Landmarks,
+                    weld: np.ndarray) -> Landmarks:
     """`marks` with each eye's six points on the margin of its opening where the skin (faces `skin`, bool
-    `(m,)`) has one (an avatar with separate eyeballs has a hole at each eye): the corners at the opening's
-    points nearest them, each lid point on its own lid's arc at its place between the corners. A detector
-    places a lid by shading, which an untextured low-poly lid gives little of (the game character's lower lids
-    came out mid-eye); the margin is where the lid is. Eyes with no opening near them keep their points."""
+    `(m,)`; `weld` `(n,)`: each vertex's welded one) has one (an avatar with separate eyeballs has a hole at
+    each eye): the corners at the opening's points nearest them, each lid point on its own lid's arc at its
+    place between the corners. A detector places a lid by shading, which an untextured low-poly lid gives little
+    of (the game character's lower lids came out mid-eye); the margin is where the lid is. Eyes with no opening
+    near them keep their points."""
     from keyshapes.parts import face_frame
 
-    v, f, _ = welded(vertices, faces)
-    f_skin = f[skin]
-    loops = _boundary_loops(f_skin)
+    v = vertices[np.unique(weld, return_index=True)[1]]
+    f_skin = weld[faces[skin]]
+    border, by = boundary_edges(f_skin)
+    loops = _boundary_loops(border)
     if not loops:
         return marks
     points = marks.positions(vertices, faces)
     up = face_frame(points)[1]
     out = Landmarks(marks.face.copy(), marks.bary.copy(), marks.vertex.copy())
-    owner = _edge_owner(f_skin, np.flatnonzero(skin))
+    owner = {(int(i), int(j)): int(k) for (i, j), k in zip(border, np.flatnonzero(skin)[by])}
     for eye in (np.arange(36, 42), np.arange(42, 48)):
         idx = eye - 17
         e = points[idx]
@@ -269,21 +269,9 @@ def _at_fraction(arc: np.ndarray, ids: np.ndarray, s: float, origin: np.ndarray,
     return arc[i], (ids[i], ids[j])
 
 
-def _edge_owner(f: np.ndarray, face_index: np.ndarray) -> dict:
-    """{(i, j) with i < j: the face (index `face_index`) that owns that edge} for faces `f` (last owner wins)."""
-    out = {}
-    for k, tri in zip(face_index, f):
-        for a, b in ((tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0])):
-            out[(min(a, b), max(a, b))] = int(k)
-    return out
-
-
-def _boundary_loops(f: np.ndarray) -> list:
-    """The closed loops of boundary edges (edges of one face) of a triangle mesh, each as its vertex ids in
-    order; loops that branch (non-manifold rims) are left out."""
-    edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
-    uniq, count = np.unique(edges, axis=0, return_counts=True)
-    border = uniq[count == 1]
+def _boundary_loops(border: np.ndarray) -> list:
+    """The closed loops of a mesh's boundary edges `(b,2)` (`boundary_edges`), each as its vertex ids in order;
+    loops that branch (non-manifold rims) are left out."""
     nxt = {}
     for a, b in border:
         nxt.setdefault(int(a), []).append(int(b))
@@ -315,9 +303,11 @@ def _boundary_loops(f: np.ndarray) -> list:
 
 
 def cast_to_mesh(model: BlendshapeModel, points: np.ndarray, k: Intrinsics, r: np.ndarray, t: np.ndarray,
-                 score: float, on: np.ndarray | None = None) -> tuple[Landmarks, np.ndarray]:
+                 score: float, on: np.ndarray | None = None, weld: np.ndarray | None = None) \
+        -> tuple[Landmarks, np.ndarray]:
     """Rays through the pixels `points (51,2)` onto the mesh posed at (r, t), or onto its faces `on` (bool
-    `(m,)`) alone: surface landmarks and confidences.
+    `(m,)`) alone: surface landmarks and confidences. `weld`: each vertex's welded one (`welded`; made here if
+    not given).
 
     Confidence falls with the detector's doubt (its score), with grazing surfaces (a point near the silhouette
     moves far on the mesh for a pixel of error) and to 0 for rays that miss.
@@ -367,7 +357,8 @@ def cast_to_mesh(model: BlendshapeModel, points: np.ndarray, k: Intrinsics, r: n
         p[gap] = near["points"].numpy()
         face[gap] = kept[near["primitive_ids"].numpy().astype(np.int64)]
     if margin.any():
-        p[margin], face[margin] = _on_margin(cam, model.faces, kept, dirs[margin], depth[margin], p[margin],
+        weld = welded(model.neutral, model.faces)[2] if weld is None else weld
+        p[margin], face[margin] = _on_margin(cam, model.faces, kept, weld, dirs[margin], depth[margin], p[margin],
                                              face[margin])
     bary = barycentric(p, cam[model.faces[face]])
     confidence = np.clip(facing, 0, 1) * (1 / (1 + np.exp(-2 * score)))

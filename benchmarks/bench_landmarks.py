@@ -54,10 +54,10 @@ from pathlib import Path  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from avatar_files import build, game_character, vroid_parts  # noqa: E402
-from app.cli import _face_focus  # noqa: E402
 from keyshapes.landmarks import load_landmarks  # noqa: E402
 from keyshapes.model_io import load_model  # noqa: E402
-from keyshapes.parts import face_parts, welded  # noqa: E402
+from keyshapes.parts import face_parts, welded_model  # noqa: E402
+from keyshapes.vrm import head_focus  # noqa: E402
 
 with tempfile.TemporaryDirectory() as folder:
     vroid, vroid_truth = build(model, Path(folder), "vrm1", vroid_parts(model), "vroid")
@@ -65,7 +65,7 @@ with tempfile.TemporaryDirectory() as folder:
     for name, path in (("VRoid-like VRM 1.0", vroid), ("low-poly game character", character)):
         avatar = load_model(path)
         t = time.perf_counter()
-        found = find_landmarks(ctx, avatar, focus=_face_focus(path))
+        found = find_landmarks(ctx, avatar, focus=head_focus(path))
         seconds = time.perf_counter() - t
         if path == vroid:
             true = load_landmarks(vroid_truth, avatar.faces, avatar.n_vertices).positions(avatar.neutral, avatar.faces)
@@ -73,9 +73,7 @@ with tempfile.TemporaryDirectory() as folder:
             true = points
         got = found.landmarks.positions(avatar.neutral, avatar.faces)
         err = np.linalg.norm(got - true, axis=1) / np.linalg.norm(true[dlib(36)] - true[dlib(45)])
-        vertices, faces, weld = welded(avatar.neutral, avatar.faces, avatar.vertex_part)
-        part = np.zeros(len(vertices), dtype=avatar.vertex_part.dtype)
-        part[weld] = avatar.vertex_part
+        vertices, faces, _, part = welded_model(avatar)
         kind = face_parts(vertices, faces, found.landmarks, avatar.part_names, part, refuse=False).kind
         off = int(np.isin(kind[faces[found.landmarks.face, 0]].astype(str), ["eye_left", "eye_right", "jaw"]).sum()
                   + (kind[faces[found.landmarks.face, 0]] == "still").sum())

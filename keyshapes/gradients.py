@@ -91,6 +91,17 @@ def unique_edges(faces: np.ndarray) -> np.ndarray:
     return np.stack([key // n, key % n], axis=1)
 
 
+def boundary_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The edges `(b,2)` (smaller index first) that only one face uses, the rims of a mesh's openings, and the
+    index `(b,)` of that face."""
+    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    n = int(edges.max()) + 1 if len(edges) else 1
+    _, first, count = np.unique(edges[:, 0].astype(np.int64) * n + edges[:, 1], return_index=True,
+                                return_counts=True)
+    once = first[count == 1]
+    return edges[once], np.tile(np.arange(len(faces)), 3)[once]
+
+
 def vertex_components(faces: np.ndarray, n: int) -> np.ndarray:
     """Connected-component label `(n,)` of every vertex (an unreferenced vertex is a component of its own)."""
     from scipy.sparse.csgraph import connected_components

@@ -45,7 +45,7 @@ HINTS = [
     ("teeth", re.compile(r"teeth|tooth|tongue|gum|jaw|mouth")),
     ("follow", re.compile(r"hair|skin|face|head")),
 ]
-NAMED_KINDS = ("eye", "teeth", "follow", "still")  # what a user may call a part (`part_kinds`' `named`)
+NAMED_KINDS = ("eye", "teeth", "follow", "still")  # what a user may call a part (`piece_kinds`' `named`)
 TOUCH = 0.3  # eye widths: a piece this close to the skin follows it
 WELD = 1e-6  # of the avatar's size: copies of a vertex an exporter wrote at one position
 SPHERE = 0.05  # most of an eyeball's vertices lie within this fraction of its radius from the fitted sphere
@@ -75,6 +75,15 @@ def welded(vertices: np.ndarray, faces: np.ndarray, part: np.ndarray | None = No
     return vertices[keep], index[faces], index
 
 
+def welded_model(model) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """`model` (a `BlendshapeModel`) `welded` within its parts: vertices `(u,3)`, faces `(m,3)`, the index `(n,)`
+    of every original vertex's welded one, and each welded vertex's part `(u,)`."""
+    vertices, faces, index = welded(model.neutral, model.faces, model.vertex_part)
+    part = np.zeros(len(vertices), dtype=model.vertex_part.dtype)
+    part[index] = model.vertex_part
+    return vertices, faces, index, part
+
+
 def face_frame(points: np.ndarray) -> np.ndarray:
     """Rows x (the subject's left), y (up), z (forward) of the face from its 51 landmarks."""
     x = points[PARTS["eye_left"]].mean(axis=0) - points[PARTS["eye_right"]].mean(axis=0)
@@ -85,16 +94,15 @@ def face_frame(points: np.ndarray) -> np.ndarray:
     return np.stack([x, y, np.cross(x, y)])
 
 
-def piece_kinds(vertices: np.ndarray, faces: np.ndarray, skin: np.ndarray, points: np.ndarray,
-                part_names: list, vertex_part: np.ndarray, named: dict | None = None) -> tuple[np.ndarray, dict]:
-    """Each connected piece's kind: the piece label `(n,)` of every vertex and ``{label: kind}`` for the pieces
+def piece_kinds(vertices: np.ndarray, faces: np.ndarray, label: np.ndarray, skin: np.ndarray, points: np.ndarray,
+                part_names: list, vertex_part: np.ndarray, named: dict | None = None) -> dict:
+    """Each connected piece's kind, ``{label: kind}`` for the pieces (`label` `(n,)`, `gradients.vertex_components`)
     off the skin (bool `(n,)`), kind one of "eye_left", "eye_right", "teeth", "follow", "still", by the piece's
     part name (`named` maps part names to one of `NAMED_KINDS` and overrides the name's hint), else by where it
     sits near the 51 landmark `points`."""
-    label = vertex_components(faces, len(vertices))
     kinds = {}
     if skin.all():
-        return label, kinds
+        return kinds
     eyes = {side: points[PARTS[f"eye_{side}"]] for side in ("left", "right")}
     eye_width = np.mean([np.linalg.norm(e[0] - e[3]) for e in eyes.values()])
     frame, mouth = face_frame(points), points[PARTS["mouth"]]
@@ -135,7 +143,7 @@ def piece_kinds(vertices: np.ndarray, faces: np.ndarray, skin: np.ndarray, point
         on = [s for b, (s, centre, radius) in balls.items() if kinds[b].startswith("eye") and
               np.linalg.norm(vertices[idx] - centre, axis=1).max() <= ON_EYE * radius]
         kinds[c] = f"eye_{on[0]}" if on else "follow" if gap < TOUCH * eye_width else "still"
-    return label, kinds
+    return kinds
 
 
 def _sphere(points: np.ndarray) -> tuple[np.ndarray, float] | None:
@@ -153,17 +161,10 @@ def _sphere(points: np.ndarray) -> tuple[np.ndarray, float] | None:
     return (centre, radius) if (np.abs(r - radius) <= SPHERE * radius).mean() >= 0.6 else None
 
 
-def part_kinds(vertices: np.ndarray, faces: np.ndarray, skin: np.ndarray, points: np.ndarray,
-               part_names: list, vertex_part: np.ndarray, named: dict | None = None) -> np.ndarray:
-    """The kind ("skin", "eye_left", "eye_right", "jaw", "follow" or "still") of every vertex `(n,)`: "skin" on
-    the vertices `skin` (bool `(n,)`), and for each other piece its `piece_kinds`, the teeth split into those
-    that move with the jaw and those that stay with the skull."""
-    return _vertex_kinds(vertices, skin, points, *piece_kinds(vertices, faces, skin, points, part_names, vertex_part,
-                                                              named))
-
-
 def _vertex_kinds(vertices: np.ndarray, skin: np.ndarray, points: np.ndarray, label: np.ndarray,
                   kinds: dict) -> np.ndarray:
+    """The kind ("skin", "eye_left", "eye_right", "jaw", "follow" or "still") of every vertex `(n,)` from the
+    pieces' `piece_kinds`, the teeth split into those that move with the jaw and those that stay with the skull."""
     kind = np.full(len(vertices), "still", dtype=object)
     kind[skin] = "skin"
     mouth_pieces = []
@@ -191,9 +192,11 @@ def _vertex_kinds(vertices: np.ndarray, skin: np.ndarray, points: np.ndarray, la
 
 @dataclass
 class FaceParts:
-    """What `face_parts` finds: every vertex's kind `(n,)` and the landmarks carried onto the skin."""
+    """What `face_parts` finds: every vertex's kind `(n,)` and connected piece `(n,)`, and the landmarks carried
+    onto the skin."""
 
     kind: np.ndarray
+    piece: np.ndarray
     landmarks: Landmarks
 
     @property
@@ -208,7 +211,7 @@ WHY = {"eye_left": "an eyeball, which turns rigidly", "eye_right": "an eyeball, 
 
 def face_parts(vertices: np.ndarray, faces: np.ndarray, landmarks: Landmarks, part_names: list,
                vertex_part: np.ndarray, named: dict | None = None, refuse: bool = True) -> FaceParts:
-    """The skin (the piece with most of the landmarks), every vertex's kind (`part_kinds`) and the landmarks on
+    """The skin (the piece with most of the landmarks), every vertex's kind (`piece_kinds`) and the landmarks on
     the skin: those on a piece that follows it (a brow strip, an eyeline, a moustache) carried to the closest skin
     point. Welded meshes (`welded`) in, `(n,3)` and `(m,3)`. With `refuse`, landmarks on any other piece (an
     eyeball, a tooth, a hat far from the face) are one line naming them; without, they stay where they are."""
@@ -217,12 +220,12 @@ def face_parts(vertices: np.ndarray, faces: np.ndarray, landmarks: Landmarks, pa
     values, counts = np.unique(on, return_counts=True)
     skin = label == values[np.argmax(counts)]
     points = landmarks.positions(vertices, faces)
-    piece, kinds = piece_kinds(vertices, faces, skin, points, part_names, vertex_part, named)
-    kind = _vertex_kinds(vertices, skin, points, piece, kinds)
+    kinds = piece_kinds(vertices, faces, label, skin, points, part_names, vertex_part, named)
+    kind = _vertex_kinds(vertices, skin, points, label, kinds)
     off = ~skin[faces[landmarks.face, 0]]
     bad = {}
     for i in np.flatnonzero(off):
-        k = kinds[piece[faces[landmarks.face[i], 0]]]
+        k = kinds[label[faces[landmarks.face[i], 0]]]
         if k != "follow":
             name = part_names[vertex_part[faces[landmarks.face[i], 0]]]
             bad.setdefault((name, WHY[k]), []).append(NAMES[i])
@@ -233,7 +236,7 @@ def face_parts(vertices: np.ndarray, faces: np.ndarray, landmarks: Landmarks, pa
                          f"{', ...' if len(which) > 3 else ''}) lie on the part {name!r}, {why}"
                          f"{f', and {more} more on other such parts' if more else ''}; put them on the face's skin "
                          "or on what rides on it (retarget landmarks pick AVATAR --from FILE)")
-    carried = off & np.array([kinds.get(piece[faces[f, 0]]) == "follow" for f in landmarks.face])
+    carried = off & np.array([kinds.get(label[faces[f, 0]]) == "follow" for f in landmarks.face])
     marks = Landmarks(landmarks.face.copy(), landmarks.bary.copy(), landmarks.vertex.copy())
     if carried.any():
         skin_faces = np.flatnonzero(skin[faces].all(axis=1))
@@ -241,7 +244,7 @@ def face_parts(vertices: np.ndarray, faces: np.ndarray, landmarks: Landmarks, pa
         marks.face[carried] = skin_faces[f]
         marks.bary[carried] = barycentric(q, vertices[faces[skin_faces[f]]])
         marks.vertex[carried] = -1
-    return FaceParts(kind, marks)
+    return FaceParts(kind, label, marks)
 
 
 def _bite_plane(centres: np.ndarray, lip_line: np.ndarray, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -350,7 +353,7 @@ def _chin(vertices: np.ndarray, skin: np.ndarray, points: np.ndarray) -> np.ndar
 
 
 def jaw_motion(model) -> tuple[np.ndarray, np.ndarray] | None:
-    """The rigid motion of `model`'s own jaw (its lower teeth, gums and tongue, found as in `part_kinds`) in each
+    """The rigid motion of `model`'s own jaw (its lower teeth, gums and tongue, found as in `face_parts`) in each
     key shape, ``x -> R x + t``: rotations `(k,3,3)`, translations `(k,3)`; None if it has none. ICT's jawOpen
     turns it 29°."""
     kind = face_parts(model.neutral, model.faces, model.landmarks, model.part_names, model.vertex_part).kind

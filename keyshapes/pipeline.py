@@ -16,7 +16,7 @@ from .correspondence import correspondences, vertex_samples
 from .errors import InputError
 from .gradients import deformation_gradients, face_areas, gradient_operator, local_maps, polar_rotation, vertex_normals
 from .landmark_motion import carried_motion, part_maps
-from .parts import face_parts, jaw_motion, part_motion, welded
+from .parts import face_parts, jaw_motion, part_motion, welded_model
 from .proxy import carry_matrix, decimated
 from .landmarks import PARTS, Landmarks, dlib
 from .model import BlendshapeModel
@@ -171,7 +171,7 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
     def lap(stage):
         nonlocal clock
         now = time.perf_counter()
-        timings[stage] = round(now - clock, 4)
+        timings[stage] = round(timings.get(stage, 0.0) + now - clock, 4)
         clock = now
 
     if not isinstance(source, Source):
@@ -188,9 +188,7 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
     # Seams joined, then the face's skin only: the other parts (eyeballs, teeth, a hat) move by kind below, and
     # landmarks on what rides on the skin (a brow strip, an eyeline) are carried onto it.
     say("seams", 0, 1)
-    neutral, all_faces, weld = welded(avatar.neutral, avatar.faces, avatar.vertex_part)
-    vertex_part = np.zeros(len(neutral), dtype=avatar.vertex_part.dtype)
-    vertex_part[weld] = avatar.vertex_part
+    neutral, all_faces, weld, vertex_part = welded_model(avatar)
     given = Landmarks(avatar.landmarks.face, avatar.landmarks.bary, -np.ones(len(avatar.landmarks.face), int))
     found = face_parts(neutral, all_faces, given, avatar.part_names, vertex_part, options.parts)
     comp_faces = np.flatnonzero(found.skin[all_faces].all(axis=1))
@@ -211,6 +209,7 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
         aligned_points[dlib(42)] - aligned_points[dlib(45)])
     full = None
     if options.proxy is not None and len(vertices) > options.proxy:
+        lap("align")
         full = vertices, faces
         say("proxy", 0, 1)
         vertices, faces = decimated(vertices, faces, options.proxy // 2)

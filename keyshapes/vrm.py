@@ -48,16 +48,21 @@ def is_vrm(gltf: dict) -> bool:
     return bool({"VRMC_vrm", "VRM"} & set(gltf.get("extensions", {})))
 
 
-def head_focus(doc) -> tuple | None:
-    """Where a glTF avatar's face is: a sphere (centre `(3,)`, radius) in the scene's metres around its head
-    bone (a VRM's humanoid head, VRM 1.0 or 0.x; else a node named "head" or "...Head", as Mixamo, VRoid and
-    Blender's rigs name it), raised to the face; None for a file with no such bone. A full-body avatar's face
-    is a few pixels of a view of the whole body, too small for a face detector."""
+def head_focus(path) -> tuple | None:
+    """Where the face of the avatar file `path` is: a sphere (centre `(3,)`, radius) in the scene's metres
+    around its head bone (a VRM's humanoid head, VRM 1.0 or 0.x; else a node named "head" or "...Head", as
+    Mixamo, VRoid and Blender's rigs name it), raised to the face; None for a file that is not glTF or has no
+    such bone. A full-body avatar's face is a few pixels of a view of the whole body, too small for a face
+    detector."""
     import re
+    from pathlib import Path
 
-    from .gltf_document import scene_nodes
+    from .gltf_document import Document, scene_nodes
+    from .mesh_io import GLTF_SUFFIXES
 
-    gltf = doc.json
+    if Path(path).suffix.lower() not in GLTF_SUFFIXES:
+        return None
+    gltf = Document.load(path).json
     ext = gltf.get("extensions", {})
     if "VRMC_vrm" in ext:
         node = ext["VRMC_vrm"].get("humanoid", {}).get("humanBones", {}).get("head", {}).get("node")

@@ -63,8 +63,7 @@ def vroid_parts(ict):
     from keyshapes.gradients import vertex_normals
     from keyshapes.landmarks import dlib
 
-    (_, skin_v, skin_f), (_, eyes_v, eyes_f), (_, teeth_v, teeth_f) = head_parts(ict)[0]
-    marks = head_parts(ict)[1]
+    ((_, skin_v, skin_f), (_, eyes_v, eyes_f), (_, teeth_v, teeth_f)), marks = head_parts(ict)
     points = marks.positions(skin_v, skin_f)
     normals = vertex_normals(skin_v, skin_f)
     chain = lambda *ids: points[[dlib(i) for i in ids]]  # noqa: E731
@@ -92,7 +91,6 @@ def vroid_parts(ict):
         used, f = np.unique(faces, return_inverse=True)
         v, f = eyes_v[used], f.reshape(-1, 3)
         centre = v.mean(axis=0)
-        radius = np.median(np.linalg.norm(v - centre, axis=1))
         whites.append((v, f))
         for out, direction, angle, scale in ((irises, (0, 0, 1), 24, 1.012), (highlights, (0.3, 0.35, 1), 7, 1.03)):
             direction = np.asarray(direction) / np.linalg.norm(direction)
@@ -100,7 +98,6 @@ def vroid_parts(ict):
                 np.cos(np.radians(angle))
             cap_used, cap_f = np.unique(f[inside[f].all(axis=1)], return_inverse=True)
             out.append((centre + scale * (v[cap_used] - centre), cap_f.reshape(-1, 3)))
-        del radius
     tongue_keep = np.isin(ict.vertex_part[ict.faces[:, 0]], [ict.part_names.index("gums_and_tongue")])
     tongue, _ = ict.restricted(np.flatnonzero(tongue_keep))
     # hair: the top and back of the head, an eighth bigger, hanging to the shoulders behind the neck
@@ -111,10 +108,9 @@ def vroid_parts(ict):
     hair_v = centre + 1.12 * rel[used] + [0, 0.01, -0.01]
     hair_v[:, 1] -= 0.25 * np.clip(-(hair_v[:, 2] - centre[2]) / 0.1, 0, 1) * (hair_v[:, 1] < centre[1])
     hair = (hair_v, f.reshape(-1, 3))
-    skin = _seamed(skin_v, skin_f)
     mtoon = {"mtoon": True}
     dark = {"mtoon": True, "colour": (0.15, 0.1, 0.08, 1)}
-    parts = [("N00_000_00_Face_00_SKIN (Instance)", skin[0], skin_f if skin[1] is None else skin[1], skin[2], mtoon)]
+    parts = [("N00_000_00_Face_00_SKIN (Instance)", *_seamed(skin_v, skin_f), mtoon)]
     for name, pieces, extra in (("N00_000_00_FaceBrow_00_FACE (Instance)", brows, dark),
                                 ("N00_000_00_FaceEyelash_00_FACE (Instance)", lashes, dark),
                                 ("N00_000_00_FaceEyeline_00_FACE (Instance)", lines, dark),

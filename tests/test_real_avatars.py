@@ -11,7 +11,7 @@ import pytest
 from app.cli import main
 from keyshapes.landmarks import NAMES, Landmarks, dlib, load_landmarks, save_landmarks
 from keyshapes.model_io import load_model
-from keyshapes.parts import face_parts, welded
+from keyshapes.parts import face_parts, welded, welded_model
 
 from avatar_files import build, game_character, validate, vroid_parts
 from test_viewer import open_viewer, picture
@@ -119,9 +119,7 @@ def test_what_rides_on_the_skin_stays_on_it_and_the_eyes_turn_as_one(vroid):
 def test_the_parts_kinds_come_from_geometry_when_the_names_say_nothing(vroid):
     avatar, _, auto, _, report = vroid
     model = load_model(avatar)
-    vertices, faces, weld = welded(model.neutral, model.faces, model.vertex_part)
-    part = np.zeros(len(vertices), dtype=model.vertex_part.dtype)
-    part[weld] = model.vertex_part
+    vertices, faces, weld, part = welded_model(model)
     marks = load_landmarks(auto, model.faces, model.n_vertices)
     generic = [f"Material.{i:03d}" for i in range(len(model.part_names))]
     kind = face_parts(vertices, faces, marks, generic, part).kind[weld]
