@@ -76,6 +76,7 @@ def main():
     from rgbd_retarget.keyshapes.method.align import align_to_source
     from rgbd_retarget.keyshapes.method.pipeline import Options, correspond
     from rgbd_retarget.keyshapes.method.registration import register
+    from rgbd_retarget.keyshapes.method.solver import Factorised, Refactorised
     from rgbd_retarget.keyshapes.method.transfer import Transfer, far_weights
 
     pts = avatar.landmark_positions()
@@ -98,10 +99,27 @@ def main():
     print(f"re-solve one shape from scratch   {1000 * t_resolve:7.1f} ms  (x57 = {57 * t_resolve:.1f} s)")
     print(f"batched, per shape                {1000 * t_batched / 57:7.1f} ms  "
           f"-> {t_resolve / (t_batched / 57):.0f}x faster per shape")
+
+    # The registration's rounds share one pattern: QDLDL orders it once (solver.Refactorised), against
+    # ordering and factorising each new matrix afresh with cholespy.
+    from rgbd_retarget.keyshapes.method import registration
+
+    class Afresh(Factorised):
+        def refactor(self, k):
+            return Afresh(k)
+
+    def run_register():
+        return register(v, avatar.faces, lmat, source.landmarks, source.surface, source.length)
+
+    t_kept, reg_kept = median_time(run_register, 3)
+    registration.Refactorised = Afresh
+    t_afresh, reg_afresh = median_time(run_register, 3)
+    registration.Refactorised = Refactorised
+    print(f"registration: ordering kept (QDLDL) {t_kept:.2f} s / each round afresh (cholespy) {t_afresh:.2f} s "
+          f"({t_afresh / t_kept:.2f}x); largest difference {np.abs(reg_kept - reg_afresh).max():.1e}")
+
     # The solver: CHOLMOD (keyshapes/method/solver.py) beside SciPy's SuperLU in Cholesky mode, same matrix, 24 columns.
     import scipy.sparse.linalg as spla
-
-    from rgbd_retarget.keyshapes.method.solver import Factorised
 
     rhs = tr.rhs(slice(0, 8), motion)
     t_fc, chol = median_time(lambda: Factorised(tr.matrix), 3)

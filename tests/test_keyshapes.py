@@ -231,6 +231,33 @@ def test_batched_back_substitution_equals_per_shape_solves(skin, source):
         np.testing.assert_allclose(batched[j], single, atol=1e-10)
 
 
+
+def test_a_refactorised_system_answers_as_a_fresh_solve(skin, source):
+    """The registration's matrices share one ordering: refactorising a matrix of the same pattern keeps the
+    analysis, one of another pattern gets its own, and both solve as SciPy does."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    from rgbd_retarget.keyshapes.method.gradients import gradient_operator
+    from rgbd_retarget.keyshapes.method.solver import Refactorised
+
+    g, _ = gradient_operator(skin.neutral, skin.faces)
+    n = skin.n_vertices
+    rng = np.random.default_rng(3)
+    base = (g.T @ g).tocsc()
+    base = base + sp.identity(n) * base.diagonal().mean()
+    rhs = rng.normal(size=(n, 3))
+    factor = Refactorised(base)
+    other = base + (sp.eye(n, k=n // 2) + sp.eye(n, k=-(n // 2))) * 1e-2 * base.diagonal().mean()
+    for k, same in ((base + sp.diags(rng.random(n)), True), (base + sp.diags(rng.random(n)), True), (other, False)):
+        refactored = factor.refactor(k)
+        assert (refactored is factor) == same
+        factor = refactored
+        expected = spla.spsolve(sp.csc_matrix(k), rhs)
+        np.testing.assert_allclose(factor.solve(rhs), expected, rtol=1e-9, atol=1e-9 * np.abs(expected).max())
+    np.testing.assert_allclose(factor.solve(rhs[:, 0]), expected[:, 0], rtol=1e-9, atol=1e-9 * np.abs(expected).max())
+
+
 @pytest.fixture(scope="module")
 def truth_results(ict, source):
     """ICT identity 2 (not the source's neutral), remeshed to 1/3, under three warps, both methods."""

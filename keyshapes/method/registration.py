@@ -9,7 +9,7 @@ import scipy.sparse as sp
 
 from .closest import Surface
 from .gradients import gradient_operator, smoothness_operator, vertex_normals
-from .solver import Factorised
+from .solver import Refactorised
 
 
 @dataclass(frozen=True)
@@ -64,9 +64,11 @@ def register(vertices: np.ndarray, faces: np.ndarray, landmark_matrix: sp.spmatr
             weight = (w.wc / length**2) * valid
             rhs += weight[:, None] * (target - vertices)
         # rounds with the same weights and the same vertices finding a valid point have the same matrix (the
-        # paper's last three rounds, on most avatars): factorise it once
+        # paper's last three rounds, on most avatars): factorise it once; every round's matrix has one pattern,
+        # so the ordering and symbolic analysis are made once too
         if key is None or key[0] != w or not np.array_equal(key[1], weight):
-            factor, key = Factorised(w.ws * smooth + w.wi * ident + pin + ridge + sp.diags(weight)), (w, weight)
+            k = w.ws * smooth + w.wi * ident + pin + ridge + sp.diags(weight)
+            factor, key = (Refactorised(k) if factor is None else factor.refactor(k)), (w, weight)
         current = vertices + factor.solve(rhs)
         if progress:
             progress(i + 1, len(schedule))
