@@ -90,8 +90,8 @@ def _fit(conn, detect_conn, model, kwargs, calibrated=None) -> None:
     while True:
         try:
             item = detect_conn.recv()
-        except EOFError:  # the landmark process died: end too, so that the parent starts both again
-            break
+        except (EOFError, OSError):  # the landmark process died (a reset where it left bytes unread): end too,
+            break                    # so that the parent starts both again
         if item is None:
             break
         kind, payload = item
@@ -107,7 +107,14 @@ def _fit(conn, detect_conn, model, kwargs, calibrated=None) -> None:
                               index)
             record = tracker.track(frame, landmarks, gray=gray, detected=None if landmarks is not None
                                    else (found, timings))
+        except Exception as exc:
+            conn.send(("error", f"{type(exc).__name__}: {exc}"))
+            continue
+        try:
             detect_conn.send(tracker.face2d)
+        except OSError:  # the landmark process died with this frame in flight: as above
+            break
+        try:
             if tracker.model is not model:  # calibrated: the parent draws the user's model from now on,
                 model = tracker.model        # and keeps the calibration for restarted children
                 conn.send(("model", tracker.calibrated))
