@@ -25,14 +25,45 @@ def score(model, performer, frames, skip=10, **kwargs) -> dict:
 def test_colour_only_blinks_when_the_eyes_points_are_weighed_as_they_err(ict):
     """The predictor shifts an eye's points together more than it moves them apart: weighed as one shared shift
     and small departures, the lid gap's half-closing at a blink outweighs the priors; weighed as independent
-    2 px errors it did not (this performance: r 0.30 / 0.35)."""
+    2 px errors it did not (this performance: r 0.30 / 0.35). Both without the image's word on shut eyes
+    (`shut_px`), which would lift both."""
     frames = list(Synthetic(ict, frames=120, seed=5, webcam=WebcamLook()))
     assert not any(frame.has_depth for frame, _ in frames)
-    shared = score(ict, ict, frames)["corr"]
-    independent = score(ict, ict, frames, fit_weights=FitWeights(eye_px=None))["corr"]
+    shared = score(ict, ict, frames, fit_weights=FitWeights(shut_px=None))["corr"]
+    independent = score(ict, ict, frames, fit_weights=FitWeights(eye_px=None, shut_px=None))["corr"]
     for eye in ("eyeBlink_L", "eyeBlink_R"):
         assert shared[eye] >= 0.8, shared
         assert shared[eye] >= np.nan_to_num(independent[eye]) + 0.3, (shared, independent)
+
+
+def test_a_shut_eye_is_read_from_the_image_where_the_predictors_lids_stay_apart(ict):
+    """Performance 5 blinks at frames 115-119. On the webcam-like frames dlib's lid points stay apart on the shut
+    eyes; their openings show no white (`pupils.shut`), and the fit takes that word: the blink is followed
+    (without it the fit's eyeBlink stayed under 0.35 in those frames)."""
+    import cv2
+
+    from rgbd_retarget.tracking.detector import Dlib68
+    from rgbd_retarget.tracking.pupils import shut
+
+    frames = list(Synthetic(ict, frames=122, seed=5, webcam=WebcamLook()))
+    detector = Dlib68()
+    readings = {}
+    for frame, truth in frames[105:]:
+        gray = cv2.cvtColor(frame.color, cv2.COLOR_RGB2GRAY)
+        box, _ = detector.find(gray)
+        blink = min(truth["weights"]["eyeBlink_L"], truth["weights"]["eyeBlink_R"])
+        readings[frame.index] = (blink, shut(gray, detector.landmarks(gray, box)))
+    assert max(r.max() for b, r in readings.values() if b < 0.1) < 0.2, readings
+    assert np.mean([r.min() >= 0.8 for b, r in readings.values() if b > 0.7]) >= 0.6, readings
+
+    def blinks(weights):
+        tracker = Tracker(ict, face_region=FACE, calibration=None, fit_weights=weights)
+        fitted = {f.index: tracker.track(f)["weights"] for f, _ in frames}
+        return {i: min(fitted[i]["eyeBlink_L"], fitted[i]["eyeBlink_R"]) for i, (b, _) in readings.items() if b > 0.7}
+
+    taken, without = blinks(FitWeights()), blinks(FitWeights(shut_px=None))
+    assert max(without.values()) < 0.4, without
+    assert np.median(list(taken.values())) >= 0.6, (taken, without)
 
 
 def test_the_users_ipd_sets_the_heads_distance_from_colour_alone(ict):

@@ -15,6 +15,9 @@ less than the priors, and the fit never blinked (the template, performance 5: ey
 performances r(eyeBlink) 0.41 / 0.61 -> 0.74 / 0.77, the MAE unchanged (ad hoc, `benchmarks/bench_webcam.py`
 has the eight). With depth the same model cost the blinks (0.94 -> 0.82 on one performance: the predictor's
 lids close half way, and weighed more they pull against the depth of the shut lid), so it is colour only.
+On a shut eye the predictor's lids mostly stay apart (the template, performance 5: eyeBlink 0.04-0.34 where
+the truth's eyes were shut): where the image shows no white in an eye's opening (`pupils.shut`) its facing lid
+points are drawn together (`FitWeights.shut_px`), colour only too.
 """
 
 from __future__ import annotations
@@ -25,9 +28,10 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from rgbd_retarget.keyshapes.landmarks import PARTS
+from rgbd_retarget.keyshapes.landmarks import PARTS, dlib
 from rgbd_retarget.keyshapes.method.closest import Surface
 from rgbd_retarget.keyshapes.method.gradients import vertex_normals
+from rgbd_retarget.keyshapes.method.landmark_motion import LID_PAIRS
 from rgbd_retarget.keyshapes.model import BlendshapeModel
 from rgbd_retarget.keyshapes.source.eyes import Eyes, look_sides
 from rgbd_retarget.keyshapes.source.ict import opaque_faces
@@ -39,6 +43,8 @@ VIEWS = Rotation.from_euler("yx", [[0, 0], [20, 0], [-20, 0], [0, 15], [0, -15]]
 PATCH = np.mgrid[-1:2, -1:2].reshape(2, 9)  # row and column offsets of a 3x3 patch
 CORNERS = np.array([[42, 45], [36, 39]]) - 17  # each eye's corners (left, right) among the 51 landmarks
 EYE_POINTS = (PARTS["eye_left"], PARTS["eye_right"])  # each eye's six points among the 51
+LIDS = np.array([(dlib(u), dlib(lo)) for u, lo in LID_PAIRS])  # upper and lower lid points facing each other
+LID_EYE = np.array([0 if u >= 42 else 1 for u, _ in LID_PAIRS])  # their eye: 0 left (dlib 42-47), 1 right
 
 
 @dataclass(frozen=True)
@@ -76,6 +82,10 @@ class FitWeights:
     # head is fitted to 0.6° and the two are worth as much; from colour alone to 3-4°, and the corners more
     corners: float = 0.5
     corners_colour: float = 1.0
+    # colour only: where the image says an eye is shut (`pupils.shut`), its lid points are drawn together with
+    # this noise (pixels, at full certainty), well under `eye_px`: dlib's lids stay apart on a shut eye (None:
+    # the image's word is not taken)
+    shut_px: float | None = 0.3
 
 
 @dataclass
@@ -342,6 +352,8 @@ class Fitter:
         spread = np.zeros(len(uv)) if spread is None else np.asarray(spread, dtype=np.float64)
         if depth is not None and not (depth > 0).any():  # all holes (0 or NaN: every test below is `> 0`)
             depth = None
+        sealed = (np.clip(pupils[2], 0, 1) if depth is None and cfg.shut_px is not None and pupils is not None
+                  and len(pupils) > 2 else np.zeros(2))
         noise = np.hypot(cfg.landmark_px, spread)
         eyes = depth is None and cfg.eye_px is not None
         if eyes:
@@ -399,7 +411,8 @@ class Fitter:
             x = lm @ r.T + t
             uvp, jp = self._project(x, k)
             rb = r @ self.lb  # (51,3,k) camera-space landmark deltas
-            a2 = whiten((jp @ rb).reshape(-1, self.k) / px[:, None])
+            proj = jp @ rb  # (51,2,k) image motion of each landmark per weight
+            a2 = whiten(proj.reshape(-1, self.k) / px[:, None])
             blocks_a = [a2]
             blocks_b = [whiten((uv - uvp).ravel() / px) + a2 @ w]
             use3d = self._near(x, lifted, lifted_ok)
@@ -409,6 +422,11 @@ class Fitter:
             if len(idx):
                 blocks_a.append(((n @ r)[:, None, :] @ self.vb[idx])[:, 0] / cfg.plane_m)  # nᵀ R VB
                 blocks_b.append(((q - (self.v0[idx] @ r.T + t)) * n).sum(axis=1) / cfg.plane_m)
+            if sealed.any():  # a shut eye's upper and lower lid points meet
+                scale = np.repeat(sealed[LID_EYE] / cfg.shut_px, 2)[:, None]
+                a_lid = scale * (proj[LIDS[:, 0]] - proj[LIDS[:, 1]]).reshape(-1, self.k)
+                blocks_a.append(a_lid)
+                blocks_b.append(-scale[:, 0] * (uvp[LIDS[:, 0]] - uvp[LIDS[:, 1]]).ravel() + a_lid @ w)
             a = np.concatenate(blocks_a)
             b = np.concatenate(blocks_b)
             rest = np.ones(self.k, bool)

@@ -44,6 +44,7 @@ PUPIL = 0.07  # the pupil's radius in corner distances (4 mm in a 30 mm eye)
 # a pupil with less than this much of its disc inside the eye's contour is hidden, with this much or more it shows
 # wholly (ad hoc, true landmarks: below 0.4 the found pupil was off by 0.11-0.16 eye widths, above 0.6 by 0.02)
 UNCOVERED = (0.3, 0.6)
+SCLERA = (-0.1, 0.0)  # an eye's opening this much darker than the skin around (relative) is shut; as bright, open
 _DISC = np.array([(x, y) for x in np.linspace(-1, 1, 9) for y in np.linspace(-1, 1, 9) if x * x + y * y <= 1])
 
 
@@ -99,6 +100,29 @@ def _openings(pieces: np.ndarray, frames: list, points: np.ndarray) -> list:
     if pieces.ndim == 4:
         pieces = [cv2.cvtColor(p, cv2.COLOR_RGB2GRAY) for p in pieces]
     return [_Opening(p, f, points[list(c)]) for p, f, (_, _, c) in zip(pieces, frames, EYES.values())]
+
+
+def shut(image: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """How surely each eye (left, right) is shut, in [0, 1], from the image and the 68 points `(68,2)`.
+
+    An open eye shows its white inside its contour, brighter than the skin above and below the eye; a shut one
+    shows lid and lashes there, no brighter. On webcam-like frames dlib's lid points stay apart on a shut eye
+    (the template, performance 5: the fit's eyeBlink 0.04-0.34 in the six frames where the truth's eyes were
+    shut); this reads it from the pixels: the opening's brightest (95th percentile) over the skin, relative,
+    at or below `SCLERA[0]` is shut, at or above `SCLERA[1]` open. Ad hoc, three webcam-like performances
+    (the template's 5 and 13, identity 0's 9): 23 of the 30 eye-frames where the truth's eye was shut read
+    0.83 or more (the rest where dlib's points had left the eye, or a side-lit eye half way); 3 of 1,382 open
+    ones read over 0.2 (a side-lit eye, whose skin was nearly as bright as its white).
+    """
+    pieces, frames = crops(image, points)
+    out = np.zeros(2)
+    for e, eye in enumerate(_openings(pieces, frames, points)):
+        inside = eye.piece[eye.inside > 0]
+        if inside.size:
+            skin = max(float(np.median(np.r_[eye.piece[:4].ravel(), eye.piece[-4:].ravel()])), 1.0)
+            bright = (np.percentile(inside, 95) - skin) / skin
+            out[e] = np.clip((SCLERA[1] - bright) / (SCLERA[1] - SCLERA[0]), 0, 1)
+    return out
 
 
 def pupil_finder(spec) -> "PupilFinder | None":

@@ -29,7 +29,7 @@ from .calibration import (CalibrationOptions, NeutralObservations, calibrated_mo
 from .detector import Dlib68
 from .filters import OneEuro
 from .fitter import FitWeights, Fitter
-from .pupils import pupil_finder
+from .pupils import pupil_finder, shut
 
 OPEN_SHOWN = 0.95  # a pupil that shows this much (`PupilFinder.find`) is seen whole
 
@@ -128,8 +128,9 @@ class Detection:
             self.detector = Dlib68()
 
     def __call__(self, gray: np.ndarray, timings: dict, pupils: bool = True):
-        """(points `(68,2)`, spread `(51,)`, pupils or None), or None where no face is found; `timings` gets
-        the stages' milliseconds."""
+        """(points `(68,2)`, spread `(51,)`, eyes or None), or None where no face is found; the eyes: pupils
+        `(2,2)`, how much each shows `(2,)` and how surely each eye is shut `(2,)` (`pupils.shut`). `timings`
+        gets the stages' milliseconds."""
         self.prepare()
         t = time.perf_counter()
         box = self.box.find(self.detector, gray)
@@ -142,7 +143,7 @@ class Detection:
         found = None
         if pupils and self.pupils is not None:
             t = time.perf_counter()
-            found = self.pupils.find(gray, points)
+            found = (*self.pupils.find(gray, points), shut(gray, points))
             timings["pupils"] = 1000 * (time.perf_counter() - t)
         return points, spread[17:], found
 
