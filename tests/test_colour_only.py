@@ -22,12 +22,18 @@ def score(model, performer, frames, skip=10, **kwargs) -> dict:
     return r
 
 
-def test_colour_only_blinks_when_the_eyes_points_are_weighed_as_they_err(ict):
+@pytest.fixture(scope="module")
+def blinking(ict):
+    """Performance 5 filmed as a webcam does, to frame 121: it blinks at frames 115-119."""
+    return list(Synthetic(ict, frames=122, seed=5, webcam=WebcamLook()))
+
+
+def test_colour_only_blinks_when_the_eyes_points_are_weighed_as_they_err(ict, blinking):
     """The predictor shifts an eye's points together more than it moves them apart: weighed as one shared shift
     and small departures, the lid gap's half-closing at a blink outweighs the priors; weighed as independent
     2 px errors it did not (this performance: r 0.30 / 0.35). Both without the image's word on shut eyes
     (`shut_px`), which would lift both."""
-    frames = list(Synthetic(ict, frames=120, seed=5, webcam=WebcamLook()))
+    frames = blinking[:120]
     assert not any(frame.has_depth for frame, _ in frames)
     shared = score(ict, ict, frames, fit_weights=FitWeights(shut_px=None))["corr"]
     independent = score(ict, ict, frames, fit_weights=FitWeights(eye_px=None, shut_px=None))["corr"]
@@ -36,7 +42,7 @@ def test_colour_only_blinks_when_the_eyes_points_are_weighed_as_they_err(ict):
         assert shared[eye] >= np.nan_to_num(independent[eye]) + 0.3, (shared, independent)
 
 
-def test_a_shut_eye_is_read_from_the_image_where_the_predictors_lids_stay_apart(ict):
+def test_a_shut_eye_is_read_from_the_image_where_the_predictors_lids_stay_apart(ict, blinking):
     """Performance 5 blinks at frames 115-119. On the webcam-like frames dlib's lid points stay apart on the shut
     eyes; their openings show no white (`pupils.shut`), and the fit takes that word: the blink is followed
     (without it the fit's eyeBlink stayed under 0.35 in those frames)."""
@@ -45,7 +51,7 @@ def test_a_shut_eye_is_read_from_the_image_where_the_predictors_lids_stay_apart(
     from rgbd_retarget.tracking.detector import Dlib68
     from rgbd_retarget.tracking.pupils import shut
 
-    frames = list(Synthetic(ict, frames=122, seed=5, webcam=WebcamLook()))
+    frames = blinking
     detector = Dlib68()
     readings = {}
     for frame, truth in frames[105:]:
