@@ -231,7 +231,6 @@ def test_batched_back_substitution_equals_per_shape_solves(skin, source):
         np.testing.assert_allclose(batched[j], single, atol=1e-10)
 
 
-
 def test_a_refactorised_system_answers_as_a_fresh_solve(skin, source):
     """The registration's matrices share one ordering: refactorising a matrix of the same pattern keeps the
     analysis, one of another pattern gets its own, and both solve as SciPy does."""

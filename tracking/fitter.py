@@ -44,7 +44,7 @@ PATCH = np.mgrid[-1:2, -1:2].reshape(2, 9)  # row and column offsets of a 3x3 pa
 CORNERS = np.array([[42, 45], [36, 39]]) - 17  # each eye's corners (left, right) among the 51 landmarks
 EYE_POINTS = (PARTS["eye_left"], PARTS["eye_right"])  # each eye's six points among the 51
 LIDS = np.array([(dlib(u), dlib(lo)) for u, lo in LID_PAIRS])  # upper and lower lid points facing each other
-LID_EYE = np.array([0 if u >= 42 else 1 for u, _ in LID_PAIRS])  # their eye: 0 left (dlib 42-47), 1 right
+LID_EYE = np.array([0 if dlib(u) in EYE_POINTS[0] else 1 for u, _ in LID_PAIRS])  # their eye, as EYE_POINTS
 
 
 @dataclass(frozen=True)

@@ -27,6 +27,7 @@ alike.
 
 from __future__ import annotations
 
+from functools import cached_property
 from pathlib import Path
 from typing import Protocol
 
@@ -62,10 +63,24 @@ class _Opening:
         self.contour = (contour @ frame[:, :2].T + frame[:, 2]).astype(np.float32)
         cv2.fillPoly(self.inside, [np.round(8 * self.contour).astype(np.int32)], 1, shift=3)
         self.radius = int(round(0.45 * CROP / (2 * 1.4)))  # an iris is about 0.45 of the corners' half-distance
+        self.level = float(np.median(self.piece[self.inside > 0])) if self.inside.any() else 0.0
+
+    @cached_property
+    def mean(self) -> np.ndarray:
+        """The crop's mean brightness over an iris-sized disc at each pixel (made when a pupil is looked for)."""
         disc = np.zeros((2 * self.radius + 1,) * 2, np.float32)
         cv2.circle(disc, (self.radius, self.radius), self.radius, 1.0, -1)
-        self.mean = cv2.filter2D(self.piece, -1, disc / disc.sum(), borderType=cv2.BORDER_REPLICATE)
-        self.level = float(np.median(self.piece[self.inside > 0])) if self.inside.any() else 0.0
+        return cv2.filter2D(self.piece, -1, disc / disc.sum(), borderType=cv2.BORDER_REPLICATE)
+
+    def shut(self) -> float:
+        """How surely the eye is shut, in [0, 1] (`shut`): the opening's brightest (95th percentile) over the
+        skin above and below the eye (the crop's top and bottom four rows), relative, against `SCLERA`."""
+        inside = self.piece[self.inside > 0]
+        if not inside.size:
+            return 0.0
+        skin = max(float(np.median(np.r_[self.piece[:4].ravel(), self.piece[-4:].ravel()])), 1.0)
+        bright = (np.percentile(inside, 95) - skin) / skin
+        return float(np.clip((SCLERA[1] - bright) / (SCLERA[1] - SCLERA[0]), 0, 1))
 
     def shown(self, at: np.ndarray, pupil: np.ndarray | None = None) -> float:
         """How much a pupil shows, in [0, 1]: the iris's disc at crop pixel `at` darker than the opening, and the
@@ -114,15 +129,7 @@ def shut(image: np.ndarray, points: np.ndarray) -> np.ndarray:
     0.83 or more (the rest where dlib's points had left the eye, or a side-lit eye half way); 3 of 1,382 open
     ones read over 0.2 (a side-lit eye, whose skin was nearly as bright as its white).
     """
-    pieces, frames = crops(image, points)
-    out = np.zeros(2)
-    for e, eye in enumerate(_openings(pieces, frames, points)):
-        inside = eye.piece[eye.inside > 0]
-        if inside.size:
-            skin = max(float(np.median(np.r_[eye.piece[:4].ravel(), eye.piece[-4:].ravel()])), 1.0)
-            bright = (np.percentile(inside, 95) - skin) / skin
-            out[e] = np.clip((SCLERA[1] - bright) / (SCLERA[1] - SCLERA[0]), 0, 1)
-    return out
+    return np.array([eye.shut() for eye in _openings(*crops(image, points), points)])
 
 
 def pupil_finder(spec) -> "PupilFinder | None":
