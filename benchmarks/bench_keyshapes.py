@@ -17,7 +17,8 @@ from common import machine, median_time, private_cache
 
 private_cache()
 from rgbd_retarget.app.data import ict_dir  # noqa: E402
-from rgbd_retarget.keyshapes.method.pipeline import Source, generate, landmarks_on  # noqa: E402
+from rgbd_retarget.keyshapes.method.cores import available_cores  # noqa: E402
+from rgbd_retarget.keyshapes.method.pipeline import Options, Source, generate, landmarks_on  # noqa: E402
 from rgbd_retarget.keyshapes.model import BlendshapeModel  # noqa: E402
 from rgbd_retarget.keyshapes.source.ict import load_ict  # noqa: E402
 from rgbd_retarget.keyshapes.truth.variants import skin_avatar  # noqa: E402
@@ -49,7 +50,8 @@ def child(avatar_file):
     generate(avatar, model)
     wall = time.perf_counter() - t
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    print(json.dumps({"wall": wall, "peak_mb": peak / 1024}))
+    forked = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss  # the largest forked helper's
+    print(json.dumps({"wall": wall, "peak_mb": peak / 1024, "forked_mb": forked / 1024}))
 
 
 def main():
@@ -59,22 +61,31 @@ def main():
     avatar = make_avatar(model)
     print(f"avatar: {avatar.n_vertices} vertices, {len(avatar.faces)} faces; source: {model.n_shapes} shapes, "
           f"{len(source.faces)} skin faces")
-    runs = []
+    # every core this process may use (the default) and one process, alternated so both see the same machine
+    cores = available_cores()
+    runs = {cores: [], 1: []}
     for _ in range(3):
-        t = time.perf_counter()
-        _, report = generate(avatar, model)  # includes preparing the source, as a user's run does
-        runs.append((time.perf_counter() - t, report))
-    wall = statistics.median(r[0] for r in runs)
-    stages = {k: statistics.median(r[1]["timings_s"][k] for r in runs) for k in runs[0][1]["timings_s"]}
-    per_shape = statistics.median(r[1]["per_shape_ms"] for r in runs)
-    print(f"whole run        {wall:6.2f} s   (median of 3; target <= 5 s)")
+        for n in runs:
+            t = time.perf_counter()
+            _, report = generate(avatar, model, Options(cores=n))  # includes preparing the source, as a user's does
+            runs[n].append((time.perf_counter() - t, report))
+
+    def medians(n):
+        return (statistics.median(r[0] for r in runs[n]), statistics.median(r[1]["per_shape_ms"] for r in runs[n]))
+
+    wall, per_shape = medians(cores)
+    stages = {k: statistics.median(r[1]["timings_s"][k] for r in runs[cores]) for k in runs[cores][0][1]["timings_s"]}
+    print(f"whole run        {wall:6.2f} s   (median of 3, {cores} cores; target <= 5 s)")
     for k, v in stages.items():
         print(f"  {k:12s}   {v:6.3f} s")
     print(f"per key shape    {per_shape:6.1f} ms after the factorisation (target <= 20 ms)")
+    one_wall, one_shape = medians(1)
+    print(f"in one process   {one_wall:6.2f} s whole, {one_shape:.1f} ms a shape (Options(cores=1), alternated with "
+          f"the runs above): {cores} cores {one_wall / wall:.2f}x the whole run, {one_shape / per_shape:.2f}x a shape")
 
     # The published way: assemble and factor the system again for every shape.
     from rgbd_retarget.keyshapes.method.align import align_to_source
-    from rgbd_retarget.keyshapes.method.pipeline import Options, correspond
+    from rgbd_retarget.keyshapes.method.pipeline import correspond
     from rgbd_retarget.keyshapes.method.registration import register
     from rgbd_retarget.keyshapes.method.solver import Factorised, Refactorised
     from rgbd_retarget.keyshapes.method.transfer import Transfer, far_weights
@@ -138,7 +149,8 @@ def main():
                          check=True)
     mem = json.loads(out.stdout.strip().splitlines()[-1])
     print(f"peak memory      {mem['peak_mb']:6.0f} MB resident (high-water mark of a fresh process that imports, "
-          f"loads the source and runs once; target <= 2048 MB)")
+          f"loads the source and runs once; target <= 2048 MB); its largest forked helper {mem['forked_mb']:.0f} MB "
+          f"(pages shared with it counted in both)")
 
 
 if __name__ == "__main__":

@@ -2,7 +2,8 @@
 44.8k, 178.7k and 714.1k vertices; truth = the same subdivision of that person's own expressions (exact:
 subdivision is linear). Per level: the key-shape run's time per stage, its peak memory (in a process of its
 own, the resident set's high-water mark from the run's start, which counts the source model and the avatar
-already loaded: `loaded`) and its mean relative error against the truth, with the proxy
+already loaded: `loaded`; and, beside it, that of the largest child it forked (`cores.Beside`), which counts the
+pages it shares with the parent again) and its mean relative error against the truth, with the proxy
 (`Options.proxy`, the default) and, where it fits (up to 200k vertices), the full-resolution solve beside it.
 
 `python bench_scale.py [LEVELS] [--identity I]` (default 0,1,2,3 and identity 2; the ICT identities' own
@@ -41,8 +42,10 @@ t = time.perf_counter()
 rig, report = generate(avatar, source, Options(proxy={None if not proxy else 40_000}))
 seconds = time.perf_counter() - t
 peak = status("VmHWM:")
+import resource
+forked = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss  # kB: the largest forked helper's
 np.save({str(folder / "rig.npy")!r}, rig.deltas.astype(np.float32))
-print(json.dumps({{"seconds": seconds, "peak_gb": peak / 2**20, "before_gb": before / 2**20,
+print(json.dumps({{"seconds": seconds, "peak_gb": peak / 2**20, "before_gb": before / 2**20, "forked_gb": forked / 2**20,
                   "timings": report["timings_s"], "per_shape_ms": report["per_shape_ms"],
                   "proxy": report["avatar"]["proxy_vertices"]}}))
 """
@@ -108,7 +111,7 @@ def main() -> None:
                     continue
                 stages = ", ".join(f"{k} {v:.2f}" for k, v in r["timings"].items())
                 print(f"{n:>8} vertices {'proxy' if proxy else 'full '}: whole run {r['seconds']:.1f} s, peak "
-                      f"{r['peak_gb']:.2f} GB (loaded {r['before_gb']:.2f}), error {r['error']:.4f}, "
+                      f"{r['peak_gb']:.2f} GB (loaded {r['before_gb']:.2f}; forked helper {r['forked_gb']:.2f}), error {r['error']:.4f}, "
                       f"{r['per_shape_ms']:.1f} ms a shape; {stages}", flush=True)
 
 

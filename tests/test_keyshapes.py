@@ -231,6 +231,17 @@ def test_batched_back_substitution_equals_per_shape_solves(skin, source):
         np.testing.assert_allclose(batched[j], single, atol=1e-10)
 
 
+def test_work_shared_over_two_processes_gives_the_answer_of_one(skin, source):
+    """The local maps made in a forked child beside the sampling, and the transfer's batches solved in two
+    processes: the same key shapes to the bit as in one process, with the progress reaching every shape."""
+    seen = []
+    one, _ = generate(skin, source, Options(cores=1))
+    two, _ = generate(skin, source, Options(cores=2), progress=lambda stage, i, n: seen.append((stage, i, n)))
+    np.testing.assert_array_equal(two.deltas, one.deltas)
+    steps = [(i, n) for stage, i, n in seen if stage == "transfer"]
+    assert steps[-1] == (skin.n_shapes, skin.n_shapes) and len(steps) >= 2
+
+
 def test_a_refactorised_system_answers_as_a_fresh_solve(skin, source):
     """The registration's matrices share one ordering: refactorising a matrix of the same pattern keeps the
     analysis, one of another pattern gets its own, and both solve as SciPy does."""

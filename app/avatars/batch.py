@@ -119,7 +119,7 @@ def generate_one(source, item: Item, method: str = "paper", names: str = "ict") 
     try:
         avatar = load_model(item.avatar)
         avatar.landmarks = load_landmarks(item.landmarks, avatar.faces, avatar.n_vertices)
-        rig, report = generate(avatar, source, Options(method=method))
+        rig, report = generate(avatar, source, Options(method=method, cores=1))  # a worker is a core
         if names == "arkit":
             rig, _ = arkit_rig(rig)
         save_rig(item.output, rig, item.avatar)

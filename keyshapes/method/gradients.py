@@ -87,7 +87,9 @@ def unique_edges(faces: np.ndarray) -> np.ndarray:
     """The undirected edges `(e,2)` of a triangle mesh, each once, smaller index first, in lexicographic order."""
     edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
     n = int(edges.max()) + 1 if len(edges) else 1
-    key = np.unique(edges[:, 0].astype(np.int64) * n + edges[:, 1])  # one integer per edge: a 1-D sort
+    key = np.sort(edges[:, 0].astype(np.int64) * n + edges[:, 1])  # one integer per edge: a 1-D sort
+    # not np.unique: NumPy 2's hashes first, 5x slower than the sort on a mesh's edge keys (73 against 15 ms)
+    key = key[np.r_[True, key[1:] != key[:-1]]]
     return np.stack([key // n, key % n], axis=1)
 
 
@@ -163,9 +165,17 @@ def local_maps(rest: np.ndarray, deformed: np.ndarray, faces: np.ndarray, radius
     maps[ok] = b[ok] @ np.linalg.inv(a[ok])
     if radius > 0:
         maps = _heat_smoothed(maps, deformed, faces, radius**2)
-    u, s, vt = np.linalg.svd(maps)
+    # Most maps need neither clip nor flip, and an SVD of each costs more than the rest of this function: a map
+    # is kept as it is where its singular values surely lie in `limits`, as σ₁ ≤ ‖M‖_F and, from det = σ₁σ₂σ₃
+    # with σ₁σ₂ ≤ ‖M‖_F²/2, σ₃ ≥ 2 det / ‖M‖_F².
+    low, high = limits
+    norm2 = np.einsum("mij,mij->m", maps, maps)
+    det = np.linalg.det(maps)
+    mend = ~((det > 0) & (norm2 <= high**2) & (2 * det >= low * norm2))
+    u, s, vt = np.linalg.svd(maps[mend])
     u[:, :, 2] *= np.sign(np.linalg.det(u @ vt))[:, None]  # a reflection keeps its size but loses its flip
-    return (u * np.clip(s, *limits)[:, None, :]) @ vt
+    maps[mend] = (u * np.clip(s, low, high)[:, None, :]) @ vt
+    return maps
 
 
 def _heat_smoothed(values: np.ndarray, vertices: np.ndarray, faces: np.ndarray, t: float) -> np.ndarray:

@@ -16,6 +16,7 @@ from rgbd_retarget.keyshapes.model import BlendshapeModel
 
 from .align import align_to_source
 from .closest import Surface, barycentric
+from .cores import Beside, available_cores
 from .correspondence import correspondences, vertex_samples
 from .gradients import deformation_gradients, face_areas, gradient_operator, local_maps, polar_rotation, vertex_normals
 from .landmark_motion import carried_motion, part_maps
@@ -23,7 +24,8 @@ from .parts import carried_jaw, face_parts, jaw_motion, part_motion, welded_mode
 from .proxy import carry_matrix, decimated
 from .quality import shape_report
 from .registration import PAPER_SCHEDULE, register
-from .transfer import PairedTargets, SampledTargets, Transfer, TransferWeights, far_weights
+from .transfer import (PairedTargets, SampledTargets, Transfer, TransferWeights, far_weights, sampled_motion,
+                       torn_faces)
 
 METHODS = ("paper", "sumner")
 # The carry's smoothing radius in source edges (`gradients.local_maps`). Against five rounds of averaging over
@@ -46,12 +48,16 @@ class Options:
     max_upsample: int = 1  # each level quadruples the faces: one is enough for the landmarks to find a place
     proxy: int | None = 40_000  # a skin of more vertices is solved on a decimated proxy (`proxy.py`) of half as many
     parts: dict = field(default_factory=dict)  # part name -> one of parts.NAMED_KINDS: overrides the guess
+    cores: int | None = None  # processes the work may be shared over (`cores.py`); None: every core there is
 
     def __post_init__(self):
         if self.method not in METHODS:
             raise InputError(f"unknown method {self.method!r}; use one of: {', '.join(METHODS)}")
         if self.method == "sumner":
             self.weights = TransferWeights.sumner()
+
+    def processes(self) -> int:
+        return available_cores() if self.cores is None else max(1, self.cores)
 
 
 def mean_edge(vertices: np.ndarray, faces: np.ndarray) -> float:
@@ -82,7 +88,6 @@ def correspond(vertices: np.ndarray, faces: np.ndarray, registered: np.ndarray, 
     `(n,3)` and its landmarks (faces `(51,)`, points `(51,3)`): the gradient operator G, the targets Ŝ, and the
     landmark motion `(k,51,3)`. Sumner's method pairs faces both ways; the paper's samples each registered
     vertex's closest valid source point and maps each face from the registered surface back to the avatar."""
-    g, projectors = gradient_operator(vertices, faces)
     reach = options.pair_distance * source.length
 
     def paired() -> PairedTargets:
@@ -90,13 +95,19 @@ def correspond(vertices: np.ndarray, faces: np.ndarray, registered: np.ndarray, 
         return PairedTargets(pairs, len(faces), source.gradients, projectors, options.weights)
 
     if options.method == "sumner":
+        g, projectors = gradient_operator(vertices, faces)
         return g, paired(), source.landmark_motion  # Sumner's method has no landmark term: motion is unused
-    sample, sampled, apart = vertex_samples(registered, vertex_normals(registered, faces), source.surface,
-                                            source.model.n_vertices, reach)
-    carry = local_maps(registered, vertices, faces, radius=CARRY_RADIUS * source.length)
+    # the local maps' heat step (a factorisation that holds Python's lock) is made beside the sampling
+    with Beside(lambda: local_maps(registered, vertices, faces, radius=CARRY_RADIUS * source.length),
+                fork=options.processes() > 1) as maps:
+        g, projectors = gradient_operator(vertices, faces)
+        sample, sampled, apart = vertex_samples(registered, vertex_normals(registered, faces), source.surface,
+                                                source.model.n_vertices, reach)
+        moved = sampled_motion(sample, source.model.deltas)
+        jumps = torn_faces(faces, registered, moved, apart)
+        carry = maps.result()
     area = face_areas(vertices, faces) / source.area
-    targets = SampledTargets(g, faces, sample, sampled, carry, area, source.model.deltas, options.weights,
-                             registered, apart, paired)
+    targets = SampledTargets(g, faces, moved, sampled, jumps, carry, area, options.weights, paired)
     priors = {part: carry[landmark_faces[idx]].mean(axis=0) for part, idx in PARTS.items()}
     return g, targets, carried_motion(part_maps(source.landmarks, landmarks, priors), source.landmark_motion,
                                       source.landmarks, landmarks)
@@ -223,7 +234,8 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
                         anchor=far_weights(vertices, aligned_points))
     lap("factorise")
     k = source.model.n_shapes
-    solved = transfer.solve(motion, progress=lambda i, n: say("transfer", i, n))
+    solved = transfer.solve(motion, progress=lambda i, n: say("transfer", i, n),
+                            cores=options.processes())
     lap("transfer")
 
     # The other parts: eyeballs turn, the lower teeth follow the chin, what touches the skin follows it.

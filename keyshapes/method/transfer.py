@@ -43,6 +43,7 @@ once, and every key shape is a back-substitution of three columns.
 
 from __future__ import annotations
 
+from contextlib import ExitStack
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,6 +53,7 @@ from rgbd_retarget.keyshapes.landmarks import dlib
 
 from .gradients import smoothness_operator, unique_edges
 from .landmark_motion import LID_PAIRS
+from .cores import Beside
 from .solver import Factorised
 
 
@@ -86,6 +88,35 @@ def far_weights(vertices: np.ndarray, landmarks: np.ndarray) -> np.ndarray:
 
 
 JUMP = 5.0  # a source motion that changes by more than five edge lengths across one edge is a tear, not a stretch
+
+
+def sampled_motion(sample: sp.csr_matrix, source_deltas: np.ndarray) -> np.ndarray:
+    """Every key shape's source motion `(n, k, 3)` at the avatar's vertices, sampled under them (`sample`, the
+    `(n, source vertices)` weights of `correspondence.vertex_samples`), from the source's deltas `(k, N, 3)`."""
+    k, n_source = source_deltas.shape[:2]
+    return (sample @ np.moveaxis(source_deltas, 0, 1).reshape(n_source, -1)).reshape(sample.shape[0], k, 3)
+
+
+def torn_faces(faces: np.ndarray, registered: np.ndarray, moved: np.ndarray, apart, block: int = 4096) -> np.ndarray:
+    """`(m,)` bool: faces with an edge across which a sampled source motion `moved` `(n,k,3)` changes by more than
+    `JUMP` edge lengths of the registered mesh `(n,3)` and whose two samples lie apart on the source's surface
+    (`apart(a, b)`, vertex pairs); see `SampledTargets`."""
+    n = len(moved)
+    edges = unique_edges(faces)
+    length = np.linalg.norm(registered[edges[:, 0]] - registered[edges[:, 1]], axis=1)
+    worst = np.empty(len(edges))
+    for start in range(0, len(edges), block):  # a block of edges at a time: (block, k, 3) stays small
+        a, b = edges[start:start + block].T
+        change = moved[a] - moved[b]
+        worst[start:start + block] = np.einsum("ekc,ekc->ek", change, change).max(axis=1)
+    steep = edges[np.sqrt(worst) > JUMP * np.maximum(length, 1e-300)]
+    torn = steep[apart(steep[:, 0], steep[:, 1])] if len(steep) else steep
+    if not len(torn):
+        return np.zeros(len(faces), dtype=bool)
+    # a face is across a jump where one of its edges is torn: edges compared as one integer each
+    sides = np.sort(np.stack([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=1), axis=2).astype(np.int64)
+    torn = torn.astype(np.int64)
+    return np.isin(sides[..., 0] * n + sides[..., 1], torn[:, 0] * n + torn[:, 1]).any(axis=1)
 
 
 class PairedTargets:
@@ -139,20 +170,16 @@ class SampledTargets:
     sampled gradient as a stretch of ten or twenty times that folds the surface (Nefertiti's jawOpen: spikes
     under the lip, 33 flipped triangles). Faces with an edge across which some source shape's sampled motion
     changes by more than `JUMP` edge lengths, and whose two samples are not near each other on the source's
-    skin (`apart`: closed lips touch in space, not on the skin), take Sumner's mean gradient instead
+    skin (`apart`: closed lips touch in space, not on the skin; `torn_faces` finds them), take Sumner's mean gradient instead
     (`fallback()`, built only then), and their vertices drop out of Ev (Nefertiti: 3 flipped triangles). A steep
     edge alone is no tear: the source's own lid margins change by 8 edge lengths across one edge in a blink.
     """
 
-    def __init__(self, g: sp.csr_matrix, faces: np.ndarray, sample: sp.csr_matrix, sampled: np.ndarray,
-                 carry: np.ndarray, area: np.ndarray, source_deltas: np.ndarray, weights: "TransferWeights",
-                 registered: np.ndarray, apart, fallback=None):
-        self._g, self._k = g, len(source_deltas)
-        self.m, self.n = len(faces), sample.shape[0]
-        # every shape's source motion at every vertex, sampled once (n, k, 3): the jump test and every chunk use it
-        self._moved = (sample @ np.moveaxis(source_deltas, 0, 1).reshape(source_deltas.shape[1], -1)).reshape(
-            self.n, self._k, 3)
-        self.jumps = self._jumps(faces, registered, apart)
+    def __init__(self, g: sp.csr_matrix, faces: np.ndarray, moved: np.ndarray, sampled: np.ndarray,
+                 jumps: np.ndarray, carry: np.ndarray, area: np.ndarray, weights: "TransferWeights", fallback=None):
+        self._g, self._k = g, moved.shape[1]
+        self.m, self.n = len(faces), len(moved)
+        self._moved, self.jumps = moved, jumps
         self._fallback = fallback() if self.jumps.any() and fallback is not None else None
         self.paired = sampled[faces].all(axis=1) & (~self.jumps | (self._fallback is not None))
         self.weight = area * np.where(self.paired, weights.wd, weights.wi)
@@ -168,28 +195,6 @@ class SampledTargets:
         self._vertex_carry_t = np.ascontiguousarray((mean @ carry.reshape(self.m, 9)).reshape(self.n, 3, 3)
                                                     .transpose(0, 2, 1))
         self._carry_t = np.ascontiguousarray(carry.transpose(0, 2, 1))
-
-    def _jumps(self, faces: np.ndarray, registered: np.ndarray, apart, batch: int = 8) -> np.ndarray:
-        """`(m,)` bool: faces with an edge across which a sampled source motion changes by more than `JUMP`
-        edge lengths and whose two samples lie apart on the source's surface (`apart(a, b)`, vertex pairs)."""
-        edges = unique_edges(faces)
-        e = len(edges)
-        length = np.linalg.norm(registered[edges[:, 0]] - registered[edges[:, 1]], axis=1)
-        across = sp.csr_matrix((np.tile([1.0, -1.0], e), (np.repeat(np.arange(e), 2), edges.ravel())),
-                               shape=(e, self.n))
-        flat = self._moved.reshape(self.n, -1)
-        worst = np.zeros(e)
-        for start in range(0, self._k, batch):  # a few shapes at a time: (edges, 3·batch) stays small
-            change = (across @ flat[:, 3 * start:3 * (start + batch)]).reshape(e, -1, 3)
-            worst = np.maximum(worst, np.einsum("ekc,ekc->ek", change, change).max(axis=1))
-        worst = np.sqrt(worst)
-        steep = edges[worst > JUMP * np.maximum(length, 1e-300)]
-        torn = steep[apart(steep[:, 0], steep[:, 1])] if len(steep) else steep
-        vertex_torn = sp.csr_matrix((np.ones(len(torn)), (torn[:, 0], torn[:, 1])), shape=(self.n, self.n))
-        vertex_torn = vertex_torn + vertex_torn.T
-        f = faces
-        return np.asarray(vertex_torn[f[:, 0], f[:, 1]] + vertex_torn[f[:, 1], f[:, 2]]
-                          + vertex_torn[f[:, 2], f[:, 0]]).ravel() > 0
 
     def __len__(self) -> int:
         return self._k
@@ -248,15 +253,37 @@ class Transfer:
             b += self._pos_wl * (self.landmark_matrix.T @ motion)
         return b
 
-    def solve(self, landmark_motion: np.ndarray, batch: int = 8, progress=None) -> np.ndarray:
-        """Displacements `(k, n, 3)` of all key shapes: batched back-substitutions of `batch` shapes
-        (3·batch columns) at a time, which keeps the right-hand sides in cache; `progress(done, total)`."""
+    def solve(self, landmark_motion: np.ndarray, batch: int = 8, progress=None, cores: int = 1) -> np.ndarray:
+        """Displacements `(k, n, 3)` of all key shapes: batched back-substitutions of about `batch` shapes
+        (3·batch columns) at a time, which keeps the right-hand sides in cache; `progress(done, total)`.
+
+        With `cores` > 1 the batches are shared out in runs of consecutive shapes, every run after the first
+        solved by a forked copy of this process (`cores.Beside`): each has the factor already, and the solves,
+        which hold Python's lock, run side by side. The answer is the same to the bit.
+        """
         k = len(self.targets)
+        chunks = [slice(int(c[0]), int(c[-1]) + 1) for c in np.array_split(np.arange(k), -(-k // batch))]
+        runs = [r for r in np.array_split(np.arange(len(chunks)), max(1, min(cores, len(chunks)))) if len(r)]
         out = np.empty((k, self.n, 3))
-        for start in range(0, k, batch):
-            chunk = slice(start, min(start + batch, k))
-            x = self.factor.solve(self.rhs(chunk, landmark_motion))
-            out[chunk] = np.moveaxis(x.reshape(self.n, -1, 3), 1, 0)
-            if progress:
-                progress(chunk.stop, k)
+
+        def solved(run, report=None):
+            shapes = slice(chunks[run[0]].start, chunks[run[-1]].stop)
+            x = np.empty((shapes.stop - shapes.start, self.n, 3))
+            for i in run:
+                b = self.factor.solve(self.rhs(chunks[i], landmark_motion))
+                x[chunks[i].start - shapes.start:chunks[i].stop - shapes.start] = np.moveaxis(
+                    b.reshape(self.n, -1, 3), 1, 0)
+                if report:
+                    report(chunks[i].stop, k)
+            return shapes, x
+
+        with ExitStack() as stack:
+            others = [stack.enter_context(Beside(lambda run=run: solved(run))) for run in runs[1:]]
+            shapes, x = solved(runs[0], progress)
+            out[shapes] = x
+            for other in others:
+                shapes, x = other.result()
+                out[shapes] = x
+                if progress:
+                    progress(shapes.stop, k)
         return out

@@ -1,0 +1,59 @@
+"""Work beside this process in a forked child (`keyshapes/method/cores.py`): its value comes back, whatever goes
+wrong in it is done again here, and a child left behind by an error in the parent is stopped."""
+
+import os
+import signal
+
+import numpy as np
+import pytest
+
+from rgbd_retarget.keyshapes.method.cores import Beside
+
+
+def test_the_value_is_made_in_another_process_and_comes_back_whole():
+    parent = os.getpid()
+    with Beside(lambda: (os.getpid(), np.arange(1_000_000.0))) as child:  # 8 MB: more than a pipe holds
+        pid, values = child.result()
+    assert pid != parent
+    np.testing.assert_array_equal(values, np.arange(1_000_000.0))
+
+
+def test_an_error_in_the_child_is_raised_from_the_parents_own_run():
+    parent = os.getpid()
+    runs = []
+
+    def fails():
+        runs.append(os.getpid())  # the child's append stays in the child
+        raise ValueError(f"failed in {os.getpid()}")
+
+    with pytest.raises(ValueError, match=f"failed in {parent}"):
+        with Beside(fails) as child:
+            child.result()
+    assert runs == [parent]
+
+
+def test_a_child_killed_on_the_way_leaves_the_work_to_the_parent():
+    parent = os.getpid()
+
+    def dies_in_the_child():
+        if os.getpid() != parent:
+            os.kill(os.getpid(), signal.SIGKILL)
+        return "made here"
+
+    with Beside(dies_in_the_child) as child:
+        assert child.result() == "made here"
+
+
+def test_leaving_the_block_early_stops_the_child():
+    with pytest.raises(RuntimeError):
+        with Beside(lambda: signal.pause()) as child:
+            pid = child._pid
+            raise RuntimeError("the parent's own share failed")
+    with pytest.raises(ChildProcessError):
+        os.waitpid(pid, os.WNOHANG)  # reaped: no such child any more
+
+
+def test_without_a_fork_the_value_is_made_when_asked_for():
+    parent = os.getpid()
+    with Beside(os.getpid, fork=False) as here:
+        assert here.result() == parent
