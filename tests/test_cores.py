@@ -7,7 +7,7 @@ import signal
 import numpy as np
 import pytest
 
-from rgbd_retarget.keyshapes.method.cores import Beside
+from rgbd_retarget.keyshapes.method.cores import Beside, shared_empty
 
 
 def test_the_value_is_made_in_another_process_and_comes_back_whole():
@@ -16,6 +16,18 @@ def test_the_value_is_made_in_another_process_and_comes_back_whole():
         pid, values = child.result()
     assert pid != parent
     np.testing.assert_array_equal(values, np.arange(1_000_000.0))
+
+
+def test_what_a_child_writes_in_shared_memory_the_parent_sees():
+    shared, private = shared_empty((3, 1000)), np.zeros((3, 1000))
+
+    def write():
+        shared[:] = private[:] = np.arange(3000.0).reshape(3, 1000)
+
+    with Beside(write) as child:
+        child.result()
+    np.testing.assert_array_equal(shared, np.arange(3000.0).reshape(3, 1000))
+    assert not private.any()  # the child's copy of ordinary memory is its own
 
 
 def test_an_error_in_the_child_is_raised_from_the_parents_own_run():

@@ -3,7 +3,8 @@ sends it back, pickled, through a pipe.
 
 Why a fork and not threads or a pool: the key shapes' solves hold Python's lock (cholespy's CHOLMOD), so two
 threads run them one after the other; a fresh process would pay its imports and the factorisation again. A forked
-child has the parent's factor, matrices and targets already (copy-on-write, about 30 ms to fork a 600 MB process).
+child has the parent's factor, matrices and targets already (copy-on-write, about 10 ms to fork a 600 MB process),
+and writes a large result where the parent sees it (`shared_empty`).
 Linux only (macOS's system frameworks are not safe to fork); elsewhere, or given one core, the function runs here
 when its value is asked for. Whatever goes wrong in the child (an exception, a kill) is not reported from there:
 the parent runs the function itself, so an error surfaces once, with its own traceback.
@@ -11,10 +12,13 @@ the parent runs the function itself, so an error surfaces once, with its own tra
 
 from __future__ import annotations
 
+import mmap
 import os
 import pickle
 import signal
 import sys
+
+import numpy as np
 
 
 def available_cores() -> int:
@@ -27,6 +31,15 @@ def available_cores() -> int:
 
 def can_fork() -> bool:
     return sys.platform.startswith("linux") and hasattr(os, "fork")
+
+
+def shared_empty(shape: tuple, dtype=np.float64) -> np.ndarray:
+    """An uninitialised array in memory shared with the children forked after it is made: what a child writes
+    there the parent sees, with no copy. Pickled through the pipe, a 29-shape share of the 26.9k avatar's key
+    shapes (18 MB) cost 70 ms (dumps, the pipe, loads) against 10 ms for the whole fork of a tiny result."""
+    dtype = np.dtype(dtype)
+    size = int(np.prod(shape)) * dtype.itemsize
+    return np.frombuffer(mmap.mmap(-1, max(size, 1)), dtype=dtype, count=int(np.prod(shape))).reshape(shape)
 
 
 class Beside:

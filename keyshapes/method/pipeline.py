@@ -16,7 +16,7 @@ from rgbd_retarget.keyshapes.model import BlendshapeModel
 
 from .align import align_to_source
 from .closest import Surface, barycentric
-from .cores import Beside, available_cores
+from .cores import Beside, available_cores, shared_empty
 from .correspondence import correspondences, vertex_samples
 from .gradients import deformation_gradients, face_areas, gradient_operator, local_maps, polar_rotation, vertex_normals
 from .landmark_motion import carried_motion, part_maps
@@ -98,14 +98,19 @@ def correspond(vertices: np.ndarray, faces: np.ndarray, registered: np.ndarray, 
         g, projectors = gradient_operator(vertices, faces)
         return g, paired(), source.landmark_motion  # Sumner's method has no landmark term: motion is unused
     # the local maps' heat step (a factorisation that holds Python's lock) is made beside the sampling
-    with Beside(lambda: local_maps(registered, vertices, faces, radius=CARRY_RADIUS * source.length),
-                fork=options.processes() > 1) as maps:
+    fork = options.processes() > 1
+    carry = shared_empty((len(faces), 3, 3)) if fork else np.empty((len(faces), 3, 3))
+
+    def make_carry():
+        carry[:] = local_maps(registered, vertices, faces, radius=CARRY_RADIUS * source.length)
+
+    with Beside(make_carry, fork=fork) as maps:
         g, projectors = gradient_operator(vertices, faces)
         sample, sampled, apart = vertex_samples(registered, vertex_normals(registered, faces), source.surface,
                                                 source.model.n_vertices, reach)
         moved = sampled_motion(sample, source.model.deltas)
         jumps = torn_faces(faces, registered, moved, apart)
-        carry = maps.result()
+        maps.result()
     area = face_areas(vertices, faces) / source.area
     targets = SampledTargets(g, faces, moved, sampled, jumps, carry, area, options.weights, paired)
     priors = {part: carry[landmark_faces[idx]].mean(axis=0) for part, idx in PARTS.items()}

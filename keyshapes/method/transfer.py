@@ -53,7 +53,7 @@ from rgbd_retarget.keyshapes.landmarks import dlib
 
 from .gradients import smoothness_operator, unique_edges
 from .landmark_motion import LID_PAIRS
-from .cores import Beside
+from .cores import Beside, shared_empty
 from .solver import Factorised
 
 
@@ -258,32 +258,26 @@ class Transfer:
         (3·batch columns) at a time, which keeps the right-hand sides in cache; `progress(done, total)`.
 
         With `cores` > 1 the batches are shared out in runs of consecutive shapes, every run after the first
-        solved by a forked copy of this process (`cores.Beside`): each has the factor already, and the solves,
-        which hold Python's lock, run side by side. The answer is the same to the bit.
+        solved by a forked copy of this process (`cores.Beside`) into memory shared with it: each has the factor
+        already, and the solves, which hold Python's lock, run side by side. The answer is the same to the bit.
         """
         k = len(self.targets)
         chunks = [slice(int(c[0]), int(c[-1]) + 1) for c in np.array_split(np.arange(k), -(-k // batch))]
         runs = [r for r in np.array_split(np.arange(len(chunks)), max(1, min(cores, len(chunks)))) if len(r)]
-        out = np.empty((k, self.n, 3))
+        out = shared_empty((k, self.n, 3)) if len(runs) > 1 else np.empty((k, self.n, 3))
 
-        def solved(run, report=None):
-            shapes = slice(chunks[run[0]].start, chunks[run[-1]].stop)
-            x = np.empty((shapes.stop - shapes.start, self.n, 3))
+        def solve_run(run, report=None):
             for i in run:
-                b = self.factor.solve(self.rhs(chunks[i], landmark_motion))
-                x[chunks[i].start - shapes.start:chunks[i].stop - shapes.start] = np.moveaxis(
-                    b.reshape(self.n, -1, 3), 1, 0)
+                x = self.factor.solve(self.rhs(chunks[i], landmark_motion))
+                out[chunks[i]] = np.moveaxis(x.reshape(self.n, -1, 3), 1, 0)
                 if report:
                     report(chunks[i].stop, k)
-            return shapes, x
 
         with ExitStack() as stack:
-            others = [stack.enter_context(Beside(lambda run=run: solved(run))) for run in runs[1:]]
-            shapes, x = solved(runs[0], progress)
-            out[shapes] = x
-            for other in others:
-                shapes, x = other.result()
-                out[shapes] = x
+            others = [stack.enter_context(Beside(lambda run=run: solve_run(run))) for run in runs[1:]]
+            solve_run(runs[0], progress)
+            for run, other in zip(runs[1:], others):
+                other.result()
                 if progress:
-                    progress(shapes.stop, k)
+                    progress(chunks[run[-1]].stop, k)
         return out
