@@ -87,7 +87,7 @@ def main():
     from rgbd_retarget.keyshapes.method.align import align_to_source
     from rgbd_retarget.keyshapes.method.pipeline import correspond
     from rgbd_retarget.keyshapes.method.registration import register
-    from rgbd_retarget.keyshapes.method.solver import Factorised, Refactorised
+    from rgbd_retarget.keyshapes.method.solver import Factorised, for_a_run
     from rgbd_retarget.keyshapes.method.transfer import Transfer, far_weights
 
     pts = avatar.landmark_positions()
@@ -111,21 +111,17 @@ def main():
     print(f"batched, per shape                {1000 * t_batched / 57:7.1f} ms  "
           f"-> {t_resolve / (t_batched / 57):.0f}x faster per shape")
 
-    # The registration's rounds share one pattern: QDLDL orders it once (solver.Refactorised), against
-    # ordering and factorising each new matrix afresh with cholespy.
+    # The registration's rounds share one pattern: on a system this size QDLDL orders it once
+    # (solver.for_a_run), against ordering and factorising each new matrix afresh with cholespy.
     from rgbd_retarget.keyshapes.method import registration
-
-    class Afresh(Factorised):
-        def refactor(self, k):
-            return Afresh(k)
 
     def run_register():
         return register(v, avatar.faces, lmat, source.landmarks, source.surface, source.length)
 
     t_kept, reg_kept = median_time(run_register, 3)
-    registration.Refactorised = Afresh
+    registration.solver.for_a_run = Factorised
     t_afresh, reg_afresh = median_time(run_register, 3)
-    registration.Refactorised = Refactorised
+    registration.solver.for_a_run = for_a_run
     print(f"registration: ordering kept (QDLDL) {t_kept:.2f} s / each round afresh (cholespy) {t_afresh:.2f} s "
           f"({t_afresh / t_kept:.2f}x); largest difference {np.abs(reg_kept - reg_afresh).max():.1e}")
 

@@ -268,6 +268,27 @@ def test_a_refactorised_system_answers_as_a_fresh_solve(skin, source):
     np.testing.assert_allclose(factor.solve(rhs[:, 0]), expected[:, 0], rtol=1e-9, atol=1e-9 * np.abs(expected).max())
 
 
+def test_a_run_of_matrices_keeps_its_ordering_on_small_systems_only(skin, monkeypatch):
+    """Above `REFACTOR_UP_TO` unknowns the registration's rounds are factorised afresh by CHOLMOD (QDLDL's
+    simplicial AMD factor was 3x slower at 178.7k), and answer the same."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spla
+
+    from rgbd_retarget.keyshapes.method import solver
+    from rgbd_retarget.keyshapes.method.gradients import gradient_operator
+
+    g, _ = gradient_operator(skin.neutral, skin.faces)
+    n = skin.n_vertices
+    base = (g.T @ g).tocsc() + sp.identity(n)
+    assert n <= solver.REFACTOR_UP_TO and isinstance(solver.for_a_run(base), solver.Refactorised)
+    monkeypatch.setattr(solver, "REFACTOR_UP_TO", n - 1)
+    factor = solver.for_a_run(base)
+    assert isinstance(factor, solver.Factorised)
+    k = base + sp.diags(np.random.default_rng(4).random(n))
+    rhs = np.random.default_rng(5).normal(size=(n, 3))
+    np.testing.assert_allclose(factor.refactor(k).solve(rhs), spla.spsolve(k.tocsc(), rhs), rtol=1e-8, atol=1e-10)
+
+
 @pytest.fixture(scope="module")
 def truth_results(ict, source):
     """ICT identity 2 (not the source's neutral), remeshed to 1/3, under three warps, both methods."""

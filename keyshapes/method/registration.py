@@ -9,7 +9,7 @@ import scipy.sparse as sp
 
 from .closest import Surface
 from .gradients import gradient_operator, smoothness_operator, vertex_normals
-from .solver import Refactorised
+from . import solver
 
 
 @dataclass(frozen=True)
@@ -65,10 +65,10 @@ def register(vertices: np.ndarray, faces: np.ndarray, landmark_matrix: sp.spmatr
             rhs += weight[:, None] * (target - vertices)
         # rounds with the same weights and the same vertices finding a valid point have the same matrix (the
         # paper's last three rounds, on most avatars): factorise it once; every round's matrix has one pattern,
-        # so the ordering and symbolic analysis are made once too
+        # so on a small system the ordering and symbolic analysis are made once too (`solver.for_a_run`)
         if key is None or key[0] != w or not np.array_equal(key[1], weight):
             k = w.ws * smooth + w.wi * ident + pin + ridge + sp.diags(weight)
-            factor, key = (Refactorised(k) if factor is None else factor.refactor(k)), (w, weight)
+            factor, key = (solver.for_a_run(k) if factor is None else factor.refactor(k)), (w, weight)
         current = vertices + factor.solve(rhs)
         if progress:
             progress(i + 1, len(schedule))

@@ -24,11 +24,29 @@ class Factorised:
         self._solver = CholeskySolverD(self.n, k.indptr.astype(np.int32), k.indices.astype(np.int32),
                                        np.ascontiguousarray(k.data, dtype=np.float64), MatrixType.CSR)
 
+    def refactor(self, k: sp.spmatrix) -> "Factorised":
+        """`k` factorised afresh (cholespy keeps no analysis between matrices), as `Refactorised.refactor`."""
+        return Factorised(k)
+
     def solve(self, rhs: np.ndarray) -> np.ndarray:
         b = np.ascontiguousarray(rhs, dtype=np.float64)
         x = np.empty_like(b)
         self._solver.solve(b, x)
         return x
+
+
+# Up to this many unknowns QDLDL's kept AMD ordering wins a run of refactorisations; above it CHOLMOD's nested
+# dissection and supernodes win, though it orders every matrix anew. Registration-like matrices (ES + EI + a
+# diagonal) of ICT identity 8's skin, one run: 11.2k unknowns QDLDL 0.10 s first, 0.08 s again, cholespy 0.17 s
+# each; 44.8k QDLDL 3.45 / 3.26 s, cholespy 1.55 s; 178.7k QDLDL 29.8 / 30.3 s, cholespy 10.8 s. The 26.9k avatar
+# of bench_keyshapes registers 1.4x faster with QDLDL.
+REFACTOR_UP_TO = 30_000
+
+
+def for_a_run(k: sp.spmatrix) -> "Factorised | Refactorised":
+    """A factor of `k` whose `refactor` takes the next matrix of a run of one pattern (the registration's
+    rounds): `Refactorised` up to `REFACTOR_UP_TO` unknowns, `Factorised` above."""
+    return Refactorised(k) if k.shape[0] <= REFACTOR_UP_TO else Factorised(k)
 
 
 class Refactorised:
@@ -40,7 +58,7 @@ class Refactorised:
     and `refactor` of a matrix with the same pattern costs the numeric factorisation alone. The registration of
     `benchmarks/bench_keyshapes.py`'s avatar: 1.41-1.44x faster than with cholespy, the same answer to 1e-28.
     A right-hand side costs a few milliseconds, so many of them belong to `Factorised`. `solve` takes `(n,)` or
-    `(n, r)`.
+    `(n, r)`. Small systems only: see `for_a_run`.
     """
 
     def __init__(self, k: sp.spmatrix):
