@@ -7,7 +7,7 @@ import signal
 import numpy as np
 import pytest
 
-from rgbd_retarget.keyshapes.method.cores import Beside, shared_empty
+from rgbd_retarget.keyshapes.method.cores import Beside, shared_zeros
 
 
 def test_the_value_is_made_in_another_process_and_comes_back_whole():
@@ -19,7 +19,7 @@ def test_the_value_is_made_in_another_process_and_comes_back_whole():
 
 
 def test_what_a_child_writes_in_shared_memory_the_parent_sees():
-    shared, private = shared_empty((3, 1000)), np.zeros((3, 1000))
+    shared, private = shared_zeros((3, 1000)), np.zeros((3, 1000))
 
     def write():
         shared[:] = private[:] = np.arange(3000.0).reshape(3, 1000)
@@ -69,3 +69,15 @@ def test_without_a_fork_the_value_is_made_when_asked_for():
     parent = os.getpid()
     with Beside(os.getpid, fork=False) as here:
         assert here.result() == parent
+
+
+def test_work_spread_over_runs_comes_back_in_order_from_as_many_processes():
+    from rgbd_retarget.keyshapes.method.cores import runs, spread
+
+    shares = runs(10, 3)
+    assert [list(r) for r in shares] == [[0, 1, 2, 3], [4, 5, 6], [7, 8, 9]]
+    assert [list(r) for r in runs(2, 8)] == [[0], [1]]
+    values = spread(lambda run: (os.getpid(), [i * i for i in run]), shares)
+    assert [v for _, part in values for v in part] == [i * i for i in range(10)]
+    assert len({pid for pid, _ in values}) == 3 and values[0][0] == os.getpid()
+    assert spread(lambda run: 1 / 0, []) == []

@@ -232,14 +232,20 @@ def test_batched_back_substitution_equals_per_shape_solves(skin, source):
 
 
 def test_work_shared_over_two_processes_gives_the_answer_of_one(skin, source):
-    """The local maps made in a forked child beside the sampling, and the transfer's batches solved in two
-    processes: the same key shapes to the bit as in one process, with the progress reaching every shape."""
+    """The local maps made in a forked child beside the sampling, and the transfer's batches, the carry from a
+    proxy and the report's shapes in two processes: the same key shapes to the bit as in one process, the same
+    report, with the progress reaching every shape."""
     seen = []
-    one, _ = generate(skin, source, Options(cores=1))
-    two, _ = generate(skin, source, Options(cores=2), progress=lambda stage, i, n: seen.append((stage, i, n)))
+    proxy = skin.n_vertices - 1  # solved on a proxy of half the vertices, then carried to every vertex
+    one, one_report = generate(skin, source, Options(cores=1, proxy=proxy))
+    two, two_report = generate(skin, source, Options(cores=2, proxy=proxy),
+                               progress=lambda stage, i, n: seen.append((stage, i, n)))
+    assert two_report["avatar"]["proxy_vertices"] < skin.n_vertices
     np.testing.assert_array_equal(two.deltas, one.deltas)
-    steps = [(i, n) for stage, i, n in seen if stage == "transfer"]
-    assert steps[-1] == (skin.n_shapes, skin.n_shapes) and len(steps) >= 2
+    assert two_report["shapes"] == one_report["shapes"]
+    for stage in ("transfer", "carry"):
+        steps = [(i, n) for s, i, n in seen if s == stage]
+        assert steps[-1] == (skin.n_shapes, skin.n_shapes) and steps[0][0] < skin.n_shapes, stage
 
 
 def test_a_refactorised_system_answers_as_a_fresh_solve(skin, source):

@@ -1,10 +1,11 @@
 """Work done beside this process on another core: a forked copy of the process computes a function's value and
-sends it back, pickled, through a pipe.
+sends it back, pickled, through a pipe (`Beside`), or writes it into memory the two share (`shared_zeros`);
+`spread` runs one function over runs of items that way. The key-shape run uses it for the local maps' heat step
+(beside the sampling), the transfer's solves, the carry from a proxy and the report's shapes.
 
 Why a fork and not threads or a pool: the key shapes' solves hold Python's lock (cholespy's CHOLMOD), so two
 threads run them one after the other; a fresh process would pay its imports and the factorisation again. A forked
-child has the parent's factor, matrices and targets already (copy-on-write, about 10 ms to fork a 600 MB process),
-and writes a large result where the parent sees it (`shared_empty`).
+child has the parent's factor, matrices and targets already (copy-on-write, about 10 ms to fork a 600 MB process).
 Linux only (macOS's system frameworks are not safe to fork); elsewhere, or given one core, the function runs here
 when its value is asked for. Whatever goes wrong in the child (an exception, a kill) is not reported from there:
 the parent runs the function itself, so an error surfaces once, with its own traceback.
@@ -17,6 +18,7 @@ import os
 import pickle
 import signal
 import sys
+from contextlib import ExitStack
 
 import numpy as np
 
@@ -33,10 +35,11 @@ def can_fork() -> bool:
     return sys.platform.startswith("linux") and hasattr(os, "fork")
 
 
-def shared_empty(shape: tuple, dtype=np.float64) -> np.ndarray:
-    """An uninitialised array in memory shared with the children forked after it is made: what a child writes
-    there the parent sees, with no copy. Pickled through the pipe, a 29-shape share of the 26.9k avatar's key
-    shapes (18 MB) cost 70 ms (dumps, the pipe, loads) against 10 ms for the whole fork of a tiny result."""
+def shared_zeros(shape: tuple, dtype=np.float64) -> np.ndarray:
+    """An array of zeros (a fresh anonymous mapping, which the kernel zero-fills) in memory shared with the
+    children forked after it is made: what a child writes there the parent sees, with no copy. Pickled through
+    the pipe instead, a 29-shape share of the 26.9k avatar's key shapes (18 MB) cost 70 ms (dumps, the pipe,
+    loads) against 10 ms for the whole fork of a tiny result."""
     dtype = np.dtype(dtype)
     size = int(np.prod(shape)) * dtype.itemsize
     return np.frombuffer(mmap.mmap(-1, max(size, 1)), dtype=dtype, count=int(np.prod(shape))).reshape(shape)
@@ -95,3 +98,19 @@ class Beside:
         if self._read is not None:
             os.close(self._read)
             self._read = None
+
+
+def runs(n: int, cores: int) -> list[np.ndarray]:
+    """`range(n)` cut into at most `cores` runs of consecutive items, as even as they come."""
+    return [r for r in np.array_split(np.arange(n), max(1, min(cores, n))) if len(r)]
+
+
+def spread(work, parts: list) -> list:
+    """`[work(p) for p in parts]`, the first part in this process and each other in a forked child of its own
+    (`Beside`), all side by side. A large result belongs in `shared_zeros` memory, written by `work`."""
+    if not parts:
+        return []
+    with ExitStack() as stack:
+        others = [stack.enter_context(Beside(lambda part=part: work(part))) for part in parts[1:]]
+        first = work(parts[0])
+        return [first] + [other.result() for other in others]

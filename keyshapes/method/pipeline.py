@@ -16,7 +16,7 @@ from rgbd_retarget.keyshapes.model import BlendshapeModel
 
 from .align import align_to_source
 from .closest import Surface, barycentric
-from .cores import Beside, available_cores, shared_empty
+from .cores import Beside, available_cores, runs, shared_zeros, spread
 from .correspondence import correspondences, vertex_samples
 from .gradients import deformation_gradients, face_areas, gradient_operator, local_maps, polar_rotation, vertex_normals
 from .landmark_motion import carried_motion, part_maps
@@ -99,7 +99,7 @@ def correspond(vertices: np.ndarray, faces: np.ndarray, registered: np.ndarray, 
         return g, paired(), source.landmark_motion  # Sumner's method has no landmark term: motion is unused
     # the local maps' heat step (a factorisation that holds Python's lock) is made beside the sampling
     fork = options.processes() > 1
-    carry = shared_empty((len(faces), 3, 3)) if fork else np.empty((len(faces), 3, 3))
+    carry = shared_zeros((len(faces), 3, 3)) if fork else np.empty((len(faces), 3, 3))
 
     def make_carry():
         carry[:] = local_maps(registered, vertices, faces, radius=CARRY_RADIUS * source.length)
@@ -246,14 +246,22 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
     # The other parts: eyeballs turn, the lower teeth follow the chin, what touches the skin follows it.
     everything = sim.apply(neutral)
     kind = found.kind
-    aligned = np.zeros((k, len(neutral), 3))
+    shares = runs(k, options.processes())
     if full is None:
+        aligned = np.zeros((k, len(neutral), 3))
         aligned[:, used] = solved[:, :n_original]
     else:
+        aligned = shared_zeros((k, len(neutral), 3)) if len(shares) > 1 else np.zeros((k, len(neutral), 3))
         carry = carry_matrix(vertices, faces, *full)
-        for i in range(k):  # a shape at a time: no (k, n, 3) array beyond the output
-            aligned[i, used] = carry @ solved[i]
-            say("carry", i + 1, k)
+
+        def carry_run(run):
+            for i in run:  # a shape at a time: no (k, n, 3) array beyond the output
+                aligned[i, used] = carry @ solved[i]
+                if run is shares[0]:
+                    say("carry", i + 1, k)
+
+        spread(carry_run, shares)
+        say("carry", k, k)
         lap("carry")
     if not found.skin.all():
         maps = part_maps(source.landmarks, aligned_points, {part: np.eye(3) for part in PARTS})
@@ -282,7 +290,7 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
         "parts": _part_report(avatar, kind),
         "timings_s": timings,
         "per_shape_ms": round(1000 * timings["transfer"] / k, 2),
-        "shapes": shape_report(rig, source.model),
+        "shapes": shape_report(rig, source.model, options.processes()),
     }
     lap("report")  # `report` holds the same dict, so this last lap shows in it too
     return rig, report

@@ -8,6 +8,8 @@ import numpy as np
 from rgbd_retarget.keyshapes.landmarks import dlib
 from rgbd_retarget.keyshapes.model import BlendshapeModel
 
+from .cores import runs, spread
+
 # (upper, lower) eyelid landmark pairs per eye, dlib numbering; _L is the subject's left eye (dlib 42-47).
 EYELIDS = {"L": [(43, 47), (44, 46)], "R": [(37, 41), (38, 40)]}
 
@@ -85,25 +87,34 @@ class _Flips:
         return int((np.einsum("fi,fi->f", turned, self.n32[near]) < 0).sum())
 
 
-def shape_report(rig: BlendshapeModel, source: BlendshapeModel) -> dict:
-    """Per key shape: mean/max displacement (avatar units), flipped triangles, far drift, semantic ratios."""
+def shape_report(rig: BlendshapeModel, source: BlendshapeModel, cores: int = 1) -> dict:
+    """Per key shape: mean/max displacement (avatar units), flipped triangles, far drift, semantic ratios; the
+    shapes shared over `cores` processes (`cores.spread`: a 714k-vertex scan's report is seconds)."""
     flips = _Flips(rig.neutral, rig.faces)
     far = far_vertices(rig)
+
+    def entries(run) -> dict:
+        out = {}
+        for i in run:
+            name = rig.names[i]
+            disp = np.sqrt(np.einsum("vi,vi->v", rig.deltas[i], rig.deltas[i]))
+            entry = {
+                "mean_displacement": float(disp.mean()),
+                "max_displacement": float(disp.max()),
+                "flipped_triangles": flips(rig.deltas[i], disp),
+                "far_drift": float(disp[far].mean()) if far.any() else 0.0,
+            }
+            if name.startswith("eyeBlink_"):
+                side = name[-1]
+                entry["eyelid_gap_ratio"] = blink_ratio(rig, name, side)
+                entry["source_eyelid_gap_ratio"] = blink_ratio(source, name, side)
+            if name == "jawOpen":
+                entry["jaw_open_ratio"] = jaw_ratio(rig)
+                entry["source_jaw_open_ratio"] = jaw_ratio(source)
+            out[name] = entry
+        return out
+
     out = {}
-    for i, name in enumerate(rig.names):
-        disp = np.sqrt(np.einsum("vi,vi->v", rig.deltas[i], rig.deltas[i]))
-        entry = {
-            "mean_displacement": float(disp.mean()),
-            "max_displacement": float(disp.max()),
-            "flipped_triangles": flips(rig.deltas[i], disp),
-            "far_drift": float(disp[far].mean()) if far.any() else 0.0,
-        }
-        if name.startswith("eyeBlink_"):
-            side = name[-1]
-            entry["eyelid_gap_ratio"] = blink_ratio(rig, name, side)
-            entry["source_eyelid_gap_ratio"] = blink_ratio(source, name, side)
-        if name == "jawOpen":
-            entry["jaw_open_ratio"] = jaw_ratio(rig)
-            entry["source_jaw_open_ratio"] = jaw_ratio(source)
-        out[name] = entry
+    for part in spread(entries, runs(len(rig.names), cores)):
+        out.update(part)
     return out

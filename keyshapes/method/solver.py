@@ -36,10 +36,9 @@ class Factorised:
 
 
 # Up to this many unknowns QDLDL's kept AMD ordering wins a run of refactorisations; above it CHOLMOD's nested
-# dissection and supernodes win, though it orders every matrix anew. Registration-like matrices (ES + EI + a
-# diagonal) of ICT identity 8's skin, one run: 11.2k unknowns QDLDL 0.10 s first, 0.08 s again, cholespy 0.17 s
-# each; 44.8k QDLDL 3.45 / 3.26 s, cholespy 1.55 s; 178.7k QDLDL 29.8 / 30.3 s, cholespy 10.8 s. The 26.9k avatar
-# of bench_keyshapes registers 1.4x faster with QDLDL.
+# dissection and supernodes win, though it orders every matrix anew. The registration of ICT identity 8's skin
+# midpoint-subdivided, both ways side by side (one run, a busy host): 44.8k vertices QDLDL 5.97 s, cholespy 4.78 s;
+# 178.7k QDLDL 63.9 s, cholespy 24.3 s. bench_keyshapes' 26.9k avatar registers 1.4x faster with QDLDL.
 REFACTOR_UP_TO = 30_000
 
 

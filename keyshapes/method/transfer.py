@@ -43,7 +43,6 @@ once, and every key shape is a back-substitution of three columns.
 
 from __future__ import annotations
 
-from contextlib import ExitStack
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,7 +52,7 @@ from rgbd_retarget.keyshapes.landmarks import dlib
 
 from .gradients import smoothness_operator, unique_edges
 from .landmark_motion import LID_PAIRS
-from .cores import Beside, shared_empty
+from .cores import runs, shared_zeros, spread
 from .solver import Factorised
 
 
@@ -258,26 +257,22 @@ class Transfer:
         (3·batch columns) at a time, which keeps the right-hand sides in cache; `progress(done, total)`.
 
         With `cores` > 1 the batches are shared out in runs of consecutive shapes, every run after the first
-        solved by a forked copy of this process (`cores.Beside`) into memory shared with it: each has the factor
+        solved by a forked copy of this process (`cores.spread`) into memory shared with it: each has the factor
         already, and the solves, which hold Python's lock, run side by side. The answer is the same to the bit.
         """
         k = len(self.targets)
         chunks = [slice(int(c[0]), int(c[-1]) + 1) for c in np.array_split(np.arange(k), -(-k // batch))]
-        runs = [r for r in np.array_split(np.arange(len(chunks)), max(1, min(cores, len(chunks)))) if len(r)]
-        out = shared_empty((k, self.n, 3)) if len(runs) > 1 else np.empty((k, self.n, 3))
+        shares = runs(len(chunks), cores)
+        out = shared_zeros((k, self.n, 3)) if len(shares) > 1 else np.empty((k, self.n, 3))
 
-        def solve_run(run, report=None):
+        def solve_run(run):
             for i in run:
                 x = self.factor.solve(self.rhs(chunks[i], landmark_motion))
                 out[chunks[i]] = np.moveaxis(x.reshape(self.n, -1, 3), 1, 0)
-                if report:
-                    report(chunks[i].stop, k)
+                if progress and run is shares[0]:  # this process's share as it goes, the children's at the end
+                    progress(chunks[i].stop, k)
 
-        with ExitStack() as stack:
-            others = [stack.enter_context(Beside(lambda run=run: solve_run(run))) for run in runs[1:]]
-            solve_run(runs[0], progress)
-            for run, other in zip(runs[1:], others):
-                other.result()
-                if progress:
-                    progress(chunks[run[-1]].stop, k)
+        spread(solve_run, shares)
+        if progress:
+            progress(k, k)
         return out
