@@ -6,8 +6,9 @@ already loaded: `loaded`; and, beside it, that of the largest child it forked (`
 pages it shares with the parent again) and its mean relative error against the truth, with the proxy
 (`Options.proxy`, the default) and, where it fits (up to 200k vertices), the full-resolution solve beside it.
 
-`python bench_scale.py [LEVELS] [--identity I]` (default 0,1,2,3 and identity 2; the ICT identities' own
-errors differ: the method scores 0.007-0.050 at 11.2k across identities 0-9).
+`python bench_scale.py [LEVELS] [--identity I] [--cores N,M]` (default 0,1,2,3, identity 2 and every core; with
+several core counts each run is made once with each, one after the other; the ICT identities' own errors differ:
+the method scores 0.007-0.050 at 11.2k across identities 0-9).
 """
 
 import json
@@ -22,7 +23,7 @@ from common import machine, private_cache
 FULL_UP_TO = 200_000
 
 
-def run(folder: Path, level: int, proxy: bool) -> dict:
+def run(folder: Path, level: int, proxy: bool, cores: int | None = None) -> dict:
     """One key-shape run in a child process; its report, peak memory and error against the truth."""
     script = f"""
 import json, sys, time
@@ -39,7 +40,7 @@ def status(key):
 before = status("VmRSS:")
 open("/proc/self/clear_refs", "w").write("5")  # the high-water mark from here: the run's, not the loading's
 t = time.perf_counter()
-rig, report = generate(avatar, source, Options(proxy={None if not proxy else 40_000}))
+rig, report = generate(avatar, source, Options(proxy={None if not proxy else 40_000}, cores={cores}))
 seconds = time.perf_counter() - t
 peak = status("VmHWM:")
 import resource
@@ -82,9 +83,12 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("levels", nargs="?", default="0,1,2,3", help="subdivision levels, comma-separated")
     parser.add_argument("--identity", type=int, default=2, help="the ICT identity whose skin is subdivided")
+    parser.add_argument("--cores", default=None,
+                        help="Options.cores, comma-separated: processes a run may use (default every core; 1: one)")
     args = parser.parse_args()
     levels = [int(a) for a in args.levels.split(",")]
     ict = load_ict(ict_dir())
+    cores = [None] if args.cores is None else [int(c) for c in args.cores.split(",")]
     print(f"ICT identity {args.identity}")
     skin = identity_skin(ict, ict_dir(), args.identity)
     points = skin.landmark_positions()
@@ -102,17 +106,18 @@ def main() -> None:
         del d
         for level in levels:
             n = len(np.load(folder / f"truth{level}.npy", mmap_mode="r")[0])
-            for proxy in (True, False):
+            for proxy, c in ((p, c) for p in (True, False) for c in cores):
                 if not proxy and n > FULL_UP_TO:
                     continue
-                r = run(folder, level, proxy)
+                r = run(folder, level, proxy, c)
+                way = f"{'proxy' if proxy else 'full '}" + ("" if c is None else f", {c} core{'s' * (c > 1)}")
                 if "seconds" not in r:
-                    print(f"{n:>8} vertices {'proxy' if proxy else 'full '}: {r['error']}")
+                    print(f"{n:>8} vertices {way}: {r['error']}")
                     continue
                 stages = ", ".join(f"{k} {v:.2f}" for k, v in r["timings"].items())
-                print(f"{n:>8} vertices {'proxy' if proxy else 'full '}: whole run {r['seconds']:.1f} s, peak "
-                      f"{r['peak_gb']:.2f} GB (loaded {r['before_gb']:.2f}; forked helper {r['forked_gb']:.2f}), error {r['error']:.4f}, "
-                      f"{r['per_shape_ms']:.1f} ms a shape; {stages}", flush=True)
+                print(f"{n:>8} vertices {way}: whole run {r['seconds']:.1f} s, peak "
+                      f"{r['peak_gb']:.2f} GB (loaded {r['before_gb']:.2f}; forked helper {r['forked_gb']:.2f}), error "
+                      f"{r['error']:.4f}, {r['per_shape_ms']:.1f} ms a shape; {stages}", flush=True)
 
 
 if __name__ == "__main__":
