@@ -69,11 +69,11 @@ def mouth_change(page) -> int:
     return int((np.abs(held - shut).sum(axis=2) > 30).sum())
 
 
-HOLD = """(range) => {  // hold the frame on screen if its jawOpen is within range (runs between two draws)
-  const last = window.viewer.live.last;
-  if (!last || last.weights.jawOpen < range[0] || last.weights.jawOpen > range[1]) return null;
-  window.viewer.live.hold = true;
-  return last.weights.jawOpen;
+HOLD_WHEN = """(windows) => {  // the page holds the first frame it draws whose jawOpen is in one of the windows
+  window.viewer.live.holdIf = (frame) => {
+    const found = windows.find(([label, low, high]) => frame.weights.jawOpen >= low && frame.weights.jawOpen <= high);
+    return found ? found[0] : null;
+  };
 }"""
 
 
@@ -86,15 +86,20 @@ def test_a_replayed_performance_drives_a_vrm_in_the_page(ict, augmented, browser
         # every frame at half the camera's pace: the frames with the jaw open are all tracked, sent and on screen
         # long enough for a look
         source = open_replay(performance, speed=0.5)
+        # a frame with the jaw open and one with it shut, each held by the page as it draws it (looking for them
+        # from here missed them on a busy machine)
+        windows = [["open", 0.25, 1.0], ["shut", 0.0, 0.06]]
+        page.evaluate(HOLD_WHEN, windows)
         thread, done = in_background(Session(source, Tracker(ict), [output, records], None, every_frame=True,
                                              report=None))
         changes = {}
-        while thread.is_alive() and len(changes) < 2:  # a frame with the jaw open, one with it shut
-            for label, window in (("open", [0.25, 1.0]), ("shut", [0.0, 0.06])):
-                if label not in changes and page.evaluate(HOLD, window) is not None:
-                    changes[label] = mouth_change(page)
-                    page.evaluate("window.viewer.live.hold = false")
-            time.sleep(0.02)
+        while len(changes) < 2:
+            page.wait_for_function("window.viewer.live.hold", timeout=60_000)
+            label = page.evaluate("window.viewer.live.hold")
+            changes[label] = mouth_change(page)
+            page.evaluate(HOLD_WHEN, [w for w in windows if w[0] not in changes])
+            page.evaluate("window.viewer.live.hold = false")
+        page.evaluate("window.viewer.live.holdIf = null")
         thread.join(timeout=60)
         stats = done["stats"]
         newest = max(records.records)  # the page draws the session's last frame, whatever it skipped before
@@ -128,8 +133,9 @@ def test_pages_come_and_go_without_the_session_noticing(ict, augmented, browser,
         obs, outside = open_page(browser, server, "?overlay&size=320x320")
         records = Records()
         output = LiveOutput(server)
-        # 15 s: the performance at a fifth of the camera's pace, so a page has time to load again mid-session
-        session = Session(open_replay(performance, speed=0.2), Tracker(ict), [output, records], None, report=None)
+        # 30 s: the performance at a tenth of the camera's pace, so a page has time to load again mid-session (at
+        # a fifth, a busy machine's session ended first)
+        session = Session(open_replay(performance, speed=0.1), Tracker(ict), [output, records], None, report=None)
         thread, done = in_background(session)
         obs.wait_for_function("window.viewer.live.drawn >= 3", timeout=30_000)
         obs.close()  # killed mid-session
