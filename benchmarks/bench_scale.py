@@ -26,7 +26,7 @@ FULL_UP_TO = 200_000
 def run(folder: Path, level: int, proxy: bool, cores: int | None = None) -> dict:
     """One key-shape run in a child process; its report, peak memory and error against the truth."""
     script = f"""
-import json, sys, time
+import json, resource, sys, time
 import numpy as np
 from rgbd_retarget.keyshapes.files.model_io import load_model
 from rgbd_retarget.keyshapes.method.pipeline import Options, Source, generate
@@ -43,10 +43,10 @@ t = time.perf_counter()
 rig, report = generate(avatar, source, Options(proxy={None if not proxy else 40_000}, cores={cores}))
 seconds = time.perf_counter() - t
 peak = status("VmHWM:")
-import resource
 forked = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss  # kB: the largest forked helper's
 np.save({str(folder / "rig.npy")!r}, rig.deltas.astype(np.float32))
-print(json.dumps({{"seconds": seconds, "peak_gb": peak / 2**20, "before_gb": before / 2**20, "forked_gb": forked / 2**20,
+print(json.dumps({{"seconds": seconds, "peak_gb": peak / 2**20, "before_gb": before / 2**20,
+                  "forked_gb": forked / 2**20,
                   "timings": report["timings_s"], "per_shape_ms": report["per_shape_ms"],
                   "proxy": report["avatar"]["proxy_vertices"]}}))
 """

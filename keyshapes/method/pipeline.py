@@ -57,6 +57,7 @@ class Options:
             self.weights = TransferWeights.sumner()
 
     def processes(self) -> int:
+        """How many processes the run may use: `cores`, or every core this process may run on."""
         return available_cores() if self.cores is None else max(1, self.cores)
 
 
@@ -239,8 +240,7 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
                         anchor=far_weights(vertices, aligned_points))
     lap("factorise")
     k = source.model.n_shapes
-    solved = transfer.solve(motion, progress=lambda i, n: say("transfer", i, n),
-                            cores=options.processes())
+    solved = transfer.solve(motion, progress=lambda i, n: say("transfer", i, n), cores=options.processes())
     lap("transfer")
 
     # The other parts: eyeballs turn, the lower teeth follow the chin, what touches the skin follows it.

@@ -50,9 +50,9 @@ import scipy.sparse as sp
 
 from rgbd_retarget.keyshapes.landmarks import dlib
 
+from .cores import runs, shared_zeros, spread
 from .gradients import smoothness_operator, unique_edges
 from .landmark_motion import LID_PAIRS
-from .cores import runs, shared_zeros, spread
 from .solver import Factorised
 
 
@@ -169,8 +169,9 @@ class SampledTargets:
     sampled gradient as a stretch of ten or twenty times that folds the surface (Nefertiti's jawOpen: spikes
     under the lip, 33 flipped triangles). Faces with an edge across which some source shape's sampled motion
     changes by more than `JUMP` edge lengths, and whose two samples are not near each other on the source's
-    skin (`apart`: closed lips touch in space, not on the skin; `torn_faces` finds them), take Sumner's mean gradient instead
-    (`fallback()`, built only then), and their vertices drop out of Ev (Nefertiti: 3 flipped triangles). A steep
+    skin (`apart`: closed lips touch in space, not on the skin; `torn_faces` finds them), take Sumner's mean
+    gradient instead (`fallback()`, built only then), and their vertices drop out of Ev (Nefertiti: 3 flipped
+    triangles). A steep
     edge alone is no tear: the source's own lid margins change by 8 edge lengths across one edge in a blink.
     """
 
