@@ -7,7 +7,7 @@ import signal
 import numpy as np
 import pytest
 
-from rgbd_retarget.keyshapes.method.cores import Beside, shared_zeros
+from rgbd_retarget.keyshapes.method.cores import Beside, zeros
 
 
 def test_the_value_is_made_in_another_process_and_comes_back_whole():
@@ -19,7 +19,7 @@ def test_the_value_is_made_in_another_process_and_comes_back_whole():
 
 
 def test_what_a_child_writes_in_shared_memory_the_parent_sees():
-    shared, private = shared_zeros((3, 1000)), np.zeros((3, 1000))
+    shared, private = zeros((3, 1000), shared=True), zeros((3, 1000), shared=False)
 
     def write():
         shared[:] = private[:] = np.arange(3000.0).reshape(3, 1000)

@@ -1,5 +1,5 @@
 """Work done beside this process on another core: a forked copy of the process computes a function's value and
-sends it back, pickled, through a pipe (`Beside`), or writes it into memory the two share (`shared_zeros`);
+sends it back, pickled, through a pipe (`Beside`), or writes it into memory the two share (`zeros(shared=True)`);
 `spread` runs one function over runs of items that way. The key-shape run uses it for the local maps' heat step
 (beside the sampling), the transfer's solves, the carry from a proxy and the report's shapes.
 
@@ -35,14 +35,15 @@ def can_fork() -> bool:
     return sys.platform.startswith("linux") and hasattr(os, "fork")
 
 
-def shared_zeros(shape: tuple, dtype=np.float64) -> np.ndarray:
-    """An array of zeros (a fresh anonymous mapping, which the kernel zero-fills) in memory shared with the
-    children forked after it is made: what a child writes there the parent sees, with no copy. Pickled through
-    the pipe instead, a 29-shape share of the 26.9k avatar's key shapes (18 MB) cost 70 ms (dumps, the pipe,
-    loads) against 10 ms for the whole fork of a tiny result."""
-    dtype = np.dtype(dtype)
-    size = int(np.prod(shape)) * dtype.itemsize
-    return np.frombuffer(mmap.mmap(-1, max(size, 1)), dtype=dtype, count=int(np.prod(shape))).reshape(shape)
+def zeros(shape: tuple, shared: bool) -> np.ndarray:
+    """Zeros `shape` (float64); where `shared`, in memory shared with the children forked after it is made (a
+    fresh anonymous mapping, which the kernel zero-fills): what a child writes there the parent sees, with no
+    copy. Pickled through the pipe instead, a 29-shape share of the 26.9k avatar's key shapes (18 MB) cost 70 ms
+    (dumps, the pipe, loads; ad hoc) against 10 ms for the whole fork of a tiny result."""
+    if not shared:
+        return np.zeros(shape)
+    count = int(np.prod(shape))
+    return np.frombuffer(mmap.mmap(-1, max(8 * count, 1)), dtype=np.float64, count=count).reshape(shape)
 
 
 class Beside:
@@ -107,7 +108,7 @@ def runs(n: int, cores: int) -> list[np.ndarray]:
 
 def spread(work, parts: list) -> list:
     """`[work(p) for p in parts]`, the first part in this process and each other in a forked child of its own
-    (`Beside`), all side by side. A large result belongs in `shared_zeros` memory, written by `work`."""
+    (`Beside`), all side by side. A large result belongs in shared `zeros`, written by `work`."""
     if not parts:
         return []
     with ExitStack() as stack:

@@ -16,7 +16,7 @@ from rgbd_retarget.keyshapes.model import BlendshapeModel
 
 from .align import align_to_source
 from .closest import Surface, barycentric
-from .cores import Beside, available_cores, runs, shared_zeros, spread
+from .cores import Beside, available_cores, runs, spread, zeros
 from .correspondence import correspondences, vertex_samples
 from .gradients import deformation_gradients, face_areas, gradient_operator, local_maps, polar_rotation, vertex_normals
 from .landmark_motion import carried_motion, part_maps
@@ -100,7 +100,7 @@ def correspond(vertices: np.ndarray, faces: np.ndarray, registered: np.ndarray, 
         return g, paired(), source.landmark_motion  # Sumner's method has no landmark term: motion is unused
     # the local maps' heat step (a factorisation that holds Python's lock) is made beside the sampling
     fork = options.processes() > 1
-    carry = shared_zeros((len(faces), 3, 3)) if fork else np.empty((len(faces), 3, 3))
+    carry = zeros((len(faces), 3, 3), shared=fork)
 
     def make_carry():
         carry[:] = local_maps(registered, vertices, faces, radius=CARRY_RADIUS * source.length)
@@ -247,11 +247,10 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
     everything = sim.apply(neutral)
     kind = found.kind
     shares = runs(k, options.processes())
+    aligned = zeros((k, len(neutral), 3), shared=full is not None and len(shares) > 1)
     if full is None:
-        aligned = np.zeros((k, len(neutral), 3))
         aligned[:, used] = solved[:, :n_original]
     else:
-        aligned = shared_zeros((k, len(neutral), 3)) if len(shares) > 1 else np.zeros((k, len(neutral), 3))
         carry = carry_matrix(vertices, faces, *full)
 
         def carry_run(run):

@@ -50,7 +50,7 @@ import scipy.sparse as sp
 
 from rgbd_retarget.keyshapes.landmarks import dlib
 
-from .cores import runs, shared_zeros, spread
+from .cores import runs, spread, zeros
 from .gradients import smoothness_operator, unique_edges
 from .landmark_motion import LID_PAIRS
 from .solver import Factorised
@@ -171,8 +171,8 @@ class SampledTargets:
     changes by more than `JUMP` edge lengths, and whose two samples are not near each other on the source's
     skin (`apart`: closed lips touch in space, not on the skin; `torn_faces` finds them), take Sumner's mean
     gradient instead (`fallback()`, built only then), and their vertices drop out of Ev (Nefertiti: 3 flipped
-    triangles). A steep
-    edge alone is no tear: the source's own lid margins change by 8 edge lengths across one edge in a blink.
+    triangles). A steep edge alone is no tear: the source's own lid margins change by 8 edge lengths across one
+    edge in a blink.
     """
 
     def __init__(self, g: sp.csr_matrix, faces: np.ndarray, moved: np.ndarray, sampled: np.ndarray,
@@ -264,7 +264,7 @@ class Transfer:
         k = len(self.targets)
         chunks = [slice(int(c[0]), int(c[-1]) + 1) for c in np.array_split(np.arange(k), -(-k // batch))]
         shares = runs(len(chunks), cores)
-        out = shared_zeros((k, self.n, 3)) if len(shares) > 1 else np.empty((k, self.n, 3))
+        out = zeros((k, self.n, 3), shared=len(shares) > 1)
 
         def solve_run(run):
             for i in run:
