@@ -72,14 +72,14 @@ class NeutralObservations:
         return len(self._seen)
 
     def add(self, frame: RGBDFrame, rotation: np.ndarray, translation: np.ndarray,
-            image_landmarks: np.ndarray | None = None, seed: int = 0) -> None:
+            image_landmarks: np.ndarray | None = None, seed: int = 0, pupils=None) -> None:
         """One tracked frame: its depth on the face, carried by the fitted pose `x_cam = R x + t`, and the
         detected landmarks `(51,2)` (pixels, NaN where missing). Cheap (it runs once a frame on the tracking
         thread): the matching to vertices waits for `points()`, in the calibration."""
         rotation = np.asarray(rotation)
         if image_landmarks is not None:
             self.views.append((np.asarray(image_landmarks, dtype=np.float64), rotation, np.asarray(translation),
-                               frame.intrinsics))
+                               frame.intrinsics, pupils))
         # the face's image: its neutral projected, with a margin
         k = frame.intrinsics
         u, v = k.project(self._region_neutral @ rotation.T + translation).T
@@ -152,6 +152,14 @@ def fit_neutral(model: BlendshapeModel, observations: NeutralObservations) -> np
     return neutral
 
 
+def facing_angles(model: BlendshapeModel, observations: NeutralObservations) -> np.ndarray:
+    """How far the face turns from the camera in each neutral view `(views,)`, degrees."""
+    centre = model.landmark_positions().mean(axis=0)
+    toward = [-(r @ centre + t) for _, r, t, _, _ in observations.views]
+    return np.array([np.degrees(np.arccos(np.clip(r[:, 2] @ d / np.linalg.norm(d), -1, 1)))
+                     for (_, r, _, _, _), d in zip(observations.views, toward)])
+
+
 def landmark_offsets(model: BlendshapeModel, observations: NeutralObservations, facing_deg: float = 20.0,
                      most_m: float = 0.005) -> np.ndarray:
     """Where the detector's landmarks sit on this face relative to `model`'s, `(51,3)` metres in the model's
@@ -164,15 +172,11 @@ def landmark_offsets(model: BlendshapeModel, observations: NeutralObservations, 
     turns its head 30° in the neutral second, in side light, an eye's points came out 8-11 mm off, and the
     fitter read them as a blink held for the rest of the session (r(eyeBlink) 0.16)."""
     marks = model.landmark_positions()
-    offsets, facing = [], []
-    for uv, r, t, k in observations.views:
-        x = marks @ r.T + t
-        offsets.append((k.unproject(uv[:, 0], uv[:, 1], x[:, 2]) - x) @ r)  # Rᵀ(P − X), row-wise
-        toward = -(r @ marks.mean(axis=0) + t)
-        facing.append(np.degrees(np.arccos(np.clip(r[:, 2] @ toward / np.linalg.norm(toward), -1, 1))))
+    offsets = [(k.unproject(uv[:, 0], uv[:, 1], x[:, 2]) - x) @ r  # Rᵀ(P − X), row-wise
+               for uv, r, t, k, _ in observations.views for x in [marks @ r.T + t]]
     if not offsets:
         return np.zeros_like(marks)
-    offsets, facing = np.array(offsets), np.array(facing)
+    offsets, facing = np.array(offsets), facing_angles(model, observations)
     if (facing <= facing_deg).any():
         offsets = offsets[facing <= facing_deg]
     median = np.nan_to_num(np.nanmedian(offsets, axis=0))
@@ -190,6 +194,31 @@ def mouth_offsets(model: BlendshapeModel, observations: NeutralObservations) -> 
     offsets = np.zeros((51, 3))
     offsets[PARTS["mouth"]] = landmark_offsets(model, observations)[PARTS["mouth"]]
     return offsets
+
+
+def pupil_offsets(model: BlendshapeModel, observations: NeutralObservations, corners: float,
+                  facing_deg: float = 20.0) -> np.ndarray | None:
+    """Where the pupil finder puts each eye's pupil looking ahead, relative to the model's, `(2,3)` metres in the
+    model's frame (the fitter reads a pupil less `corners` of its eye corners' offset, so that is taken off here
+    as there); the median over the neutral frames whose pupils showed whole. None without eyeballs."""
+    from rgbd_retarget.keyshapes.source.eyes import Eyes
+    from .fitter import CORNERS
+
+    eyes = Eyes.of(model)
+    if eyes is None:
+        return None
+    marks = model.landmark_positions()
+    offsets = []
+    for (uv, r, t, k, pupils), facing in zip(observations.views, facing_angles(model, observations)):
+        if pupils is None or facing > facing_deg:
+            continue
+        x, c = eyes.pupils @ r.T + t, marks @ r.T + t
+        seen = pupils[0] - corners * (uv[CORNERS].mean(axis=1) - k.project(c)[CORNERS].mean(axis=1))
+        off = (k.unproject(seen[:, 0], seen[:, 1], x[:, 2]) - x) @ r
+        offsets.append(np.where((np.asarray(pupils[1]) >= 0.95)[:, None], off, np.nan))
+    if not offsets:
+        return None
+    return np.nan_to_num(np.nanmedian(np.array(offsets), axis=0))
 
 
 def calibrated_model(template: BlendshapeModel, neutral: np.ndarray) -> BlendshapeModel:

@@ -17,7 +17,14 @@ has the eight). With depth the same model cost the blinks (0.94 -> 0.82 on one p
 lids close half way, and weighed more they pull against the depth of the shut lid), so it is colour only.
 On a shut eye the predictor's lids mostly stay apart (the template, performance 5: eyeBlink 0.04-0.34 where
 the truth's eyes were shut): where the image shows no white in an eye's opening (`pupils.shut`) its facing lid
-points are drawn together (`FitWeights.shut_px`), colour only too.
+points are drawn together (`FitWeights.shut_px`), colour only too. From colour alone the two sides of the
+face are pulled together (`FitWeights.symmetry`) unless they already differ clearly, and each pupil is read
+against where the pupil finder put it when the eyes looked ahead (`pupil_offsets`, learnt in the calibration
+second). Over bench_webcam's eight performances (ad hoc, the detections of one run replayed): the pupils' offsets
+took the gaze error from 6.0° to 4.6° median and the MAE from 0.037 to 0.035; the pull between the sides
+r(mouthSmile) 0.77 / 0.92 -> 0.89 / 0.93 and r(eyeBlink) 0.80 / 0.80 -> 0.82 / 0.82, while a held one-sided
+smile of 0.7 (true landmarks, the template) reads 0.51 / 0.00 against 0.58 / 0.00 without it and a wink 0.95 /
+0.00 against 0.96 / 0.00.
 """
 
 from __future__ import annotations
@@ -86,6 +93,13 @@ class FitWeights:
     # this noise (pixels, at full certainty), well under `eye_px`: dlib's lids stay apart on a shut eye (None:
     # the image's word is not taken)
     shut_px: float | None = 0.3
+    # colour only: a face mostly moves its two sides together, and a shape the detector's noise hides on one side
+    # (a smile's far corner on a turned head, one eye's missed blink) shows on the other. Each left shape is pulled
+    # toward its right twin with `symmetry` (units of one residual), weakened as they already differ by
+    # `asymmetry` or more (a Cauchy weight on the difference): a wink or a one-sided smile, once read, is let be.
+    # eyeLook shapes have their own tie (`conjugate`)
+    symmetry: float = 100.0
+    asymmetry: float = 0.2
 
 
 @dataclass
@@ -164,10 +178,13 @@ class Fitter:
     """State-free fitting against a model: precomputes the landmark and sample-point bases once."""
 
     def __init__(self, model: BlendshapeModel, weights: FitWeights = FitWeights(), face_region: np.ndarray | None = None,
-                 seed: int = 0, landmark_offsets: np.ndarray | None = None, gaze: bool = True):
+                 seed: int = 0, landmark_offsets: np.ndarray | None = None, gaze: bool = True,
+                 pupil_offsets: np.ndarray | None = None):
         """`landmark_offsets` `(51,3)` (metres, model frame): where the detector's landmarks sit relative to the
         model's on this face (`calibration.landmark_offsets`); they move with the head, not the expression.
-        `gaze` False: no pupils will come, the eyeLook shapes are held at 0."""
+        `gaze` False: no pupils will come, the eyeLook shapes are held at 0. `pupil_offsets` `(2,3)` (metres,
+        model frame): where the pupil finder puts each pupil looking ahead, relative to the model's
+        (`calibration.pupil_offsets`)."""
         self.model, self.w = model, weights
         self.eyes = Eyes.of(model) if gaze else None
         sides = look_sides(model.names)
@@ -188,8 +205,12 @@ class Fitter:
                 i, j = where[a], where[b]
                 self.tie[[i, j], [i, j]] += weights.conjugate
                 self.tie[[i, j], [j, i]] -= weights.conjugate
+        self.mirrored = np.array([(i, where[n[:-2] + "_R"]) for i, n in enumerate(names)
+                                  if n.endswith("_L") and not n.startswith("eyeLook") and n[:-2] + "_R" in where],
+                                 dtype=int).reshape(-1, 2)
         if self.eyes is not None:
             self.pb = np.moveaxis(self.eyes.pupil_deltas[self.active], 0, 2)  # (2,3,k)
+            self.p0 = self.eyes.pupils + (0.0 if pupil_offsets is None else pupil_offsets)
         self.l0 = model.landmark_positions() + (0.0 if landmark_offsets is None else landmark_offsets)
         self.lb = np.moveaxis(model.landmark_deltas()[self.active], 0, 2)  # (51,3,k)
         region = np.flatnonzero(model.surface) if face_region is None else face_region
@@ -296,7 +317,7 @@ class Fitter:
         g = pull[gaze] - 0.5 * self.sparsity[gaze]
         if shown.any():
             pb = r @ self.pb[..., gaze]  # (2,3,g) camera-space pupil motion
-            xp = self.eyes.pupils @ r.T + t + pb @ w[gaze]
+            xp = self.p0 @ r.T + t + pb @ w[gaze]
             uvq, jq = self._project(xp, k)
             seen = np.repeat(shown, 2)
             ap = seen[:, None] * (jq @ pb).reshape(-1, gaze.sum()) / self.w.pupil_px
@@ -304,6 +325,17 @@ class Fitter:
             bp = seen * moved.ravel() / self.w.pupil_px + ap @ w[gaze]
             h, g = h + ap.T @ ap, g + ap.T @ bp
         return box_qp(h, g, w[gaze])
+
+    def _symmetry(self, w: np.ndarray, cfg: FitWeights) -> np.ndarray:
+        """The pull `(k,k)` between each left shape and its right twin, weakened where they already differ."""
+        left, right = self.mirrored.T
+        c = cfg.symmetry / (1.0 + ((w[left] - w[right]) / cfg.asymmetry) ** 2)
+        out = np.zeros((self.k, self.k))
+        out[left, left] += c
+        out[right, right] += c
+        out[left, right] -= c
+        out[right, left] -= c
+        return out
 
     @staticmethod
     def _eye_whitening(cfg: FitWeights):
@@ -441,6 +473,8 @@ class Fitter:
                 b = b - a[:, ~rest] @ w[~rest]
                 a = a[:, rest]
             h = a.T @ a + np.diag(temporal[rest])
+            if depth is None and cfg.symmetry:
+                h = h + self._symmetry(w, cfg)[np.ix_(rest, rest)]
             g = a.T @ b + pull[rest] - 0.5 * self.sparsity[rest]
             w[rest] = box_qp(h, g, w[rest])
         x = self.landmarks3d(w) @ r.T + t

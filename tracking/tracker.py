@@ -25,7 +25,7 @@ from rgbd_retarget.keyshapes.source.eyes import Eyes, look_sides
 from rgbd_retarget.tracking.capture.frames import RGBDFrame
 
 from .calibration import (CalibrationOptions, NeutralObservations, calibrated_model, fit_neutral, landmark_offsets,
-                          mouth_offsets, scaled_to_ipd)
+                          mouth_offsets, pupil_offsets, scaled_to_ipd)
 from .detector import Dlib68
 from .filters import OneEuro
 from .fitter import FitWeights, Fitter
@@ -127,7 +127,7 @@ class Detection:
         if self.detector is None:
             self.detector = Dlib68()
 
-    def __call__(self, gray: np.ndarray, timings: dict, pupils: bool = True):
+    def __call__(self, gray: np.ndarray, timings: dict):
         """(points `(68,2)`, spread `(51,)`, eyes or None), or None where no face is found; the eyes: pupils
         `(2,2)`, how much each shows `(2,)` and how surely each eye is shut `(2,)` (`pupils.shut`). `timings`
         gets the stages' milliseconds."""
@@ -141,7 +141,7 @@ class Detection:
         points, spread = self.detector.landmarks_with_spread(gray, box)
         timings["landmarks"] = 1000 * (time.perf_counter() - t)
         found = None
-        if pupils and self.pupils is not None:
+        if self.pupils is not None:
             t = time.perf_counter()
             found = (*self.pupils.find(gray, points), shut(gray, points))
             timings["pupils"] = 1000 * (time.perf_counter() - t)
@@ -187,13 +187,14 @@ class Tracker:
         self.calibrated, self.observations = calibrated, None
         self._use(*calibrated)
 
-    def _use(self, model: BlendshapeModel, landmark_offsets: np.ndarray | None = None) -> None:
+    def _use(self, model: BlendshapeModel, landmark_offsets: np.ndarray | None = None,
+             pupil_offsets: np.ndarray | None = None) -> None:
         self.model = model
         self.fitter = Fitter(model, self.fit_weights, face_region=self.face_region, landmark_offsets=landmark_offsets,
-                             gaze=self.gaze)
+                             gaze=self.gaze, pupil_offsets=pupil_offsets)
         self.eyes = self.fitter.eyes or Eyes.of(model)  # gaze is reported even where it is not fitted
 
-    def _calibrate(self, frame: RGBDFrame, fit, uv: np.ndarray) -> None:
+    def _calibrate(self, frame: RGBDFrame, fit, uv: np.ndarray, pupils=None) -> None:
         """Collect neutral frames, then make the user's model (once) and switch the fitter to it."""
         if self.calibrated is not None and self.model is not self.calibrated[0]:
             self._use(*self.calibrated)  # made in the background since the last frame
@@ -201,12 +202,13 @@ class Tracker:
             return
         self._first_ns = frame.timestamp_ns if self._first_ns is None else self._first_ns
         if (frame.timestamp_ns - self._first_ns) * 1e-9 < self.calibration.seconds:
-            self.observations.add(frame, fit.rotation, fit.translation, image_landmarks=uv)
+            self.observations.add(frame, fit.rotation, fit.translation, image_landmarks=uv, pupils=pupils)
             return
         observations, self.observations = self.observations, None
         if observations.frames == 0:  # colour only: no depth to bend the neutral by; the mouth's habit still
             if observations.views:
-                self.calibrated = self.template, mouth_offsets(self.template, observations)
+                self.calibrated = (self.template, mouth_offsets(self.template, observations),
+                                   pupil_offsets(self.template, observations, self.fit_weights.corners_colour))
                 self._use(*self.calibrated)
             return
 
@@ -243,14 +245,15 @@ class Tracker:
             return {**self.last, "frame": frame.index, "timings_ms": {"total": 0.0}}
         stale = self.last is not None and frame.timestamp_ns < self.last["timestamp_ns"]
         timings = {}
-        spread = pupils = None
-        # while calibration collects the neutral face the eyes look ahead: a pupil misread there (a head turned
-        # far, a lid low) would bend the lids' landmark offsets it learns
+        spread = pupils = seen = None
+        # while calibration collects the neutral face the eyes look ahead, not fitted: a pupil misread there (a
+        # head turned far, a lid low) would bend the lids' landmark offsets it learns; what the finder saw
+        # (`seen`) is kept for the calibration, which learns where it puts a pupil looking ahead
         collecting = self.observations is not None
         if landmarks is None:
             if detected is None:
                 gray = cv2.cvtColor(frame.color, cv2.COLOR_RGB2GRAY) if gray is None else gray
-                found = self.detection(gray, timings, pupils=not collecting)
+                found = self.detection(gray, timings)
             else:
                 found, found_timings = detected
                 timings.update(found_timings)
@@ -258,7 +261,7 @@ class Tracker:
             if found is None:
                 return self._lost(frame, timings, start, stale)
             points, spread, pupils = found
-            pupils = None if collecting else pupils
+            seen, pupils = pupils, (None if collecting else pupils)
         else:
             points = np.asarray(landmarks, dtype=np.float64)
             points = np.vstack([np.full((17, 2), np.nan), points]) if len(points) == 51 else points
@@ -277,7 +280,7 @@ class Tracker:
         if not stale:
             self._saw_pupils(pupils, fit.weights, seconds)
             t = time.perf_counter()
-            self._calibrate(frame, fit, points[17:])
+            self._calibrate(frame, fit, points[17:], seen)
             if collecting:  # the neutral frames' collection and, at its end, making the user's model
                 timings["calibrate"] = 1000 * (time.perf_counter() - t)
         t = time.perf_counter()
