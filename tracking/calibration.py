@@ -15,7 +15,9 @@ landmarks bend the neutral: dlib's are a few millimetres from the model's landma
 lids), and bending the face onto them made it worse. (Both measured on a synthetic performer, ICT identity 0,
 detector in the loop: vertex RMS 3.1 -> 2.8 mm, weight MAE 0.027 -> 0.023.) That offset is the detector's, not
 the face's: each landmark's, across the image plane, is measured over the same frames and carried by the fitter
-from then on; left in, the fitter would explain it with expression.
+from then on; left in, the fitter would explain it with expression. So is the pupil finder's: where it puts
+each pupil while the eyes look ahead (`pupil_offsets`, with depth and from colour alone), which the fitter would
+otherwise read as a look held all session (the disc finder's pupils sat 1-2 mm low on the synthetic performer).
 """
 
 from __future__ import annotations

@@ -17,14 +17,16 @@ has the eight). With depth the same model cost the blinks (0.94 -> 0.82 on one p
 lids close half way, and weighed more they pull against the depth of the shut lid), so it is colour only.
 On a shut eye the predictor's lids mostly stay apart (the template, performance 5: eyeBlink 0.04-0.34 where
 the truth's eyes were shut): where the image shows no white in an eye's opening (`pupils.shut`) its facing lid
-points are drawn together (`FitWeights.shut_px`), colour only too. From colour alone the two sides of the
-face are pulled together (`FitWeights.symmetry`) unless they already differ clearly, and each pupil is read
-against where the pupil finder put it when the eyes looked ahead (`pupil_offsets`, learnt in the calibration
-second). Over bench_webcam's eight performances (ad hoc, the detections of one run replayed): the pupils' offsets
-took the gaze error from 6.0° to 4.6° median and the MAE from 0.037 to 0.035; the pull between the sides
-r(mouthSmile) 0.77 / 0.92 -> 0.89 / 0.93 and r(eyeBlink) 0.80 / 0.80 -> 0.82 / 0.82, while a held one-sided
-smile of 0.7 (true landmarks, the template) reads 0.51 / 0.00 against 0.58 / 0.00 without it and a wink 0.95 /
-0.00 against 0.96 / 0.00.
+points are drawn together (`FitWeights.shut_px`), colour only too.
+
+The two sides of the face are pulled together (`FitWeights.symmetry`) unless they already differ clearly, and each
+pupil is read against where the pupil finder put it when the eyes looked ahead (`pupil_offsets`, learnt in the
+calibration second). Over bench_webcam's eight performances (ad hoc, one run's detections replayed), colour only:
+the pupils' offsets took the gaze error from 6.0° to 4.6° median and the MAE from 0.037 to 0.035; the pull
+between the sides r(mouthSmile) 0.77 / 0.92 -> 0.89 / 0.93 and r(eyeBlink) 0.80 / 0.80 -> 0.82 / 0.82. With
+depth both together: gaze 4.1° -> 3.7°, MAE 0.033 -> 0.032, the rest within 0.01. A held one-sided smile of 0.7
+(true landmarks, the template, colour only) reads 0.51 / 0.00 against 0.58 / 0.00 without the pull, a wink 0.95
+/ 0.00 against 0.96 / 0.00.
 """
 
 from __future__ import annotations
@@ -93,11 +95,11 @@ class FitWeights:
     # this noise (pixels, at full certainty), well under `eye_px`: dlib's lids stay apart on a shut eye (None:
     # the image's word is not taken)
     shut_px: float | None = 0.3
-    # colour only: a face mostly moves its two sides together, and a shape the detector's noise hides on one side
-    # (a smile's far corner on a turned head, one eye's missed blink) shows on the other. Each left shape is pulled
-    # toward its right twin with `symmetry` (units of one residual), weakened as they already differ by
-    # `asymmetry` or more (a Cauchy weight on the difference): a wink or a one-sided smile, once read, is let be.
-    # eyeLook shapes have their own tie (`conjugate`)
+    # a face mostly moves its two sides together, and a shape the detector's noise hides on one side (a smile's
+    # far corner on a turned head, one eye's missed blink) shows on the other. Each left shape is pulled toward
+    # its right twin with `symmetry` (units of one residual), weakened as they already differ by `asymmetry` or
+    # more (a Cauchy weight on the difference): a wink or a one-sided smile, once read, is let be. The eyeLook
+    # shapes have their own tie (`conjugate`)
     symmetry: float = 100.0
     asymmetry: float = 0.2
 
@@ -473,7 +475,7 @@ class Fitter:
                 b = b - a[:, ~rest] @ w[~rest]
                 a = a[:, rest]
             h = a.T @ a + np.diag(temporal[rest])
-            if depth is None and cfg.symmetry:
+            if cfg.symmetry:
                 h = h + self._symmetry(w, cfg)[np.ix_(rest, rest)]
             g = a.T @ b + pull[rest] - 0.5 * self.sparsity[rest]
             w[rest] = box_qp(h, g, w[rest])

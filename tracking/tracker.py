@@ -215,7 +215,8 @@ class Tracker:
         def make():
             t = time.perf_counter()
             model = calibrated_model(self.template, fit_neutral(self.template, observations))
-            self.calibrated = model, landmark_offsets(model, observations)
+            self.calibrated = (model, landmark_offsets(model, observations),
+                               pupil_offsets(model, observations, self.fit_weights.corners))
             self.calibration_s = time.perf_counter() - t
 
         if self.background:
