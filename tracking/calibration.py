@@ -32,7 +32,11 @@ from rgbd_retarget.keyshapes.landmarks import PARTS
 from rgbd_retarget.keyshapes.method.gradients import vertex_normals
 from rgbd_retarget.keyshapes.method.solver import Factorised
 from rgbd_retarget.keyshapes.model import BlendshapeModel
+from rgbd_retarget.keyshapes.source.eyes import Eyes
 from rgbd_retarget.tracking.capture.frames import RGBDFrame
+
+from .fitter import CORNERS
+from .pupils import SEEN_WHOLE
 
 # The adult interpupillary distance's mean, 63 mm (Dodgson 2004, "Variation and extrema of human interpupillary
 # distance", Proc. SPIE 5291: most adults 50-75 mm, almost all 45-80). ICT's template has 63.3 mm: it is the
@@ -202,10 +206,9 @@ def pupil_offsets(model: BlendshapeModel, observations: NeutralObservations, cor
                   facing_deg: float = 20.0) -> np.ndarray | None:
     """Where the pupil finder puts each eye's pupil looking ahead, relative to the model's, `(2,3)` metres in the
     model's frame (the fitter reads a pupil less `corners` of its eye corners' offset, so that is taken off here
-    as there); the median over the neutral frames whose pupils showed whole. None without eyeballs."""
-    from rgbd_retarget.keyshapes.source.eyes import Eyes
-    from .fitter import CORNERS
-
+    as there); per eye the median over the neutral frames that face the camera and show its pupil whole (zero
+    where none do). None without eyeballs, or where no frame faced the camera (a head turned far misplaces a
+    pupil by millimetres: the offsets would read as a look held all session)."""
     eyes = Eyes.of(model)
     if eyes is None:
         return None
@@ -217,10 +220,13 @@ def pupil_offsets(model: BlendshapeModel, observations: NeutralObservations, cor
         x, c = eyes.pupils @ r.T + t, marks @ r.T + t
         seen = pupils[0] - corners * (uv[CORNERS].mean(axis=1) - k.project(c)[CORNERS].mean(axis=1))
         off = (k.unproject(seen[:, 0], seen[:, 1], x[:, 2]) - x) @ r
-        offsets.append(np.where((np.asarray(pupils[1]) >= 0.95)[:, None], off, np.nan))
+        offsets.append(np.where((np.asarray(pupils[1]) >= SEEN_WHOLE)[:, None], off, np.nan))
     if not offsets:
         return None
-    return np.nan_to_num(np.nanmedian(np.array(offsets), axis=0))
+    offsets = np.array(offsets)
+    whole = ~np.isnan(offsets[..., 0])
+    return np.array([np.median(offsets[whole[:, e], e], axis=0) if whole[:, e].any() else np.zeros(3)
+                     for e in range(2)])
 
 
 def calibrated_model(template: BlendshapeModel, neutral: np.ndarray) -> BlendshapeModel:
@@ -235,8 +241,6 @@ def calibrated_model(template: BlendshapeModel, neutral: np.ndarray) -> Blendsha
 def pupil_distance(model: BlendshapeModel) -> float:
     """The distance between the model's pupils looking ahead, metres (its eyes' contours' centres where it has
     no eyeballs)."""
-    from rgbd_retarget.keyshapes.source.eyes import Eyes
-
     eyes = Eyes.of(model)
     if eyes is not None:
         return float(np.linalg.norm(eyes.pupils[0] - eyes.pupils[1]))

@@ -45,6 +45,7 @@ PUPIL = 0.07  # the pupil's radius in corner distances (4 mm in a 30 mm eye)
 # a pupil with less than this much of its disc inside the eye's contour is hidden, with this much or more it shows
 # wholly (ad hoc, true landmarks: below 0.4 the found pupil was off by 0.11-0.16 eye widths, above 0.6 by 0.02)
 UNCOVERED = (0.3, 0.6)
+SEEN_WHOLE = 0.95  # a pupil that shows this much (`PupilFinder.find`) is seen whole
 SCLERA = (-0.1, 0.0)  # an eye's opening this much darker than the skin around (relative) is shut; as bright, open
 _DISC = np.array([(x, y) for x in np.linspace(-1, 1, 9) for y in np.linspace(-1, 1, 9) if x * x + y * y <= 1])
 

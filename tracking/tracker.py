@@ -29,9 +29,7 @@ from .calibration import (CalibrationOptions, NeutralObservations, calibrated_mo
 from .detector import Dlib68
 from .filters import OneEuro
 from .fitter import FitWeights, Fitter
-from .pupils import pupil_finder, shut
-
-OPEN_SHOWN = 0.95  # a pupil that shows this much (`PupilFinder.find`) is seen whole
+from .pupils import SEEN_WHOLE, pupil_finder, shut
 
 
 @dataclass(frozen=True)
@@ -303,11 +301,11 @@ class Tracker:
         return self.detection.box.face2d
 
     def _saw_pupils(self, pupils, weights: np.ndarray, seconds: float) -> None:
-        """Keep each eye's gaze where its pupil showed whole (`OPEN_SHOWN`)."""
+        """Keep each eye's gaze where its pupil showed whole (`SEEN_WHOLE`)."""
         if pupils is None:
             return
         for e in (0, 1):
-            if pupils[1][e] >= OPEN_SHOWN:
+            if pupils[1][e] >= SEEN_WHOLE:
                 eye = self._look_eye == e
                 self.open_gaze[eye], self.open_at[e] = weights[eye], seconds
 
