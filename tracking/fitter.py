@@ -21,12 +21,12 @@ points are drawn together (`FitWeights.shut_px`), colour only too.
 
 The two sides of the face are pulled together (`FitWeights.symmetry`) unless they already differ clearly, and each
 pupil is read against where the pupil finder put it when the eyes looked ahead (`pupil_offsets`, learnt in the
-calibration second). Over bench_webcam's eight performances (ad hoc, one run's detections replayed), colour only:
-the pupils' offsets took the gaze error from 6.0° to 4.6° median and the MAE from 0.037 to 0.035; the pull
-between the sides r(mouthSmile) 0.77 / 0.92 -> 0.89 / 0.93 and r(eyeBlink) 0.80 / 0.80 -> 0.82 / 0.82. With
-depth both together: gaze 4.1° -> 3.7°, MAE 0.033 -> 0.032, the rest within 0.01. A held one-sided smile of 0.7
-(true landmarks, the template, colour only) reads 0.51 / 0.00 against 0.58 / 0.00 without the pull, a wink 0.95
-/ 0.00 against 0.96 / 0.00.
+calibration second). `benchmarks/bench_webcam.py`, both together, before and after: webcam-like, gaze 6.0° ->
+4.6° median, r(mouthSmile) 0.77 / 0.92 -> 0.91 / 0.94, r(eyeBlink) 0.80 / 0.79 -> 0.84 / 0.83, MAE 0.037 ->
+0.034; with depth r(eyeBlink) 0.84 / 0.83 -> 0.86 / 0.85, the rest as it was (gaze 4.1°). Apart (ad hoc, one
+run's detections replayed, colour only): the offsets alone gaze 6.0° -> 4.6°, the pull alone the smiles and
+blinks. A held one-sided smile of 0.7 (true landmarks, the template, colour only) reads 0.51 / 0.00 against
+0.58 / 0.00 without the pull, a wink 0.95 / 0.00 against 0.96 / 0.00.
 """
 
 from __future__ import annotations
