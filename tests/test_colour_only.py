@@ -125,7 +125,9 @@ def test_the_calibration_learns_where_the_finder_puts_a_pupil_looking_ahead(ict,
 
 def test_pupil_offsets_come_from_the_frames_that_face_the_camera_with_the_pupils_whole(ict):
     """Views made by hand: the detector's landmarks where the model has them, the pupils 1 mm right and 2 mm
-    low of the model's. A frame turned 30° (its pupil far off) and a frame whose pupils hide are not taken."""
+    low of the model's in the two frames that face the camera and show them whole; in four more, turned 30° or
+    with the pupils half hidden, a centimetre off. Those four are not taken (were they, the median would be
+    theirs)."""
     from rgbd_retarget.keyshapes.source.eyes import Eyes
     from rgbd_retarget.render.camera import MODEL_TO_CAMERA
     from rgbd_retarget.tracking.calibration import NeutralObservations, pupil_offsets
@@ -137,7 +139,8 @@ def test_pupil_offsets_come_from_the_frames_that_face_the_camera_with_the_pupils
     shift = np.array([0.001, -0.002, 0.0])
     observations = NeutralObservations(ict, FACE)
     assert pupil_offsets(ict, observations, corners=1.0) is None  # nothing seen
-    for yaw, wrong, shown in ((0, 0.0, 1.0), (5, 0.0, 1.0), (-5, 0.0, 1.0), (30, 0.01, 1.0), (0, 0.01, 0.2)):
+    for yaw, wrong, shown in ((0, 0.0, 1.0), (5, 0.0, 1.0), (30, 0.01, 1.0), (-30, 0.01, 1.0), (0, 0.01, 0.2),
+                              (-5, 0.01, 0.5)):
         r = MODEL_TO_CAMERA @ Rotation.from_euler("y", yaw, degrees=True).as_matrix()
         t = np.array([0.0, 0.0, 0.5]) - r @ marks.mean(axis=0)
         uv = k.project(marks @ r.T + t)
@@ -151,10 +154,9 @@ def test_the_two_sides_of_a_face_are_pulled_together_unless_they_clearly_differ(
     """Colour only, true landmarks of the template held for 15 frames: a wink and a one-sided smile are read
     much as without the pull between the sides; a symmetric smile under 1.5 px of landmark noise reads its two
     sides closer together with it."""
-    from rgbd_retarget.tracking.capture.synthetic import Synthetic as Source
     from rgbd_retarget.tracking.fitter import Fitter
 
-    source = Source(ict, frames=1, seed=5)
+    source = Synthetic(ict, frames=1, seed=5)
     k, (r, t) = source.intrinsics, source.pose(0)
     rng = np.random.default_rng(0)
 
