@@ -17,7 +17,7 @@ detector in the loop: vertex RMS 3.1 -> 2.8 mm, weight MAE 0.027 -> 0.023.) That
 the face's: each landmark's, across the image plane, is measured over the same frames and carried by the fitter
 from then on; left in, the fitter would explain it with expression. So is the pupil finder's: where it puts
 each pupil while the eyes look ahead (`pupil_offsets`, with depth and from colour alone), which the fitter would
-otherwise read as a look held all session (the disc finder's pupils sat 1-2 mm low on the synthetic performer).
+otherwise read as a look held all session (the disc finder's pupils sat 0.4-2 mm low on the synthetic performer).
 """
 
 from __future__ import annotations
@@ -80,7 +80,8 @@ class NeutralObservations:
     def add(self, frame: RGBDFrame, rotation: np.ndarray, translation: np.ndarray,
             image_landmarks: np.ndarray | None = None, seed: int = 0, pupils=None) -> None:
         """One tracked frame: its depth on the face, carried by the fitted pose `x_cam = R x + t`, and the
-        detected landmarks `(51,2)` (pixels, NaN where missing). Cheap (it runs once a frame on the tracking
+        detected landmarks `(51,2)` (pixels, NaN where missing), and what the pupil finder saw (`Detection`'s
+        eyes: pupils `(2,2)`, how much each shows `(2,)`, ...; None where it did not look). Cheap (it runs once a frame on the tracking
         thread): the matching to vertices waits for `points()`, in the calibration."""
         rotation = np.asarray(rotation)
         if image_landmarks is not None:
@@ -159,11 +160,14 @@ def fit_neutral(model: BlendshapeModel, observations: NeutralObservations) -> np
 
 
 def facing_angles(model: BlendshapeModel, observations: NeutralObservations) -> np.ndarray:
-    """How far the face turns from the camera in each neutral view `(views,)`, degrees."""
+    """How far the face turns from the camera in each neutral view `(views,)`, degrees: the angle between the
+    face's forward axis and the way from its landmarks' centre to the camera."""
     centre = model.landmark_positions().mean(axis=0)
-    toward = [-(r @ centre + t) for _, r, t, _, _ in observations.views]
-    return np.array([np.degrees(np.arccos(np.clip(r[:, 2] @ d / np.linalg.norm(d), -1, 1)))
-                     for (_, r, _, _, _), d in zip(observations.views, toward)])
+    angles = []
+    for _, r, t, _, _ in observations.views:
+        toward = -(r @ centre + t)
+        angles.append(np.degrees(np.arccos(np.clip(r[:, 2] @ toward / np.linalg.norm(toward), -1, 1))))
+    return np.array(angles)
 
 
 def landmark_offsets(model: BlendshapeModel, observations: NeutralObservations, facing_deg: float = 20.0,
