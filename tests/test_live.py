@@ -92,10 +92,11 @@ def test_a_replayed_performance_drives_a_vrm_in_the_page(ict, augmented, browser
         page.evaluate(HOLD_WHEN, windows)
         thread, done = in_background(Session(source, Tracker(ict), [output, records], None, every_frame=True,
                                              report=None))
-        changes = {}
+        changes, held = {}, set()
         while len(changes) < 2:
             page.wait_for_function("window.viewer.live.hold", timeout=60_000)
             label = page.evaluate("window.viewer.live.hold")
+            held.add(page.evaluate("window.viewer.live.last.frame"))
             changes[label] = mouth_change(page)
             page.evaluate(HOLD_WHEN, [w for w in windows if w[0] not in changes])
             page.evaluate("window.viewer.live.hold = false")
@@ -109,7 +110,9 @@ def test_a_replayed_performance_drives_a_vrm_in_the_page(ict, augmented, browser
     finally:
         server.close()
     assert stats.out == len(records.records) and output.published == stats.out
-    assert len(log) >= 5  # frames the page drew (as many as SwiftShader, on the CPU, keeps up with)
+    # the frames the page drew: as many as SwiftShader, on the CPU, keeps up with between the holds (4 on a busy
+    # machine), but always the two it held and the session's last
+    assert held | {newest} <= {shown["frame"] for shown in log}
     compared = 0
     for shown in log:
         sent = message(records.records[shown["frame"]], 0.0, 0.0)
