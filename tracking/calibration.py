@@ -35,7 +35,7 @@ from rgbd_retarget.keyshapes.model import BlendshapeModel
 from rgbd_retarget.keyshapes.source.eyes import Eyes
 from rgbd_retarget.tracking.capture.frames import RGBDFrame
 
-from .fitter import CORNERS
+from .fitter import against_corners
 from .pupils import SEEN_WHOLE
 
 # The adult interpupillary distance's mean, 63 mm (Dodgson 2004, "Variation and extrema of human interpupillary
@@ -81,8 +81,8 @@ class NeutralObservations:
             image_landmarks: np.ndarray | None = None, seed: int = 0, pupils=None) -> None:
         """One tracked frame: its depth on the face, carried by the fitted pose `x_cam = R x + t`, and the
         detected landmarks `(51,2)` (pixels, NaN where missing), and what the pupil finder saw (`Detection`'s
-        eyes: pupils `(2,2)`, how much each shows `(2,)`, ...; None where it did not look). Cheap (it runs once a frame on the tracking
-        thread): the matching to vertices waits for `points()`, in the calibration."""
+        eyes: pupils `(2,2)`, how much each shows `(2,)`, ...; None where it did not look). Cheap (it runs once
+        a frame on the tracking thread): the matching to vertices waits for `points()`, in the calibration."""
         rotation = np.asarray(rotation)
         if image_landmarks is not None:
             self.views.append((np.asarray(image_landmarks, dtype=np.float64), rotation, np.asarray(translation),
@@ -182,8 +182,10 @@ def landmark_offsets(model: BlendshapeModel, observations: NeutralObservations, 
     turns its head 30° in the neutral second, in side light, an eye's points came out 8-11 mm off, and the
     fitter read them as a blink held for the rest of the session (r(eyeBlink) 0.16)."""
     marks = model.landmark_positions()
-    offsets = [(k.unproject(uv[:, 0], uv[:, 1], x[:, 2]) - x) @ r  # Rᵀ(P − X), row-wise
-               for uv, r, t, k, _ in observations.views for x in [marks @ r.T + t]]
+    offsets = []
+    for uv, r, t, k, _ in observations.views:
+        x = marks @ r.T + t
+        offsets.append((k.unproject(uv[:, 0], uv[:, 1], x[:, 2]) - x) @ r)  # Rᵀ(P − X), row-wise
     if not offsets:
         return np.zeros_like(marks)
     offsets, facing = np.array(offsets), facing_angles(model, observations)
@@ -221,8 +223,8 @@ def pupil_offsets(model: BlendshapeModel, observations: NeutralObservations, cor
     for (uv, r, t, k, pupils), facing in zip(observations.views, facing_angles(model, observations)):
         if pupils is None or facing > facing_deg:
             continue
-        x, c = eyes.pupils @ r.T + t, marks @ r.T + t
-        seen = pupils[0] - corners * (uv[CORNERS].mean(axis=1) - k.project(c)[CORNERS].mean(axis=1))
+        x = eyes.pupils @ r.T + t
+        seen = against_corners(pupils[0], uv, k.project(marks @ r.T + t), corners)
         off = (k.unproject(seen[:, 0], seen[:, 1], x[:, 2]) - x) @ r
         offsets.append(np.where((np.asarray(pupils[1]) >= SEEN_WHOLE)[:, None], off, np.nan))
     if not offsets:

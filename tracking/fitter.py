@@ -51,6 +51,25 @@ from rgbd_retarget.tracking.capture.frames import Intrinsics
 VIEWS = Rotation.from_euler("yx", [[0, 0], [20, 0], [-20, 0], [0, 15], [0, -15]], degrees=True).apply([0, 0, 1])
 PATCH = np.mgrid[-1:2, -1:2].reshape(2, 9)  # row and column offsets of a 3x3 patch
 CORNERS = np.array([[42, 45], [36, 39]]) - 17  # each eye's corners (left, right) among the 51 landmarks
+
+
+def against_corners(pupils: np.ndarray, seen: np.ndarray, placed: np.ndarray, corners: float) -> np.ndarray:
+    """The pupils `(2,2)` (pixels) less `corners` of how far each eye's corners in the detected landmarks `seen`
+    `(51,2)` sit from where the fitted head puts them, `placed` `(51,2)`: the pupil as the fit reads it."""
+    return pupils - corners * (seen[CORNERS].mean(axis=1) - placed[CORNERS].mean(axis=1))
+
+
+def pair_tie(k: int, pairs: np.ndarray, strength) -> np.ndarray:
+    """The quadratic form `(k,k)` of `strength * (w_i - w_j)**2` summed over `pairs` `(p,2)` of weight indices
+    (`strength` one number or one a pair): the pull that makes each pair move together."""
+    i, j = np.asarray(pairs, dtype=int).reshape(-1, 2).T
+    c = np.broadcast_to(np.asarray(strength, dtype=np.float64), i.shape)
+    out = np.zeros((k, k))
+    np.add.at(out, (i, i), c)
+    np.add.at(out, (j, j), c)
+    np.add.at(out, (i, j), -c)
+    np.add.at(out, (j, i), -c)
+    return out
 EYE_POINTS = (PARTS["eye_left"], PARTS["eye_right"])  # each eye's six points among the 51
 LIDS = np.array([(dlib(u), dlib(lo)) for u, lo in LID_PAIRS])  # upper and lower lid points facing each other
 LID_EYE = np.array([0 if dlib(u) in EYE_POINTS[0] else 1 for u, _ in LID_PAIRS])  # their eye, as EYE_POINTS
@@ -201,12 +220,8 @@ class Fitter:
         pairs = [(f"eyeLook{a}_L", f"eyeLook{b}_R") for a, b in (("Up", "Up"), ("Down", "Down"), ("Out", "In"),
                                                                    ("In", "Out"))]
         where = {n: i for i, n in enumerate(names)}
-        self.tie = np.zeros((self.k, self.k))
-        for a, b in pairs if self.eyes is not None else []:
-            if a in where and b in where:
-                i, j = where[a], where[b]
-                self.tie[[i, j], [i, j]] += weights.conjugate
-                self.tie[[i, j], [j, i]] -= weights.conjugate
+        tied = [(where[a], where[b]) for a, b in pairs if self.eyes is not None and a in where and b in where]
+        self.tie = pair_tie(self.k, tied, weights.conjugate)
         self.mirrored = np.array([(i, where[n[:-2] + "_R"]) for i, n in enumerate(names)
                                   if n.endswith("_L") and not n.startswith("eyeLook") and n[:-2] + "_R" in where],
                                  dtype=int).reshape(-1, 2)
@@ -323,7 +338,7 @@ class Fitter:
             uvq, jq = self._project(xp, k)
             seen = np.repeat(shown, 2)
             ap = seen[:, None] * (jq @ pb).reshape(-1, gaze.sum()) / self.w.pupil_px
-            moved = (pupils[0] - uvq) - corners * (uv[CORNERS].mean(axis=1) - uvp[CORNERS].mean(axis=1))
+            moved = against_corners(pupils[0], uv, uvp, corners) - uvq
             bp = seen * moved.ravel() / self.w.pupil_px + ap @ w[gaze]
             h, g = h + ap.T @ ap, g + ap.T @ bp
         return box_qp(h, g, w[gaze])
@@ -331,13 +346,7 @@ class Fitter:
     def _symmetry(self, w: np.ndarray, cfg: FitWeights) -> np.ndarray:
         """The pull `(k,k)` between each left shape and its right twin, weakened where they already differ."""
         left, right = self.mirrored.T
-        c = cfg.symmetry / (1.0 + ((w[left] - w[right]) / cfg.asymmetry) ** 2)
-        out = np.zeros((self.k, self.k))
-        out[left, left] += c
-        out[right, right] += c
-        out[left, right] -= c
-        out[right, left] -= c
-        return out
+        return pair_tie(self.k, self.mirrored, cfg.symmetry / (1.0 + ((w[left] - w[right]) / cfg.asymmetry) ** 2))
 
     @staticmethod
     def _eye_whitening(cfg: FitWeights):
