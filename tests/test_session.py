@@ -116,10 +116,22 @@ def test_views_draw_only_the_pictures_asked_for(ict, rig, recording):
 
 
 def test_vmc_packets_reach_a_local_receiver(ict, rig, recording):
+    """Every frame's bundle as VMC receivers read it: OK (loaded, calibration state, mode, tracking: 0 on the two
+    frames made faceless), the time, the root at the origin, the 52 shapes, Apply, and the head and eye bones
+    where the face was found."""
     from pythonosc.dispatcher import Dispatcher
     from pythonosc.osc_server import ThreadingOSCUDPServer
 
     from rgbd_retarget.tracking.capture.recording import Recording
+
+    faceless = {0, 1}  # at the start: the tracker carries a face box on from a tracked frame
+
+    class SomeFaceless(Recording):
+        def __iter__(self):
+            for frame in super().__iter__():
+                if frame.index in faceless:
+                    frame.color[:] = 128
+                yield frame
 
     got = []
     dispatcher = Dispatcher()
@@ -128,7 +140,7 @@ def test_vmc_packets_reach_a_local_receiver(ict, rig, recording):
     threading.Thread(target=server.serve_forever, daemon=True).start()
     port = server.server_address[1]
     try:
-        Session(Recording(recording), Tracker(ict), [VmcOutput(f"127.0.0.1:{port}")], every_frame=True,
+        Session(SomeFaceless(recording), Tracker(ict), [VmcOutput(f"127.0.0.1:{port}")], every_frame=True,
                 report=None).run()
         deadline = time.time() + 3
         while time.time() < deadline and sum(a == "/VMC/Ext/Blend/Apply" for a, _ in got) < 8:
@@ -137,6 +149,11 @@ def test_vmc_packets_reach_a_local_receiver(ict, rig, recording):
         server.shutdown()
     applies = sum(a == "/VMC/Ext/Blend/Apply" for a, _ in got)
     assert applies == 8
+    oks = [args for a, args in got if a == "/VMC/Ext/OK"]
+    assert len(oks) == 8 and all(len(o) == 4 and o[0] == 1 and o[1] == 0 and o[2] == 0 for o in oks)
+    assert sorted(o[3] for o in oks) == [0] * len(faceless) + [1] * (8 - len(faceless))
+    roots = [args for a, args in got if a == "/VMC/Ext/Root/Pos"]
+    assert roots == [("root", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)] * 8
     times = [args[0] for a, args in got if a == "/VMC/Ext/T"]  # each frame's capture time from the start
     np.testing.assert_allclose(sorted(times), np.arange(8) / 30.0, atol=1e-6)
     values = [args for a, args in got if a == "/VMC/Ext/Blend/Val"]
@@ -145,7 +162,7 @@ def test_vmc_packets_reach_a_local_receiver(ict, rig, recording):
     bones = [args for a, args in got if a == "/VMC/Ext/Bone/Pos"]
     assert bones and all(len(b) == 8 for b in bones)
     assert {b[0] for b in bones} == {"Head", "LeftEye", "RightEye"}
-    assert sum(b[0] == "Head" for b in bones) == sum(b[0] == "LeftEye" for b in bones) > 0
+    assert sum(b[0] == "Head" for b in bones) == sum(b[0] == "LeftEye" for b in bones) == 8 - len(faceless)
     assert all(np.linalg.norm(b[4:]) == pytest.approx(1.0, abs=1e-5) for b in bones)
 
 

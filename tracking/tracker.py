@@ -339,6 +339,8 @@ class Tracker:
             "landmarks2d": None if points is None else [None if not np.isfinite(p).all() else [float(p[0]), float(p[1])]
                                                          for p in points],
             "timings_ms": {k: round(v, 3) for k, v in timings.items()},
+            "calibration": "off" if self.calibration is None else
+                           "calibrated" if self.calibrated is not None else "calibrating",
         }
         if self.eyes is not None:  # each eye's gaze in the head's (the model's) frame, +z ahead
             record["gaze"] = dict(zip(("left", "right"), np.round(self.eyes.directions(weights), 5).tolist()))

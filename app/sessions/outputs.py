@@ -239,11 +239,18 @@ def eye_rotations_unity(record: dict) -> dict:
     return out
 
 
+# VMC 2.5's calibration states, by the tracker's record's "calibration" (VMC: Uncalibrated 0, Calibrating 2,
+# Calibrated 3; a tracker with calibration off fits the template as it is)
+VMC_CALIBRATION = {"off": 0, "calibrating": 2, "calibrated": 3}
+
+
 class VmcOutput(SinceStart):
-    """The VMC protocol: `/VMC/Ext/T seconds` (the frame's capture time from the session's start), `/VMC/Ext/Blend/Val
-    name value` for the 52 ARKit shapes, `/VMC/Ext/Blend/Apply`, and `/VMC/Ext/Bone/Pos Head px py pz qx qy qz
-    qw` (with `LeftEye` and `RightEye`, rotations only, where the tracker gives gaze), in one OSC bundle per
-    frame, to HOST:PORT only."""
+    """The VMC protocol (2.7), one OSC bundle per frame, to HOST:PORT only: `/VMC/Ext/OK loaded calibration_state
+    calibration_mode tracking` (loaded 1; `VMC_CALIBRATION`; mode 0, normal; tracking 1 where the face was found,
+    0 where it was not, so receivers show it lost and hold the pose), `/VMC/Ext/T seconds` (the frame's capture
+    time from the session's start), `/VMC/Ext/Root/Pos root` at the origin (the head moves, not the body),
+    `/VMC/Ext/Blend/Val name value` for the 52 ARKit shapes, `/VMC/Ext/Blend/Apply`, and `/VMC/Ext/Bone/Pos Head
+    px py pz qx qy qz qw` (with `LeftEye` and `RightEye`, rotations only, where the tracker gives gaze)."""
 
     def __init__(self, address: str = f"127.0.0.1:{VMC_PORT}"):
         from pythonosc.udp_client import SimpleUDPClient
@@ -268,11 +275,14 @@ class VmcOutput(SinceStart):
                 m.add_arg(a)
             bundle.add_content(m.build())
 
+        tracked = record["status"] == "tracked"
+        message("/VMC/Ext/OK", 1, VMC_CALIBRATION[record.get("calibration", "off")], 0, int(tracked))
         message("/VMC/Ext/T", self.since_start_s(record))  # from the start: OSC's floats are 32-bit
+        message("/VMC/Ext/Root/Pos", "root", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
         for name, value in to_arkit(record["weights"]).items():
             message("/VMC/Ext/Blend/Val", name, float(value))
         message("/VMC/Ext/Blend/Apply")
-        if record["status"] == "tracked":
+        if tracked:
             pos, quat = head_pose_unity(record)
             message("/VMC/Ext/Bone/Pos", "Head", *[float(v) for v in pos + quat])
             if "gaze" in record:
