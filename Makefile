@@ -1,4 +1,5 @@
-# `make demo` and `make test` each do all set-up on a fresh Debian machine, then run.
+# `make demo` and `make test` each do all set-up on a fresh Debian machine, fetch the sample data where it is
+# missing (`retarget data fetch`: from each file's origin, or RETARGET_DATA_MIRROR), then run.
 SHELL := /bin/bash
 VENV ?= .venv
 PY := $(VENV)/bin/python
@@ -15,7 +16,7 @@ export RETARGET_DATA
 export DEPTHAI_TELEMETRY := 0
 export DEPTHAI_PROTOCOL := usb
 
-.PHONY: setup test-setup test demo bench clean
+.PHONY: setup test-setup data test demo bench clean
 
 # Debian packages $(1) not yet installed, installed
 define debs
@@ -62,10 +63,14 @@ $(VENV)/.web: $(WEB_FILES) $(VENV)/.debs
 $(VENV)/.web-dev: $(WEB_FILES) $(VENV)/.web
 	$(call web,)
 
-test: test-setup
+# the sample data in RETARGET_DATA (else the user data folder), every file checked against app/manifest.json
+data: setup
+	$(VENV)/bin/retarget data fetch
+
+test: test-setup data
 	$(PY) -m pytest
 
-demo: setup
+demo: setup data
 	$(VENV)/bin/retarget demo
 
 bench: test-setup

@@ -37,7 +37,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = verbs.add_parser("data", help="show where the sample data is and what is there; 'fetch' downloads it")
     p.add_argument("action", nargs="?", choices=["fetch"], help="download missing files from their origins")
     p.add_argument("--dest", type=Path, help="folder to fetch into (default: the data folder in use)")
-    p.add_argument("--mirror", help="base URL to fetch from instead of each file's origin")
+    p.add_argument("--mirror", help="base URL to fetch from instead of each file's origin, a copy of the data folder "
+                                    "served over HTTP (default: RETARGET_DATA_MIRROR)")
     p.add_argument("--verify", action="store_true", help="check SHA-256 of every file (slower)")
     p.set_defaults(run=avatars.cmd_data)
 

@@ -78,3 +78,44 @@ def browser():
             "--disable-background-networking", "--disable-component-update", "--no-first-run", "--disable-sync"])
         yield chromium
         chromium.close()
+
+
+@pytest.fixture
+def data_server():
+    """A local HTTP server on 127.0.0.1 over the sample-data folder (read, never written), the only network a test
+    uses: it answers range requests as GitHub's raw files do, logs each request's path and first byte asked for
+    (`requests`), and cuts the next answer for a path short after `cut[path]` bytes (a download cut off)."""
+    import functools
+    import http.server
+    import re
+    import threading
+    from pathlib import Path
+
+    from rgbd_retarget.app.data import data_dir
+
+    class Files(http.server.SimpleHTTPRequestHandler):
+        def do_GET(self):
+            path = Path(self.translate_path(self.path))
+            if not path.is_file():
+                return self.send_error(404)
+            whole = path.read_bytes()
+            asked = re.fullmatch(r"bytes=(\d+)-", self.headers.get("Range", ""))
+            start = int(asked[1]) if asked else 0
+            self.server.requests.append((self.path.lstrip("/"), start))
+            self.send_response(206 if asked else 200)
+            if asked:
+                self.send_header("Content-Range", f"bytes {start}-{len(whole) - 1}/{len(whole)}")
+            self.send_header("Content-Length", str(len(whole) - start))
+            self.end_headers()
+            cut = self.server.cut.pop(self.path.lstrip("/"), None)
+            self.wfile.write(whole[start:] if cut is None else whole[start:start + cut])
+
+        def log_message(self, *args):
+            pass
+
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), functools.partial(Files, directory=str(data_dir())))
+    httpd.requests, httpd.cut = [], {}
+    httpd.url = f"http://127.0.0.1:{httpd.server_address[1]}"
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    yield httpd
+    httpd.shutdown()

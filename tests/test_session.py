@@ -1,4 +1,5 @@
-"""Sessions, outputs and the demo: replay into files, VMC packets on 127.0.0.1, dropping, Ctrl-C, the demo."""
+"""Sessions and outputs: replay into files, VMC packets on 127.0.0.1, dropping, Ctrl-C (the demo: test_wheel, from a
+fresh clone)."""
 
 import os
 import subprocess
@@ -241,20 +242,6 @@ def test_ctrl_c_ends_cleanly_and_flushes_files(ict, rig, recording, tmp_path):
         n += 1
     assert n == 4 and stopper.closed
     assert not list(tmp_path.glob(".*part*"))
-
-
-def test_demo_writes_a_video_and_a_sheet(tmp_path):
-    from rgbd_retarget.app.sessions.demo import run_demo
-
-    lines = []
-    result = run_demo(tmp_path / "demo", frames=6, say=lines.append)
-    assert result["video"].is_file() and result["sheet"].is_file()
-    sheet = cv2.imread(str(result["sheet"]))
-    assert sheet.shape[1] == 8 * 192
-    assert any(l.startswith("video:") for l in lines) and any(l.startswith("timings:") for l in lines)
-    stats = result["stats"]  # played at a camera's rate: a frame that comes while one is drawn is dropped
-    assert stats["frames_in"] == 6 and stats["out"] >= 1 and stats["out"] + stats["dropped"] == 6
-    assert (tmp_path / "demo" / "performance" / "meta.json").is_file()  # the performance, as a recording
 
 
 def test_the_fit_is_drawn_with_the_calibrated_model(ict, rig, recording):

@@ -4,6 +4,7 @@ venv beside the checkout's, it carries every verb and the viewer's libraries und
 
 import ast
 import importlib.metadata
+import json
 import os
 import re
 import shutil
@@ -14,6 +15,7 @@ import venv
 import zipfile
 from pathlib import Path
 
+import cv2
 import pytest
 
 from rgbd_retarget.app.data import data_dir
@@ -182,3 +184,40 @@ def test_make_demo_installs_nothing_only_the_tests_use():
     for tool in ("blender", "chromium", "xvfb", "[test"):
         assert tool not in demo and tool in test, tool
     assert "npm ci --omit=dev" in demo and "retarget demo" in demo
+
+
+def test_make_demo_on_a_fresh_clone_fetches_the_sample_data(checkout, installed, data_server, tmp_path):
+    """A clean clone with no data beside it (no ../shared): `make demo` fetches the sample data from the mirror it
+    is given, into the user data folder, and runs; a dead mirror is one line and writes nothing. The set-up is the
+    wheel's venv (its markers touched: its packages come from PyPI, which no test reaches)."""
+    assert not (checkout.parent / "shared").exists()
+    for marker in (".debs", ".installed", ".web"):
+        (installed / marker).touch()
+    data = tmp_path / "rgbd-retarget" / "data"  # the user data folder under XDG_DATA_HOME
+    environ = {k: v for k, v in os.environ.items() if k not in ("RETARGET_DATA", "PYTHONPATH", "VIRTUAL_ENV",
+                                                               "MAKEFLAGS", "MFLAGS", "MAKELEVEL")}
+
+    def make_demo(mirror):
+        return subprocess.run(["make", "demo", f"VENV={installed}"], cwd=checkout, capture_output=True, text=True,
+                              timeout=600, env={**environ, "XDG_DATA_HOME": str(tmp_path), "RETARGET_DATA_MIRROR": mirror})
+
+    dead = make_demo("http://127.0.0.1:9")
+    said = [line for line in dead.stderr.splitlines() if line.startswith("retarget")]
+    assert dead.returncode == 2 and len(said) == 1 and "cannot fetch" in said[0] and "127.0.0.1:9" in said[0], \
+        dead.stderr
+    assert not data.exists()
+
+    done = make_demo(data_server.url)
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
+    assert f"{data}: the sample data is complete" in done.stdout
+    assert len({path for path, _ in data_server.requests}) == len(json.loads((ROOT / "app" / "manifest.json")
+                                                                          .read_text())["files"])
+    video = cv2.VideoCapture(str(checkout / "demo-output" / "demo.mp4"))
+    frames, fps = int(video.get(cv2.CAP_PROP_FRAME_COUNT)), video.get(cv2.CAP_PROP_FPS)
+    shown = re.search(r"(\d+\.\d+) s of performance, (\d+) of its (\d+) frames shown, .*, (\d+) repeated",
+                      done.stdout)
+    # played at a camera's rate: a frame that comes while one is drawn is dropped, the one before repeated
+    assert shown and int(shown[3]) == 90 == int(shown[2]) + int(shown[4]) == frames, done.stdout
+    assert abs(frames / fps - float(shown[1])) < 0.05  # the video as long as the performance it says
+    assert cv2.imread(str(checkout / "demo-output" / "sheet.png")).shape[1] == 8 * 192  # eight key shapes a row
+    assert (checkout / "demo-output" / "performance" / "meta.json").is_file()  # the performance, as a recording

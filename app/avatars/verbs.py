@@ -16,7 +16,7 @@ from rgbd_retarget.keyshapes.errors import InputError
 def cmd_data(args) -> int:
     if args.action == "fetch":
         n = data.fetch(args.dest, args.mirror)
-        print(f"fetched {n} file(s) into {args.dest or data.data_dir()}")
+        print(f"{args.dest or data.data_dir()}: the sample data is complete ({n} file(s) fetched)")
         return 0
     root = data.data_dir()
     print(f"data folder: {root}  ({'from RETARGET_DATA' if 'RETARGET_DATA' in os.environ else 'default; set RETARGET_DATA to change'})")
