@@ -106,16 +106,20 @@ class Landmarks:
         if len(np.unique(pts[self.vertex < 0], axis=0)) != int((self.vertex < 0).sum()):
             raise InputError(f"{where}: two landmarks are the same surface point; each landmark needs its own point")
 
-    def to_json(self) -> dict:
+    def to_json(self, file_vertices=None) -> dict:
+        """The landmark file's document; with `file_vertices` (a `FileVertices`), vertices as the mesh's file
+        numbers them."""
+        vertex = self.vertex if file_vertices is None else file_vertices.to_file(self.vertex)
         points = [
             {"vertex": int(v)} if v >= 0 else {"face": int(f), "bary": [float(x) for x in b]}
-            for v, f, b in zip(self.vertex, self.face, self.bary)
+            for v, f, b in zip(vertex, self.face, self.bary)
         ]
         return {"scheme": "dlib51", "points": points}
 
 
-def parse_landmarks(text: str, faces: np.ndarray, where: str) -> Landmarks:
-    """Landmarks from the text of a JSON or plain-text landmark file (see module docstring)."""
+def parse_landmarks(text: str, faces: np.ndarray, where: str, file_vertices=None) -> Landmarks:
+    """Landmarks from the text of a JSON or plain-text landmark file (see module docstring). Its vertex indices
+    count the mesh file's vertices: `file_vertices` (a `FileVertices`) where the loaded mesh's differ."""
     stripped = text.strip()
     if stripped.startswith("{"):
         try:
@@ -146,8 +150,8 @@ def parse_landmarks(text: str, faces: np.ndarray, where: str) -> Landmarks:
         if len(vertex) != N_LANDMARKS:
             raise InputError(f"{where}: expected {N_LANDMARKS} landmarks (dlib points 17-67), found {len(vertex)}")
         if vertex_only:
-            idx = vertex[vertex_only]
-            _check_vertex_indices(idx, faces, where)
+            idx = _loaded_vertices(vertex[vertex_only], faces, where, file_vertices)
+            vertex[vertex_only] = idx
             from_v = Landmarks.from_vertices(idx, faces)
             face[vertex_only] = from_v.face
             bary[vertex_only] = from_v.bary
@@ -158,31 +162,33 @@ def parse_landmarks(text: str, faces: np.ndarray, where: str) -> Landmarks:
         raise InputError(f"{where}: plain landmark files hold {N_LANDMARKS} whitespace-separated vertex indices") from None
     if len(idx) != N_LANDMARKS:
         raise InputError(f"{where}: expected {N_LANDMARKS} landmarks (dlib points 17-67), found {len(idx)}")
-    _check_vertex_indices(idx, faces, where)
-    return Landmarks.from_vertices(idx, faces)
+    return Landmarks.from_vertices(_loaded_vertices(idx, faces, where, file_vertices), faces)
 
 
-def _check_vertex_indices(idx: np.ndarray, faces: np.ndarray, where: str) -> None:
-    """Indices within the mesh (duplicates are `Landmarks.validate`'s to refuse)."""
-    n = int(faces.max()) + 1 if faces.size else 0
+def _loaded_vertices(idx: np.ndarray, faces: np.ndarray, where: str, file_vertices=None) -> np.ndarray:
+    """The file's vertex indices `idx` as the loaded mesh's, refused where out of the file's range (duplicates
+    are `Landmarks.validate`'s to refuse)."""
+    n = (int(faces.max()) + 1 if faces.size else 0) if file_vertices is None else file_vertices.n_file
     bad = (idx < 0) | (idx >= n)
     if bad.any():
         raise InputError(f"{where}: landmark {int(np.argmax(bad))} is vertex {int(idx[bad][0])}, out of range 0..{n - 1}")
+    return idx if file_vertices is None else file_vertices.loaded[idx]
 
 
-def load_landmarks(path, faces: np.ndarray, n_vertices: int) -> Landmarks:
-    """Read and validate a landmark file for a mesh with `faces` and `n_vertices`."""
+def load_landmarks(path, faces: np.ndarray, n_vertices: int, file_vertices=None) -> Landmarks:
+    """Read and validate a landmark file for a mesh with `faces` and `n_vertices`; `file_vertices`: how the
+    mesh's vertices stand to its file's, whose numbers the landmark file uses (`BlendshapeModel.file_vertices`)."""
     path = Path(path)
     try:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"{path}: cannot read landmark file ({exc.__class__.__name__}); check the path") from None
-    marks = parse_landmarks(text, np.asarray(faces), str(path))
+    marks = parse_landmarks(text, np.asarray(faces), str(path), file_vertices)
     marks.validate(n_vertices, len(faces), str(path))
     return marks
 
 
-def save_landmarks(path, landmarks: Landmarks) -> None:
-    """Write landmarks as JSON (atomically)."""
+def save_landmarks(path, landmarks: Landmarks, file_vertices=None) -> None:
+    """Write landmarks as JSON (atomically), vertices numbered as the mesh's file does (`file_vertices`)."""
     with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(landmarks.to_json(), indent=1) + "\n")
+        tmp.write_text(json.dumps(landmarks.to_json(file_vertices), indent=1) + "\n")

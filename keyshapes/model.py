@@ -11,6 +11,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .errors import InputError
+from .file_vertices import FileVertices
 from .landmarks import Landmarks
 
 
@@ -19,8 +20,10 @@ class BlendshapeModel:
     """Neutral `(n,3)` float64 metres (or the file's units), triangles `(m,3)` int64, deltas `(k,n,3)`.
 
     Optional: `landmarks` (the 51-point scheme), `uv (n,2)`, `colors (n,3|4)` uint8, `texture` (H,W,3|4) uint8,
-    `part_names` with `vertex_part (n,)` indices into it, and `surface (n,)` bool: the vertices later steps match
-    against (all of them unless a loader says otherwise, e.g. the ICT skin).
+    `part_names` with `vertex_part (n,)` indices into it, `surface (n,)` bool: the vertices later steps match
+    against (all of them unless a loader says otherwise, e.g. the ICT skin), and `file_vertices`: how the vertices
+    stand to those the mesh's file lists, where a loader split or welded them (`file_vertices.FileVertices`; None:
+    the same), which landmark files and a rig written back count.
     """
 
     neutral: np.ndarray
@@ -34,6 +37,7 @@ class BlendshapeModel:
     part_names: list = field(default_factory=lambda: ["mesh"])
     vertex_part: np.ndarray | None = None
     surface: np.ndarray | None = None
+    file_vertices: FileVertices | None = None
 
     def __post_init__(self):
         self.neutral = np.ascontiguousarray(self.neutral, dtype=np.float64)
@@ -61,6 +65,11 @@ class BlendshapeModel:
     @property
     def n_vertices(self) -> int:
         return len(self.neutral)
+
+    @property
+    def n_file_vertices(self) -> int:
+        """The vertex count as the mesh's file lists them (what a landmark file and a rig written back count)."""
+        return self.n_vertices if self.file_vertices is None else self.file_vertices.n_file
 
     @property
     def n_shapes(self) -> int:

@@ -376,3 +376,37 @@ if __name__ == "__main__":  # python tests/avatar_files.py FOLDER: the test avat
     out.mkdir(parents=True, exist_ok=True)
     for kind in ("glb", "vrm1", "vrm0"):
         print(*build(load_ict(ict_dir()), out, kind))
+
+
+def corner_charts(v, f) -> np.ndarray:
+    """Texture coordinates per face corner `(m,3,2)` as a scanner's per-wedge parametrisation gives them: each
+    triangle projected along its normal's main axis into that direction's tile of a 3x2 atlas, so a vertex where
+    charts meet has two or three UVs while the mesh stays one piece."""
+    n = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    axis = np.abs(n).argmax(axis=1)
+    tile = axis + 3 * (n[np.arange(len(f)), axis] < 0)
+    unit = (v - v.min(axis=0)) / np.ptp(v, axis=0)
+    others = np.array([[1, 2], [0, 2], [0, 1]])[axis]  # the two coordinates a chart shows
+    uv = np.take_along_axis(unit[f], others[:, None, :], axis=2)
+    return (uv + np.stack([tile % 3, tile // 3], axis=-1)[:, None, :]) / [3, 2]
+
+
+def write_meshlab_ply(path, v, f, corner_uv) -> None:
+    """An ASCII PLY as MeshLab (VCGLIB) writes a textured scan: each vertex once, texture coordinates per face
+    corner (`property list uchar float texcoord`)."""
+    lines = ["ply", "format ascii 1.0", "comment VCGLIB generated", f"element vertex {len(v)}", "property float x",
+             "property float y", "property float z", f"element face {len(f)}",
+             "property list uchar int vertex_indices", "property list uchar float texcoord", "end_header"]
+    lines += [f"{x:.6f} {y:.6f} {z:.6f}" for x, y, z in v]
+    lines += [f"3 {a} {b} {c} 6 " + " ".join(f"{t:.6f}" for t in uv.ravel()) for (a, b, c), uv in zip(f, corner_uv)]
+    Path(path).write_text("\n".join(lines) + "\n")
+
+
+def write_obj_with_seams(path, v, f, corner_uv) -> None:
+    """An OBJ as modellers write a UV-mapped mesh: each position once (`v`), each distinct UV once (`vt`, more of
+    them than positions where charts meet), faces naming one of each a corner."""
+    uv, index = np.unique(corner_uv.reshape(-1, 2), axis=0, return_inverse=True)
+    corners = np.stack([f.ravel() + 1, index.ravel() + 1], axis=1).reshape(-1, 3, 2)
+    lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in v] + [f"vt {a:.6f} {b:.6f}" for a, b in uv]
+    lines += ["f " + " ".join(f"{p}/{t}" for p, t in face) for face in corners]
+    Path(path).write_text("\n".join(lines) + "\n")

@@ -60,29 +60,50 @@ def test_console_script_exits_2_without_traceback(tmp_path):
 
 
 def test_keyshapes_verb_writes_a_rig_and_a_report(tmp_path, capsys, skin):
+    """A scan as MeshLab writes it (a PLY in centimetres with texture coordinates per face corner, so the loader
+    splits its vertices at the charts' seams) with its own landmark file by the file's vertex indices: `info`
+    counts the file's vertices, `landmarks auto` writes points that name the face's places in the file's
+    numbering, and `keyshapes` gives the rig in the file's vertex order and count, right against self-transfer."""
     import json
 
     import trimesh
+    from avatar_files import corner_charts, write_meshlab_ply
 
-    from rgbd_retarget.keyshapes.landmarks import save_landmarks
     from rgbd_retarget.keyshapes.files.model_io import load_model
+    from rgbd_retarget.keyshapes.landmarks import load_landmarks
 
     mesh = tmp_path / "avatar.ply"
-    trimesh.Trimesh(skin.neutral * 100, skin.faces, process=False).export(mesh)  # centimetres, like many tools
-    marks = tmp_path / "avatar.json"
-    save_landmarks(marks, skin.landmarks)
-    code, out, err = run(capsys, "keyshapes", mesh, "--landmarks", marks, "-o", tmp_path / "rig.glb",
+    write_meshlab_ply(mesh, skin.neutral * 100, skin.faces, corner_charts(skin.neutral, skin.faces))
+    marks = tmp_path / "avatar.txt"  # 51 vertex indices into the file's vertices, as the paper's own files are
+    marks.write_text(" ".join(map(str, skin.landmarks.vertex)) + "\n")
+    code, out, err = run(capsys, "info", mesh)
+    assert code == 0 and f"{mesh}: {skin.n_vertices} vertices" in out and "landmark files count the file's" in out
+
+    code, _, err = run(capsys, "landmarks", "auto", mesh, "-o", tmp_path / "auto.json")
+    assert code == 0, err
+    file_mesh = tmp_path / "file.obj"  # the file's vertices and faces as they are, read without the loader's split
+    trimesh.Trimesh(skin.neutral * 100, skin.faces, process=False).export(file_mesh)
+    as_listed = load_model(file_mesh)
+    auto = load_landmarks(tmp_path / "auto.json", as_listed.faces, as_listed.n_vertices)
+    eye_span = np.linalg.norm(np.subtract(*skin.landmark_positions()[[19, 28]])) * 100  # outer eye corners
+    error = np.linalg.norm(auto.positions(as_listed.neutral, as_listed.faces) - 100 * skin.landmark_positions(),
+                           axis=1)
+    assert np.median(error) < 0.1 * eye_span, np.median(error) / eye_span
+
+    code, out, err = run(capsys, "keyshapes", mesh, "--landmarks", marks, "-o", tmp_path / "rig.npz",
                          "--report", tmp_path / "report.json")
     assert code == 0, err
-    rig = load_model(tmp_path / "rig.glb")
+    rig = load_model(tmp_path / "rig.npz")
     assert rig.n_shapes == 57 and rig.n_vertices == skin.n_vertices
-    np.testing.assert_allclose(rig.neutral, skin.neutral * 100, rtol=1e-6)
+    np.testing.assert_allclose(rig.neutral, skin.neutral * 100, atol=1e-5)  # the file prints 6 decimals
+    np.testing.assert_array_equal(rig.faces, skin.faces)
     i = rig.index("jawOpen")
     np.testing.assert_allclose(rig.deltas[i] / 100, skin.deltas[i], atol=2e-4)
     report = json.loads((tmp_path / "report.json").read_text())
+    assert report["avatar"]["vertices"] == skin.n_vertices < report["avatar"]["loaded_vertices"]
     assert set(report["timings_s"]) >= {"align", "register", "correspond", "factorise", "transfer"}
     assert report["shapes"]["eyeBlink_L"]["eyelid_gap_ratio"] < 0.2
-    assert "eyeBlink_L" in out
+    assert "eyeBlink_L" in out and f"on {skin.n_vertices} vertices" in out
 
     code, _, err = run(capsys, "keyshapes", mesh, "--landmarks", marks, "-o", tmp_path / "rig.fbx")
     assert code == 2 and ".glb, .vrm or .npz" in err

@@ -162,3 +162,81 @@ def test_several_textures_become_one_atlas_and_ride_in_the_rig(tmp_path):
     np.testing.assert_array_equal(back.texture[..., :3], m.texture[..., :3])
     np.testing.assert_allclose(back.uv, m.uv, atol=1e-6)
     assert colour(back, two[0]) == (0, 0, 255)
+
+
+@pytest.fixture(scope="module")
+def exported(skin, tmp_path_factory):
+    """The ICT skin as four exporters write it, each with a landmark file by the file's own vertex indices:
+    {name: (mesh, landmark file, the file's vertex indices of the 51, the file's vertex count)}. MeshLab's PLY
+    has texture coordinates per face corner, the OBJ more `vt` than `v`, the PLY vertex colours and normals;
+    an STL lists three corners a triangle, so its landmark indices name corners."""
+    from avatar_files import corner_charts, write_meshlab_ply, write_obj_with_seams
+
+    from rgbd_retarget.keyshapes.landmarks import Landmarks
+
+    folder = tmp_path_factory.mktemp("exported")
+    v, f, marks = skin.neutral, skin.faces, skin.landmarks.vertex
+    uv = corner_charts(v, f)
+    write_meshlab_ply(folder / "meshlab.ply", v, f, uv)
+    write_obj_with_seams(folder / "seams.obj", v, f, uv)
+    colours = (np.random.default_rng(0).random((len(v), 4)) * 255).astype(np.uint8)
+    (folder / "colours.ply").write_bytes(trimesh.exchange.ply.export_ply(
+        trimesh.Trimesh(v, f, vertex_colors=colours, process=False), vertex_normal=True))
+    (folder / "soup.stl").write_bytes(trimesh.exchange.stl.export_stl(trimesh.Trimesh(v, f, process=False)))
+    on = Landmarks.from_vertices(marks, f)  # a face each landmark vertex is a corner of: the STL's corner there
+    corner = 3 * on.face + on.bary.argmax(axis=1)
+    out = {}
+    for name, idx, n in (("meshlab.ply", marks, len(v)), ("seams.obj", marks, len(v)),
+                         ("colours.ply", marks, len(v)), ("soup.stl", corner, 3 * len(f))):
+        path = folder / f"{name}.landmarks.txt"  # the original authors' plain format: 51 vertex indices
+        path.write_text(" ".join(map(str, idx)) + "\n")
+        out[name] = folder / name, path, idx, n
+    return out
+
+
+@pytest.mark.parametrize("name", ["meshlab.ply", "seams.obj", "colours.ply", "soup.stl"])
+def test_landmark_files_count_the_vertices_as_the_file_lists_them(exported, skin, name, tmp_path):
+    import json
+
+    from rgbd_retarget.keyshapes.landmarks import load_landmarks, save_landmarks
+
+    mesh, marks, idx, n_file = exported[name]
+    model = load_mesh(mesh)
+    assert model.n_file_vertices == n_file
+    got = load_landmarks(marks, model.faces, model.n_vertices, model.file_vertices)
+    np.testing.assert_allclose(got.positions(model.neutral, model.faces), skin.landmark_positions(), atol=1e-6)
+    save_landmarks(tmp_path / "saved.json", got, model.file_vertices)  # as the picker and `landmarks auto` save
+    saved = [p["vertex"] for p in json.loads((tmp_path / "saved.json").read_text())["points"]]
+    again = load_landmarks(tmp_path / "saved.json", model.faces, model.n_vertices, model.file_vertices)
+    np.testing.assert_allclose(again.positions(model.neutral, model.faces), skin.landmark_positions(), atol=1e-6)
+    if name == "soup.stl":  # welded: one point, many corners; the first the file lists is written
+        assert model.n_vertices == skin.n_vertices
+        assert all(0 <= s < n_file for s in saved)
+    else:
+        assert saved == idx.tolist()
+    if name == "meshlab.ply":  # split at the charts' seams, each corner's UV kept; the file's vertices first
+        assert model.n_vertices > n_file
+        np.testing.assert_allclose(model.neutral[:n_file], skin.neutral, atol=1e-6)
+        from avatar_files import corner_charts
+
+        assert np.allclose(model.uv[model.faces], corner_charts(skin.neutral, skin.faces), atol=1e-6)
+
+
+@pytest.mark.parametrize("name", ["meshlab.ply", "soup.stl"])
+def test_a_rig_written_back_keeps_the_files_vertex_order_and_count(exported, skin, name, tmp_path):
+    from rgbd_retarget.keyshapes.files.model_io import load_npz, save_model
+    from rgbd_retarget.keyshapes.landmarks import load_landmarks
+
+    mesh, marks, idx, n_file = exported[name]
+    model = load_mesh(mesh)
+    model.landmarks = load_landmarks(marks, model.faces, model.n_vertices, model.file_vertices)
+    rig = model.with_shapes(model.neutral[None] * 0.01, ["grow"])  # a shape that moves every vertex its own way
+    save_model(tmp_path / "rig.npz", rig)
+    back = load_npz(tmp_path / "rig.npz")
+    file_v = np.asarray(trimesh.load(mesh, process=False, fix_texture=False).vertices)  # the file's own list
+    assert back.n_vertices == n_file
+    np.testing.assert_allclose(back.neutral, file_v, atol=1e-6)
+    np.testing.assert_allclose(back.deltas[0], 0.01 * file_v, atol=1e-6)
+    np.testing.assert_allclose(back.landmark_positions(), skin.landmark_positions(), atol=1e-6)
+    if name == "meshlab.ply":
+        assert back.landmarks.vertex.tolist() == idx.tolist()

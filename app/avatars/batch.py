@@ -118,7 +118,7 @@ def generate_one(source, item: Item, method: str = "paper", names: str = "ict") 
     row = item.row("failed")
     try:
         avatar = load_model(item.avatar)
-        avatar.landmarks = load_landmarks(item.landmarks, avatar.faces, avatar.n_vertices)
+        avatar.landmarks = load_landmarks(item.landmarks, avatar.faces, avatar.n_vertices, avatar.file_vertices)
         rig, report = generate(avatar, source, Options(method=method, cores=1))  # a worker is a core
         if names == "arkit":
             rig, _ = arkit_rig(rig)

@@ -143,7 +143,7 @@ class Picker:
             marks.validate(self.avatar.n_vertices, len(self.avatar.faces), "picked landmarks")
         except InputError as exc:
             return {"ok": False, "reason": str(exc)}
-        save_landmarks(self.output, marks)
+        save_landmarks(self.output, marks, self.avatar.file_vertices)
         return {"ok": True, "path": str(self.output)}
 
     def _reference_view(self):

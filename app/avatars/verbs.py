@@ -42,7 +42,7 @@ def cmd_info(args) -> int:
         if args.mesh is None:
             raise InputError(f"{path}: a landmark file needs its mesh to be checked; add --mesh MESH")
         mesh = load_model(args.mesh)
-        marks = load_landmarks(path, mesh.faces, mesh.n_vertices)
+        marks = load_landmarks(path, mesh.faces, mesh.n_vertices, mesh.file_vertices)
         print(f"{path}: 51 landmarks on {args.mesh.name} "
               f"({int((marks.vertex >= 0).sum())} vertices, {int((marks.vertex < 0).sum())} surface points)")
         pts = marks.positions(mesh.neutral, mesh.faces)
@@ -51,7 +51,12 @@ def cmd_info(args) -> int:
         return 0
     model = load_model(path)
     lo, hi = model.neutral.min(axis=0), model.neutral.max(axis=0)
-    print(f"{path}: {model.n_vertices} vertices, {len(model.faces)} triangles, {model.n_shapes} key shapes")
+    n_file = model.n_file_vertices
+    print(f"{path}: {n_file} vertices, {len(model.faces)} triangles, {model.n_shapes} key shapes")
+    if n_file != model.n_vertices:  # a landmark file counts the file's vertices; the method works on the loaded
+        how = "split where a vertex has two texture coordinates" if model.n_vertices > n_file else \
+            "welded where its triangles' corners meet"
+        print(f"  loaded as {model.n_vertices} vertices, {how}; landmark files count the file's {n_file}")
     print(f"  bounds {lo.round(4).tolist()} .. {hi.round(4).tolist()}  (size {(hi - lo).round(4).tolist()})")
     if len(model.part_names) > 1:
         counts = np.bincount(model.vertex_part, minlength=len(model.part_names))
@@ -64,7 +69,10 @@ def cmd_info(args) -> int:
     if model.n_shapes:
         mags = np.linalg.norm(model.deltas, axis=2).max(axis=1)
         print("  shapes: " + ", ".join(f"{n} ({m:.3g})" for n, m in zip(model.names, mags)))
-    print("  clean-up: " + json.dumps(cleanup_report(model.neutral, model.faces)))
+    fv = model.file_vertices  # a split's seams are the loader's, not the mesh's: counted on the file's vertices
+    split = fv is not None and model.n_vertices > fv.n_file
+    print("  clean-up: " + json.dumps(cleanup_report(*((model.neutral[fv.loaded], fv.faces) if split
+                                                      else (model.neutral, model.faces)))))
     return 0
 
 
@@ -80,7 +88,7 @@ def cmd_keyshapes(args) -> int:
     check_output(args.output, args.avatar)
     parts = dict(_part_kind(text) for text in args.part)
     avatar = load_model(args.avatar)
-    avatar.landmarks = load_landmarks(args.landmarks, avatar.faces, avatar.n_vertices)
+    avatar.landmarks = load_landmarks(args.landmarks, avatar.faces, avatar.n_vertices, avatar.file_vertices)
     source = load_source(args.source)
     bar = Progress()
     rig, report = generate(avatar, source, Options(method=args.method, parts=parts), progress=bar)
@@ -95,7 +103,7 @@ def cmd_keyshapes(args) -> int:
         with atomic_path(args.report) as tmp:
             tmp.write_text(json.dumps(report, indent=1) + "\n")
     t = report["timings_s"]
-    print(f"{args.output}: {rig.n_shapes} key shapes on {rig.n_vertices} vertices ({args.method}) in "
+    print(f"{args.output}: {rig.n_shapes} key shapes on {rig.n_file_vertices} vertices ({args.method}) in "
           f"{sum(t.values()):.1f} s; " + ", ".join(f"{k} {v:.2f} s" for k, v in t.items()))
     written = report["output"]
     if "meshes_with_targets" in written:
@@ -231,7 +239,7 @@ def cmd_landmarks(args) -> int:
     if args.output is None:
         raise InputError("name the landmark file to write with -o landmarks.json")
     found = find_landmarks(headless_context(), avatar, focus=head_focus(args.avatar))
-    save_landmarks(args.output, found.landmarks)
+    save_landmarks(args.output, found.landmarks, avatar.file_vertices)
     if args.preview:
         save_png(args.preview, found.image)
     low = int((found.confidence < 0.3).sum())
@@ -254,7 +262,7 @@ def _pick(args, avatar) -> int:
     ctx = headless_context()
     output = args.output or Path(f"{args.avatar.stem}.landmarks.json")
     if args.start:
-        start = load_landmarks(args.start, avatar.faces, avatar.n_vertices)
+        start = load_landmarks(args.start, avatar.faces, avatar.n_vertices, avatar.file_vertices)
     else:
         try:
             start = find_landmarks(ctx, avatar, focus=head_focus(args.avatar)).landmarks

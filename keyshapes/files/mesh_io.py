@@ -1,7 +1,10 @@
-"""Mesh files in (OBJ, PLY, OFF, GLB/glTF through trimesh), vertex order kept, and a clean-up report.
+"""Mesh files in (OBJ, PLY, OFF, STL, GLB/glTF through trimesh), vertex order kept, and a clean-up report.
 
 Nothing is repaired silently: vertices are neither merged nor reordered, polygons are triangulated, and
-`cleanup_report` says what a mesh has wrong so the user can decide.
+`cleanup_report` says what a mesh has wrong so the user can decide. Two formats cannot be used as their files list
+them, and the model says how its vertices stand to the file's (`BlendshapeModel.file_vertices`): a PLY with
+texture coordinates per face corner is split where a vertex has two (the file's vertices keep their numbers, the
+copies follow), and an STL is welded where its triangles' corners meet.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from rgbd_retarget.keyshapes.errors import InputError
+from rgbd_retarget.keyshapes.file_vertices import split_at_seams, weld_corners
 from rgbd_retarget.keyshapes.model import BlendshapeModel
 
 from .textures import texture_atlas
@@ -42,10 +46,13 @@ def load_mesh(path) -> BlendshapeModel:
         return check_model(model, path)
     if path.suffix.lower() == ".obj":
         check_obj_indices(path)
+    suffix = path.suffix.lower()
+    # a PLY's vertices as the file has them (trimesh would split them at texture seams itself, renumbered)
+    options = {"fix_texture": False} if suffix == ".ply" else {}
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            loaded = trimesh.load(str(path), process=False, maintain_order=True)
+            loaded = trimesh.load(str(path), process=False, maintain_order=True, **options)
     except Exception as exc:  # trimesh raises many kinds on malformed files
         raise InputError(f"{path}: cannot read as a mesh ({exc.__class__.__name__}: {exc})"[:300]) from None
     meshes = _meshes_of(loaded)
@@ -53,7 +60,12 @@ def load_mesh(path) -> BlendshapeModel:
         raise InputError(f"{path}: the file holds no triangles; is it an empty or point-cloud file?")
     for _, mesh in meshes:
         check_faces(np.asarray(mesh.vertices), np.asarray(mesh.faces), str(path), shape=False)
-    return check_model(_merge(meshes), path)
+    model = _merge(meshes)
+    if suffix == ".ply":
+        model = _split_at_seams(model, _corner_uv(loaded))
+    elif suffix == ".stl":
+        model = _welded(model)
+    return check_model(model, path)
 
 
 def check_model(model: BlendshapeModel, path, shape: bool = True) -> BlendshapeModel:
@@ -121,6 +133,36 @@ def _meshes_of(loaded):
             out.append((str(node), geom))
         return out
     return []
+
+
+def _corner_uv(loaded) -> np.ndarray | None:
+    """A PLY's texture coordinates per face corner `(m,3,2)` (MeshLab's `property list uchar float texcoord`),
+    from the elements trimesh keeps as it read them; None where the file has none or not one per corner."""
+    faces = getattr(loaded, "metadata", {}).get("_ply_raw", {}).get("face", {}).get("data", {})
+    texcoord = faces.get("texcoord") if isinstance(faces, dict) else None
+    if not isinstance(texcoord, np.ndarray) or texcoord.ndim != 2 or texcoord.shape != (len(loaded.faces), 6):
+        return None
+    return texcoord.astype(np.float64).reshape(-1, 3, 2)
+
+
+def _split_at_seams(model: BlendshapeModel, corner_uv: np.ndarray | None) -> BlendshapeModel:
+    """`model` with a vertex per (vertex, UV) pair of `corner_uv`, the file's vertices first (`split_at_seams`)."""
+    if corner_uv is None:
+        return model
+    faces, uv, fv = split_at_seams(model.faces, corner_uv, model.n_vertices)
+    if fv is None:
+        model.uv = uv
+        return model
+    return BlendshapeModel(model.neutral[fv.file], faces, uv=uv, texture=model.texture,
+                           colors=None if model.colors is None else model.colors[fv.file],
+                           part_names=model.part_names, vertex_part=model.vertex_part[fv.file], file_vertices=fv)
+
+
+def _welded(model: BlendshapeModel) -> BlendshapeModel:
+    """An STL's triangle soup welded where corners meet (`weld_corners`)."""
+    vertices, faces, fv = weld_corners(model.neutral, model.faces)
+    return BlendshapeModel(vertices, faces, colors=None if model.colors is None else model.colors[fv.file],
+                           part_names=model.part_names, vertex_part=model.vertex_part[fv.file], file_vertices=fv)
 
 
 def _merge(meshes) -> BlendshapeModel:

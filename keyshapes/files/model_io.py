@@ -91,16 +91,19 @@ def load_obj_folder(folder, neutral: str | None = None) -> BlendshapeModel:
 
 
 def save_npz(path, model: BlendshapeModel) -> None:
+    """Write a rig as NPZ, its vertices in the order and count of the mesh file it came from
+    (`model.file_vertices`: a PLY split at texture seams, an STL welded, written back as their files list them)."""
     model.check_finite(str(path))
+    fv = model.file_vertices
+    at = slice(None) if fv is None else fv.loaded
     fields = dict(
-        neutral=model.neutral, faces=model.faces, deltas=model.deltas, names=np.array(model.names, dtype=str),
-        surface=model.surface,
+        neutral=model.neutral[at], faces=model.faces if fv is None else fv.faces, deltas=model.deltas[:, at],
+        names=np.array(model.names, dtype=str), surface=model.surface[at],
     )
     if model.landmarks is not None:
-        fields.update(
-            landmark_face=model.landmarks.face, landmark_bary=model.landmarks.bary,
-            landmark_vertex=model.landmarks.vertex,
-        )
+        marks = model.landmarks
+        fields.update(landmark_face=marks.face, landmark_bary=marks.bary,
+                      landmark_vertex=marks.vertex if fv is None else fv.to_file(marks.vertex))
     with atomic_path(path) as tmp:
         np.savez(tmp, **fields)
 

@@ -281,7 +281,8 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
     report = {
         "method": options.method,
         "weights": asdict(options.weights),
-        "avatar": {"vertices": avatar.n_vertices, "faces": len(avatar.faces), "face_part_vertices": int(len(used)),
+        "avatar": {"vertices": avatar.n_file_vertices, "loaded_vertices": avatar.n_vertices,
+                   "faces": len(avatar.faces), "face_part_vertices": int(len(used)),
                    "upsample_levels": levels, "scale_to_source": sim.scale,
                    "proxy_vertices": None if full is None else int(n_original)},
         "unpaired_faces": int((~targets.paired).sum()),
