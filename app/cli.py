@@ -145,12 +145,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, default=90, help="length of the synthetic performance")
     p.set_defaults(run=sessions.cmd_demo)
 
-    p = verbs.add_parser("landmarks", help="place the avatar's 51 landmarks: automatically, or on a picker page")
-    p.add_argument("action", choices=["auto", "pick"],
-                   help="auto: find a human-like face and cast the detected points; pick: place them on a local page")
+    p = verbs.add_parser("landmarks", help="place the avatar's 51 landmarks: automatically, from five, or on a page")
+    p.add_argument("action", choices=["auto", "fit", "pick"],
+                   help="auto: find a human-like face and cast the detected points; fit: place the rest from a few "
+                        "given (--given); pick: place them on a local page")
     p.add_argument("avatar", type=Path)
     p.add_argument("-o", "--output", type=Path, help="landmarks.json (default for pick: AVATAR.landmarks.json)")
-    p.add_argument("--preview", type=Path, help="auto: also write the chosen view with the detected points (PNG)")
+    p.add_argument("--given", type=Path, help="fit: a landmark file with the points given and null for the rest "
+                                              "(at least the outer eye corners, nose tip and mouth corners)")
+    p.add_argument("--preview", type=Path, help="auto, fit: also write a view of the avatar with the points (PNG)")
     p.add_argument("--from", dest="start", type=Path, help="pick: start from these landmarks")
     p.add_argument("--open", action="store_true", help="pick: open the page in a browser")
     p.add_argument("--port", type=int, default=0, help="pick: port on 127.0.0.1 (default: a free one)")

@@ -2,7 +2,8 @@
 
 A landmark is a vertex index or a surface point (face, barycentric). Files:
 JSON ``{"scheme": "dlib51", "points": [{"vertex": i} | {"face": f, "bary": [a, b, c]}, ...]}``, or plain text of
-51 whitespace-separated vertex indices in dlib order 17-67 (the original authors' tool).
+51 whitespace-separated vertex indices in dlib order 17-67 (the original authors' tool). A *partial* file (the
+points a user gives `retarget landmarks fit`) has ``null`` for each point not given.
 """
 
 from __future__ import annotations
@@ -60,6 +61,11 @@ class Landmarks:
     bary: np.ndarray
     vertex: np.ndarray
 
+    @property
+    def given(self) -> np.ndarray:
+        """`(51,)` bool: the points a partial file gives (a point not given has face -1)."""
+        return self.face >= 0
+
     @staticmethod
     def from_vertices(indices, faces: np.ndarray) -> "Landmarks":
         """Vertex landmarks; each gets one face that contains it, with a one-hot barycentric."""
@@ -88,38 +94,58 @@ class Landmarks:
         rows = np.repeat(np.arange(len(self.face)), 3)
         return sp.csr_matrix((self.bary.ravel(), (rows, faces[self.face].ravel())), shape=(len(self.face), n_vertices))
 
-    def validate(self, n_vertices: int, n_faces: int, where: str = "landmarks") -> None:
+    def validate(self, n_vertices: int, n_faces: int, where: str = "landmarks", partial: bool = False) -> None:
+        """Refuse points off the mesh or two on one point; `partial`: points not given (face -1) are let be."""
         if len(self.face) != N_LANDMARKS:
             raise InputError(f"{where}: expected {N_LANDMARKS} landmarks (dlib points 17-67), found {len(self.face)}")
-        if (self.face < 0).any() or (self.face >= n_faces).any():
-            i = int(np.argmax((self.face < 0) | (self.face >= n_faces)))
-            raise InputError(f"{where}: point {i} names face {int(self.face[i])}, but the mesh has {n_faces} faces")
+        off = (self.face >= n_faces) | (self.face < (-1 if partial else 0))
+        if off.any():
+            i = int(np.argmax(off))
+            raise InputError(f"{where}: landmark {NAMES[i]} names face {int(self.face[i])}, but the mesh has "
+                             f"{n_faces} faces; place it on the mesh")
         if (self.vertex >= n_vertices).any():
-            raise InputError(f"{where}: a vertex index is out of range (mesh has {n_vertices} vertices)")
-        if not np.isfinite(self.bary).all() or (self.bary < -1e-6).any() or np.abs(self.bary.sum(1) - 1).max() > 1e-4:
+            i = int(np.argmax(self.vertex >= n_vertices))
+            raise InputError(f"{where}: landmark {NAMES[i]} names vertex {int(self.vertex[i])}, out of range (the "
+                             f"mesh has {n_vertices} vertices); place it on the mesh")
+        given = self.given
+        bary = self.bary[given]
+        if not np.isfinite(bary).all() or (bary < -1e-6).any() or np.abs(bary.sum(1) - 1).max(initial=0) > 1e-4:
             raise InputError(f"{where}: barycentric coordinates must be >= 0 and sum to 1")
-        vertex_marks = self.vertex[self.vertex >= 0]
-        if len(np.unique(vertex_marks)) != len(vertex_marks):
-            dup = next(int(v) for v in vertex_marks if (vertex_marks == v).sum() > 1)
-            raise InputError(f"{where}: vertex {dup} is used for two landmarks; each landmark needs its own point")
-        pts = np.round(np.c_[self.face, self.bary], 6)
-        if len(np.unique(pts[self.vertex < 0], axis=0)) != int((self.vertex < 0).sum()):
-            raise InputError(f"{where}: two landmarks are the same surface point; each landmark needs its own point")
+        for i, j in _same_points(self):
+            at = f"vertex {int(self.vertex[i])}" if self.vertex[i] >= 0 else f"face {int(self.face[i])}"
+            raise InputError(f"{where}: landmarks {NAMES[i]} and {NAMES[j]} are the same point of the mesh "
+                             f"({at}); each landmark needs its own point")
 
-    def to_json(self, file_vertices=None) -> dict:
+    def to_json(self, file_vertices=None, confidence=None) -> dict:
         """The landmark file's document; with `file_vertices` (a `FileVertices`), vertices as the mesh's file
-        numbers them."""
+        numbers them; with `confidence` `(51,)`, each point's (how sure a placement is of it, in [0, 1])."""
         vertex = self.vertex if file_vertices is None else file_vertices.to_file(self.vertex)
         points = [
             {"vertex": int(v)} if v >= 0 else {"face": int(f), "bary": [float(x) for x in b]}
             for v, f, b in zip(vertex, self.face, self.bary)
         ]
+        if confidence is not None:
+            for p, c in zip(points, confidence):
+                p["confidence"] = round(float(c), 3)
         return {"scheme": "dlib51", "points": points}
 
 
-def parse_landmarks(text: str, faces: np.ndarray, where: str, file_vertices=None) -> Landmarks:
+def _same_points(marks: "Landmarks"):
+    """Pairs `(i, j)` of given landmarks that name one point of the mesh: one vertex, or one face with the same
+    barycentric coordinates."""
+    seen = {}
+    for i in np.flatnonzero(marks.given):
+        key = ("v", int(marks.vertex[i])) if marks.vertex[i] >= 0 else \
+            ("f", int(marks.face[i]), *np.round(marks.bary[i], 6))
+        if key in seen:
+            yield seen[key], int(i)
+        seen.setdefault(key, int(i))
+
+
+def parse_landmarks(text: str, faces: np.ndarray, where: str, file_vertices=None, partial: bool = False) -> Landmarks:
     """Landmarks from the text of a JSON or plain-text landmark file (see module docstring). Its vertex indices
-    count the mesh file's vertices: `file_vertices` (a `FileVertices`) where the loaded mesh's differ."""
+    count the mesh file's vertices: `file_vertices` (a `FileVertices`) where the loaded mesh's differ. `partial`:
+    ``null`` entries are points not given (face -1, `Landmarks.given`)."""
     stripped = text.strip()
     if stripped.startswith("{"):
         try:
@@ -129,7 +155,11 @@ def parse_landmarks(text: str, faces: np.ndarray, where: str, file_vertices=None
                 raise InputError(f"{where}: scheme {doc['scheme']!r} is not supported; use \"dlib51\"")
             vertex, face, bary, vertex_only = [], [], [], []
             for p in points:
-                if "vertex" in p:
+                if p is None and partial:
+                    vertex.append(-1)
+                    face.append(-1)
+                    bary.append([1.0, 0.0, 0.0])
+                elif "vertex" in p:
                     vertex_only.append(len(vertex))
                     vertex.append(int(p["vertex"]))
                     face.append(-1)
@@ -175,20 +205,22 @@ def _loaded_vertices(idx: np.ndarray, faces: np.ndarray, where: str, file_vertic
     return idx if file_vertices is None else file_vertices.loaded[idx]
 
 
-def load_landmarks(path, faces: np.ndarray, n_vertices: int, file_vertices=None) -> Landmarks:
+def load_landmarks(path, faces: np.ndarray, n_vertices: int, file_vertices=None, partial: bool = False) -> Landmarks:
     """Read and validate a landmark file for a mesh with `faces` and `n_vertices`; `file_vertices`: how the
-    mesh's vertices stand to its file's, whose numbers the landmark file uses (`BlendshapeModel.file_vertices`)."""
+    mesh's vertices stand to its file's, whose numbers the landmark file uses (`BlendshapeModel.file_vertices`).
+    `partial`: the file may leave points out (``null``); those given are validated."""
     path = Path(path)
     try:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"{path}: cannot read landmark file ({exc.__class__.__name__}); check the path") from None
-    marks = parse_landmarks(text, np.asarray(faces), str(path), file_vertices)
-    marks.validate(n_vertices, len(faces), str(path))
+    marks = parse_landmarks(text, np.asarray(faces), str(path), file_vertices, partial)
+    marks.validate(n_vertices, len(faces), str(path), partial)
     return marks
 
 
-def save_landmarks(path, landmarks: Landmarks, file_vertices=None) -> None:
-    """Write landmarks as JSON (atomically), vertices numbered as the mesh's file does (`file_vertices`)."""
+def save_landmarks(path, landmarks: Landmarks, file_vertices=None, confidence=None) -> None:
+    """Write landmarks as JSON (atomically), vertices numbered as the mesh's file does (`file_vertices`), each
+    with its `confidence` where given."""
     with atomic_path(path) as tmp:
-        tmp.write_text(json.dumps(landmarks.to_json(file_vertices), indent=1) + "\n")
+        tmp.write_text(json.dumps(landmarks.to_json(file_vertices, confidence), indent=1) + "\n")

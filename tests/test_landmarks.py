@@ -41,11 +41,11 @@ def test_barycentric_points_round_trip(tmp_path):
 
 @pytest.mark.parametrize("text,message", [
     (" ".join(map(str, range(50))), "expected 51 landmarks .* found 50"),
-    (" ".join(map(str, list(range(50)) + [3])), "vertex 3 is used for two landmarks"),
+    (" ".join(map(str, list(range(50)) + [3])), r"dlib 20\) and .*\(dlib 67\) are the same point of the mesh \(vertex 3\)"),
     (" ".join(map(str, list(range(50)) + [500])), "out of range"),
     ("1 2 three", "whitespace-separated vertex indices"),
     ('{"points": [{"face": 1000, "bary": [1, 0, 0]}' + ', {"face": 1, "bary": [1, 0, 0]}' * 50 + "]}", "face 1000"),
-    ('{"points": ' + json.dumps([{"face": 3, "bary": [0.2, 0.3, 0.5]}] * 51) + "}", "same surface point"),
+    ('{"points": ' + json.dumps([{"face": 3, "bary": [0.2, 0.3, 0.5]}] * 51) + "}", "same point of the mesh .face 3."),
     ('{"points": [{"face": 1, "bary": [0.5, 0.6, 0.5]}]}', "expected 51"),
     ('{"scheme": "dlib68", "points": []}', "not supported"),
     ("{not json", "not a landmark file"),

@@ -200,6 +200,11 @@ def face_surface(avatar: BlendshapeModel, marks: Landmarks) -> tuple[np.ndarray,
     return ok[faces].all(axis=1), found.skin[faces].all(axis=1)
 
 
+# Contours that lie on an opening's margin: their dlib points in order around the loop, and the slots of the
+# two corners (between them in dlib order, the upper lid; after, the lower).
+EYES = ((range(36, 42), 0, 3), (range(42, 48), 0, 3))
+
+
 def lids_on_margins(vertices: np.ndarray, faces: np.ndarray, skin: np.ndarray, marks: Landmarks,
                     weld: np.ndarray) -> Landmarks:
     """`marks` with each eye's six points on the margin of its opening where the skin (faces `skin`, bool
@@ -220,15 +225,15 @@ def lids_on_margins(vertices: np.ndarray, faces: np.ndarray, skin: np.ndarray, m
     up = face_frame(points)[1]
     out = Landmarks(marks.face.copy(), marks.bary.copy(), marks.vertex.copy())
     owner = {(int(i), int(j)): int(k) for (i, j), k in zip(border, np.flatnonzero(skin)[by])}
-    for eye in (np.arange(36, 42), np.arange(42, 48)):
-        idx = eye - 17
+    for contour, ca, cb in EYES:
+        idx = np.array([dlib(i) for i in contour])
         e = points[idx]
-        width = np.linalg.norm(e[0] - e[3])
+        width = np.linalg.norm(e[ca] - e[cb])
         loop = min(loops, key=lambda lp: _to_polyline(e, v[lp]).mean())
         if _to_polyline(e, v[loop]).mean() > 0.25 * width or np.linalg.norm(np.ptp(v[loop], axis=0)) > 2 * width:
             continue
         ring = v[loop]
-        a, b = (int(np.argmin(np.linalg.norm(ring - e[j], axis=1))) for j in (0, 3))
+        a, b = (int(np.argmin(np.linalg.norm(ring - e[j], axis=1))) for j in (ca, cb))
         if a == b:
             continue
         arcs = [np.r_[np.arange(a, b + 1 if b > a else len(loop)), np.arange(0, b + 1) if b < a else []],
@@ -236,10 +241,11 @@ def lids_on_margins(vertices: np.ndarray, faces: np.ndarray, skin: np.ndarray, m
         arcs = [arc.astype(int) for arc in arcs]
         upper, lower = sorted(arcs, key=lambda arc: -(ring[arc] @ up).mean())
         axis = ring[b] - ring[a]
-        for j, arc in ((1, upper), (2, upper), (4, lower), (5, lower), (0, None), (3, None)):
+        slots = [(j, upper) for j in range(ca + 1, cb)] + [(j, lower) for j in range(cb + 1, len(idx))]
+        for j, arc in slots + [(ca, None), (cb, None)]:
             if arc is None:
-                at = ring[a if j == 0 else b]
-                edge = (loop[a if j == 0 else b], loop[(a if j == 0 else b) + 1 - len(loop)])
+                at = ring[a if j == ca else b]
+                edge = (loop[a if j == ca else b], loop[(a if j == ca else b) + 1 - len(loop)])
             else:
                 at, edge = _at_fraction(ring[arc], loop[arc], (e[j] - ring[a]) @ axis / (axis @ axis), ring[a], axis)
             face = owner[tuple(sorted(edge))]

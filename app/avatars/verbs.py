@@ -238,8 +238,10 @@ def cmd_landmarks(args) -> int:
         return _pick(args, avatar)
     if args.output is None:
         raise InputError("name the landmark file to write with -o landmarks.json")
+    if args.action == "fit":
+        return _fit(args, avatar)
     found = find_landmarks(headless_context(), avatar, focus=head_focus(args.avatar))
-    save_landmarks(args.output, found.landmarks, avatar.file_vertices)
+    save_landmarks(args.output, found.landmarks, avatar.file_vertices, found.confidence)
     if args.preview:
         save_png(args.preview, found.image)
     low = int((found.confidence < 0.3).sum())
@@ -247,6 +249,28 @@ def cmd_landmarks(args) -> int:
           f"{found.confidence.mean():.2f}{f', {low} below 0.3: check them' if low else ''})")
     for line in found.warnings:
         print(f"  warning: {line}".replace("AVATAR", str(args.avatar)).replace("FILE", str(args.output)))
+    return 0
+
+
+def _fit(args, avatar) -> int:
+    from rgbd_retarget.app.sources import load_source
+    from rgbd_retarget.keyshapes.landmarks import load_landmarks, save_landmarks
+    from rgbd_retarget.render.context import headless_context
+    from rgbd_retarget.render.images import save_png
+
+    from .landmarks_fit import fit_landmarks, preview
+
+    if args.given is None:
+        raise InputError("name the points you give with --given PARTIAL.json (null for each point not given)")
+    given = load_landmarks(args.given, avatar.faces, avatar.n_vertices, avatar.file_vertices, partial=True)
+    fitted = fit_landmarks(avatar, load_source(), given, str(args.given))
+    save_landmarks(args.output, fitted.landmarks, avatar.file_vertices, fitted.confidence)
+    if args.preview:
+        save_png(args.preview, preview(headless_context(), avatar, fitted))
+    placed = ~fitted.given
+    low = int((fitted.confidence[placed] < 0.3).sum())
+    print(f"{args.output}: 51 landmarks ({int(fitted.given.sum())} given, {int(placed.sum())} placed, mean "
+          f"confidence {fitted.confidence[placed].mean():.2f}{f', {low} below 0.3: check them' if low else ''})")
     return 0
 
 
