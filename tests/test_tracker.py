@@ -222,7 +222,9 @@ def test_track_verb_writes_one_record_per_frame(tmp_path, capsys):
     lines = [json.loads(l) for l in (tmp_path / "t.jsonl").read_text().splitlines()]
     assert [l["frame"] for l in lines] == list(range(6))
     # (no pupils2d: while calibration collects its neutral second the eyes are taken to look ahead)
-    assert set(lines[0]) == {"frame", "timestamp_ns", "status", "pose", "weights", "landmarks2d", "timings_ms", "gaze"}
+    assert set(lines[0]) == {"frame", "timestamp_ns", "status", "pose", "weights", "landmarks2d", "timings_ms", "gaze",
+                            "calibration"}
+    assert lines[0]["calibration"] == "calibrating"
     assert len(lines[0]["landmarks2d"]) == 68 and len(lines[0]["weights"]) == 57
 
 
