@@ -1,82 +1,175 @@
-"""Automatic landmarks: error against the ICT head's own landmarks (placed by its authors), as a fraction of the
-inter-ocular distance, the head turned away from the camera's axes; and the time of the view search."""
+"""Landmarks, placed two ways. `auto`: error of the automatic landmarks against the ICT head's own landmarks
+(placed by its authors), as a fraction of the inter-ocular distance, the head turned away from the camera's axes,
+and the time of the view search; then other ICT faces and avatars laid out as artists export them. `five`: the
+46 other points placed from the five a user clicks (`retarget landmarks fit`) on every avatar with landmarks
+placed by hand or by construction (the goat, the statues, heads that are not human), against those, in eye
+spans (outer corner to outer corner); and the key shapes made from them beside those made from the hand-placed.
 
+    python benchmarks/bench_landmarks.py [auto|five]   (default: both)
+"""
+
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 from common import machine, private_cache
 
 private_cache()
 machine()
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from avatar_files import BIG_EYED, SNOUTED, build, creature_parts, game_character, vroid_parts  # noqa: E402
+
 from rgbd_retarget.app.avatars.landmarks_auto import find_landmarks  # noqa: E402
-from rgbd_retarget.app.data import ict_dir  # noqa: E402
-from rgbd_retarget.keyshapes.landmarks import dlib  # noqa: E402
+from rgbd_retarget.app.avatars.landmarks_fit import FIVE, fit_landmarks  # noqa: E402
+from rgbd_retarget.app.data import avatar_path, ict_dir  # noqa: E402
+from rgbd_retarget.keyshapes.files.model_io import load_model  # noqa: E402
+from rgbd_retarget.keyshapes.files.vrm import head_focus  # noqa: E402
+from rgbd_retarget.keyshapes.landmarks import NAMES, Landmarks, dlib, load_landmarks  # noqa: E402
+from rgbd_retarget.keyshapes.method.parts import face_parts, welded_model  # noqa: E402
+from rgbd_retarget.keyshapes.method.pipeline import Source, generate, landmarks_on  # noqa: E402
+from rgbd_retarget.keyshapes.method.quality import blink_ratio, jaw_ratio  # noqa: E402
 from rgbd_retarget.keyshapes.model import BlendshapeModel  # noqa: E402
-from rgbd_retarget.keyshapes.source.ict import load_ict  # noqa: E402
+from rgbd_retarget.keyshapes.source.ict import load_ict, with_identity  # noqa: E402
+from rgbd_retarget.keyshapes.truth.groundtruth import WARPS, case, identity_skin, relative_errors  # noqa: E402
 from rgbd_retarget.keyshapes.truth.variants import skin_avatar  # noqa: E402
 from rgbd_retarget.render.context import headless_context  # noqa: E402
 
-skin = skin_avatar(load_ict(ict_dir()))
-ctx = headless_context()
-for name, turn in (("facing +z", np.eye(3)), ("facing +x", np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0.0]])),
-                   ("lying on its back", np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0.0]]))):
-    avatar = BlendshapeModel(skin.neutral @ turn.T, skin.faces)
-    t = time.perf_counter()
-    found = find_landmarks(ctx, avatar)
-    seconds = time.perf_counter() - t
-    got = found.landmarks.positions(avatar.neutral, avatar.faces)
-    true = skin.landmark_positions() @ turn.T
-    err = np.linalg.norm(got - true, axis=1) / np.linalg.norm(true[dlib(36)] - true[dlib(45)])
-    print(f"ICT head {name:18s} error / inter-ocular: median {np.median(err):.3f}, mean {err.mean():.3f}, "
-          f"worst {err.max():.3f}; detector score {found.score:.2f}; {seconds:.1f} s")
+HAND = Path(__file__).resolve().parents[1] / "tests" / "landmarks"
 
-# Other faces than ICT's generic one (ICT identities), with eye sockets but no eyeballs: the lid points' rays
-# pass through the slit; how far from the lid margin they land, in eye widths.
-from rgbd_retarget.keyshapes.source.ict import with_identity  # noqa: E402
 
-model = load_ict(ict_dir())
-lids = [dlib(i) for i in (37, 38, 40, 41, 43, 44, 46, 47)]
-for identity in (0, 1, 3, 9):
-    person = with_identity(model, ict_dir(), identity)
-    keep = [person.part_names.index(p) for p in ("face", "head_and_neck", "eye_socket_left", "eye_socket_right")]
-    head, _ = person.restricted(np.flatnonzero(np.isin(person.vertex_part[person.faces], keep).all(axis=1)))
-    found = find_landmarks(ctx, BlendshapeModel(head.neutral, head.faces))
-    got, true = found.landmarks.positions(head.neutral, head.faces), person.landmark_positions()
-    err = np.linalg.norm(got[lids] - true[lids], axis=1) / np.linalg.norm(true[dlib(36)] - true[dlib(39)])
-    print(f"identity {identity}, empty sockets: lid points off the lid by median {np.median(err):.2f}, worst "
-          f"{err.max():.2f} eye widths; {len(found.warnings)} contour warnings")
-
-# Avatars laid out as artists export them (tests/avatar_files.py), the user's path (`retarget landmarks auto`):
-# error against the landmarks made with them, and how many land on a part that is not the face's.
-import sys  # noqa: E402
-import tempfile  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from avatar_files import build, game_character, vroid_parts  # noqa: E402
-
-from rgbd_retarget.keyshapes.files.model_io import load_model  # noqa: E402
-from rgbd_retarget.keyshapes.files.vrm import head_focus  # noqa: E402
-from rgbd_retarget.keyshapes.landmarks import load_landmarks  # noqa: E402
-from rgbd_retarget.keyshapes.method.parts import face_parts, welded_model  # noqa: E402
-
-with tempfile.TemporaryDirectory() as folder:
-    vroid, vroid_truth = build(model, Path(folder), "vrm1", vroid_parts(model), "vroid")
-    character, points = game_character(model, folder)
-    for name, path in (("VRoid-like VRM 1.0", vroid), ("low-poly game character", character)):
-        avatar = load_model(path)
+def auto():
+    skin = skin_avatar(load_ict(ict_dir()))
+    ctx = headless_context()
+    for name, turn in (("facing +z", np.eye(3)), ("facing +x", np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0.0]])),
+                       ("lying on its back", np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0.0]]))):
+        avatar = BlendshapeModel(skin.neutral @ turn.T, skin.faces)
         t = time.perf_counter()
-        found = find_landmarks(ctx, avatar, focus=head_focus(path))
+        found = find_landmarks(ctx, avatar)
         seconds = time.perf_counter() - t
-        if path == vroid:
-            true = load_landmarks(vroid_truth, avatar.faces, avatar.n_vertices).positions(avatar.neutral, avatar.faces)
-        else:
-            true = points
         got = found.landmarks.positions(avatar.neutral, avatar.faces)
+        true = skin.landmark_positions() @ turn.T
         err = np.linalg.norm(got - true, axis=1) / np.linalg.norm(true[dlib(36)] - true[dlib(45)])
-        vertices, faces, _, part = welded_model(avatar)
-        kind = face_parts(vertices, faces, found.landmarks, avatar.part_names, part, refuse=False).kind
-        off = int(np.isin(kind[faces[found.landmarks.face, 0]].astype(str), ["eye_left", "eye_right", "jaw"]).sum()
-                  + (kind[faces[found.landmarks.face, 0]] == "still").sum())
-        print(f"{name:24s} error / inter-ocular: median {np.median(err):.3f}, worst {err.max():.3f}; "
-              f"{off} of 51 on an eyeball, iris, tooth, tongue or off the face; {seconds:.1f} s")
+        print(f"ICT head {name:18s} error / inter-ocular: median {np.median(err):.3f}, mean {err.mean():.3f}, "
+              f"worst {err.max():.3f}; detector score {found.score:.2f}; {seconds:.1f} s")
+
+    # Other faces than ICT's generic one (ICT identities), with eye sockets but no eyeballs: the lid points' rays
+    # pass through the slit; how far from the lid margin they land, in eye widths.
+
+    model = load_ict(ict_dir())
+    lids = [dlib(i) for i in (37, 38, 40, 41, 43, 44, 46, 47)]
+    for identity in (0, 1, 3, 9):
+        person = with_identity(model, ict_dir(), identity)
+        keep = [person.part_names.index(p) for p in ("face", "head_and_neck", "eye_socket_left", "eye_socket_right")]
+        head, _ = person.restricted(np.flatnonzero(np.isin(person.vertex_part[person.faces], keep).all(axis=1)))
+        found = find_landmarks(ctx, BlendshapeModel(head.neutral, head.faces))
+        got, true = found.landmarks.positions(head.neutral, head.faces), person.landmark_positions()
+        err = np.linalg.norm(got[lids] - true[lids], axis=1) / np.linalg.norm(true[dlib(36)] - true[dlib(39)])
+        print(f"identity {identity}, empty sockets: lid points off the lid by median {np.median(err):.2f}, worst "
+              f"{err.max():.2f} eye widths; {len(found.warnings)} contour warnings")
+
+    # Avatars laid out as artists export them (tests/avatar_files.py), the user's path (`retarget landmarks auto`):
+    # error against the landmarks made with them, and how many land on a part that is not the face's.
+
+
+    with tempfile.TemporaryDirectory() as folder:
+        vroid, vroid_truth = build(model, Path(folder), "vrm1", vroid_parts(model), "vroid")
+        character, points = game_character(model, folder)
+        for name, path in (("VRoid-like VRM 1.0", vroid), ("low-poly game character", character)):
+            avatar = load_model(path)
+            t = time.perf_counter()
+            found = find_landmarks(ctx, avatar, focus=head_focus(path))
+            seconds = time.perf_counter() - t
+            if path == vroid:
+                true = load_landmarks(vroid_truth, avatar.faces, avatar.n_vertices).positions(avatar.neutral, avatar.faces)
+            else:
+                true = points
+            got = found.landmarks.positions(avatar.neutral, avatar.faces)
+            err = np.linalg.norm(got - true, axis=1) / np.linalg.norm(true[dlib(36)] - true[dlib(45)])
+            vertices, faces, _, part = welded_model(avatar)
+            kind = face_parts(vertices, faces, found.landmarks, avatar.part_names, part, refuse=False).kind
+            off = int(np.isin(kind[faces[found.landmarks.face, 0]].astype(str), ["eye_left", "eye_right", "jaw"]).sum()
+                      + (kind[faces[found.landmarks.face, 0]] == "still").sum())
+            print(f"{name:24s} error / inter-ocular: median {np.median(err):.3f}, worst {err.max():.3f}; "
+                  f"{off} of 51 on an eyeball, iris, tooth, tongue or off the face; {seconds:.1f} s")
+
+
+def given_five(truth: Landmarks) -> Landmarks:
+    """The partial landmarks a user gives: the five of `truth`, the other points not given."""
+    out = Landmarks(truth.face.copy(), truth.bary.copy(), truth.vertex.copy())
+    rest = np.setdiff1d(np.arange(51), FIVE)
+    out.face[rest], out.vertex[rest] = -1, -1
+    return out
+
+
+def five_avatars(model, folder: Path):
+    """(name, avatar, truth landmarks): the goat and the statues with their hand-placed landmarks, and heads made
+    here with theirs by construction (tests/avatar_files.py)."""
+    for name in ("goathead", "demosthenes", "nefertiti"):
+        avatar = load_model(avatar_path(name))
+        yield name, avatar, load_landmarks(HAND / f"{name}.json", avatar.faces, avatar.n_vertices)
+    for name, head in (("snout, side-facing eyes", creature_parts(model, SNOUTED)),
+                       ("big-eyed cartoon", creature_parts(model, BIG_EYED)), ("VRoid-like", vroid_parts(model))):
+        path, marks = build(model, folder / name.split(",")[0].replace(" ", "-"), "glb", head, "head")
+        avatar = load_model(path)
+        yield name, avatar, load_landmarks(marks, avatar.faces, avatar.n_vertices)
+    path, points = game_character(model, folder, SNOUTED)
+    avatar = load_model(path)
+    skin = np.flatnonzero(avatar.vertex_part[avatar.faces[:, 0]] == avatar.part_names.index("skin"))
+    marks = landmarks_on(avatar.neutral, avatar.faces[skin], points)
+    yield "low-poly creature", avatar, Landmarks(skin[marks.face], marks.bary, marks.vertex)
+
+
+def rig_figures(avatar, marks, truth, source):
+    """Blink gaps (L, R), the other eye's gap on each blink (L, R), jawOpen's opening, all measured at the
+    `truth` landmarks of the rig made from `marks`."""
+    rig, _ = generate(BlendshapeModel(avatar.neutral, avatar.faces, landmarks=marks, part_names=avatar.part_names,
+                                      vertex_part=avatar.vertex_part), source)
+    rig.landmarks = truth
+    blink = (blink_ratio(rig, "eyeBlink_L", "L"), blink_ratio(rig, "eyeBlink_R", "R"))
+    other = (blink_ratio(rig, "eyeBlink_R", "L"), blink_ratio(rig, "eyeBlink_L", "R"))
+    return blink, other, jaw_ratio(rig), rig
+
+
+def five():
+    model = load_ict(ict_dir())
+    source = Source(model)
+    print("\nFrom five given points (outer eye corners, nose tip, mouth corners): the other 46 against the hand-placed"
+          " (or constructed), in eye spans; key shapes from each, measured at the hand-placed points")
+    print(f"{'avatar':24s} {'median':>6s} {'p90':>5s} {'worst':>5s}  {'worst point':32s} {'fit s':>5s}  "
+          f"{'blink L/R (other open)':>27s} {'jaw':>5s}  from the hand-placed")
+    with tempfile.TemporaryDirectory() as folder:
+        for name, avatar, truth in five_avatars(model, Path(folder)):
+            times = []
+            for _ in range(3):
+                t = time.perf_counter()
+                fitted = fit_landmarks(avatar, model, given_five(truth))
+                times.append(time.perf_counter() - t)
+            true, got = (m.positions(avatar.neutral, avatar.faces) for m in (truth, fitted.landmarks))
+            rest = np.setdiff1d(np.arange(51), FIVE)
+            err = np.linalg.norm(got - true, axis=1)[rest] / np.linalg.norm(true[dlib(36)] - true[dlib(45)])
+            worst = rest[np.argmax(err)]
+            figures = [rig_figures(avatar, m, truth, source)[:3] for m in (fitted.landmarks, truth)]
+            (b, o, j), (hb, ho, hj) = figures
+            print(f"{name:24s} {np.median(err):6.3f} {np.percentile(err, 90):5.3f} {err.max():5.3f}  "
+                  f"{NAMES[worst][:32]:32s} {np.median(times):5.2f}  {b[0]:5.2f}/{b[1]:5.2f} ({o[0]:4.2f}/{o[1]:4.2f})"
+                  f" {j:5.2f}  {hb[0]:5.2f}/{hb[1]:5.2f} ({ho[0]:4.2f}/{ho[1]:4.2f}) {hj:5.2f}", flush=True)
+    print("\nthe truth benchmark's warps (ICT identity 1, skin): mean relative error of the key shapes from the "
+          "landmarks fitted from five, over that from the avatar's own")
+    skin = identity_skin(model, ict_dir(), 1)
+    for warp in WARPS:
+        c = case(skin, warp)
+        fitted = fit_landmarks(c.avatar, model, given_five(c.avatar.landmarks))
+        errors = []
+        for marks in (fitted.landmarks, c.avatar.landmarks):
+            rig, _ = generate(BlendshapeModel(c.avatar.neutral, c.avatar.faces, landmarks=marks), source)
+            errors.append(relative_errors(rig.deltas, c.truth)[c.movers].mean())
+        print(f"  {warp:22s} fitted {errors[0]:.3f}, own {errors[1]:.3f}: {100 * (errors[0] / errors[1] - 1):+.1f} %",
+              flush=True)
+
+
+if __name__ == "__main__":
+    which = sys.argv[1:] or ["auto", "five"]
+    for step in which:
+        {"auto": auto, "five": five}[step]()

@@ -55,6 +55,40 @@ def head_parts(ict):
     return [(name, v + LIFT, f) for name, v, f in parts], skin.landmarks
 
 
+# Heads that are not human, as `warped_space` makes them: a long snout with side-facing eyes (a horse, a goat)
+# and a big-eyed cartoon (eyes 1.8x, a wide mouth, a short muzzle)
+SNOUTED = (("snout", {"length": 0.6}), ("side_eyes", {"angle": 55.0}))
+BIG_EYED = (("bigger_eyes", {"factor": 1.8}), ("wider_mouth", {"factor": 1.3}), ("snout", {"length": 0.3}))
+
+
+def warped_space(v, points, warps):
+    """The map of space that `warps` (`(name, kwargs)`, `keyshapes.truth.variants`) make of a head whose skin
+    has vertices `v` and landmark points `points`, each warp after the last (its points where the last left
+    them), so that every piece of the head (eyeballs, teeth, brows) moves with the skin."""
+    from rgbd_retarget.keyshapes.truth.variants import WARPS, side_eyes
+
+    table = {**WARPS, "side_eyes": side_eyes}
+    stages = []
+    for name, kwargs in warps:
+        stages.append((table[name], points, kwargs))
+        points = table[name](points, points, **kwargs)
+
+    def apply(x):
+        for warp, at, kwargs in stages:
+            x = warp(x, at, **kwargs)
+        return x
+    return apply
+
+
+def creature_parts(ict, warps):
+    """`head_parts` (skin with holes at the eyes, eyeballs and teeth as pieces of their own) under `warps`,
+    every piece moved by the same map of space; the landmarks ride on the skin: (parts, landmarks) for `build`."""
+    parts, marks = head_parts(ict)
+    skin_v, skin_f = parts[0][1], parts[0][2]
+    move = warped_space(skin_v, marks.positions(skin_v, skin_f), warps)
+    return [(name, move(v), f) for name, v, f in parts], marks
+
+
 def vroid_parts(ict):
     """A head laid out as VRoid Studio exports one (its material names, eight face primitives): the skin with a
     UV seam down the back of the head, brows, eyelashes and eyelines floating just over the skin, eye whites,
@@ -127,12 +161,13 @@ def vroid_parts(ict):
     return parts, marks
 
 
-def game_character(ict, folder) -> tuple[Path, np.ndarray]:
+def game_character(ict, folder, warps=()) -> tuple[Path, np.ndarray]:
     """A low-poly game character as an OBJ with its materials and two textures: the ICT skin decimated to ~1.2k
     vertices and cut into UV charts (every chart's vertices its own, so the file holds dozens of pieces that
     meet only by position), low-poly eyeballs in the sockets, brows and a moustache floating over the skin and a
-    hat, with generic names (geometry, not names, must say what each piece is). Returns the OBJ's path and the
-    51 landmark points `(51,3)` of the decimated skin (the landmarks published with the character)."""
+    hat, with generic names (geometry, not names, must say what each piece is). `warps`: a creature's head
+    instead of a person's (`warped_space`). Returns the OBJ's path and the 51 landmark points `(51,3)` of the
+    decimated skin (the landmarks published with the character)."""
     import cv2
     from scipy.cluster.vq import kmeans2
 
@@ -144,8 +179,9 @@ def game_character(ict, folder) -> tuple[Path, np.ndarray]:
     from rgbd_retarget.keyshapes.truth.variants import remeshed, skin_avatar
 
     skin, _ = remeshed(skin_avatar(ict), 1 / 8)
-    v, f = skin.neutral, skin.faces
-    points = skin.landmark_positions()
+    move = warped_space(skin.neutral, skin.landmark_positions(), warps)
+    v, f = move(skin.neutral), skin.faces
+    points = skin.landmark_positions(v)
     normals = vertex_normals(v, f)
     centres = v[f].mean(axis=1)
     _, chart = kmeans2(centres, 40, seed=7, minit="++")
@@ -172,7 +208,7 @@ def game_character(ict, folder) -> tuple[Path, np.ndarray]:
         centre = sphere_centre(eye)
         radius = np.median(np.linalg.norm(eye - centre, axis=1))
         ball = trimesh.creation.icosphere(subdivisions=2, radius=radius)
-        pieces.append(("eyes", ball.vertices + centre, ball.faces, (ball.vertices[:, :2] / (2 * radius) + 0.5)))
+        pieces.append(("eyes", move(ball.vertices + centre), ball.faces, ball.vertices[:, :2] / (2 * radius) + 0.5))
     top = v[:, 1].max()
     hat = trimesh.creation.cylinder(radius=0.1, height=0.06, sections=12)
     hat.vertices = hat.vertices[:, [0, 2, 1]] + [v[:, 0].mean(), top + 0.005, v[:, 2].mean() - 0.01]

@@ -18,7 +18,7 @@ import scipy.sparse as sp
 
 from rgbd_retarget.keyshapes.errors import InputError
 from rgbd_retarget.keyshapes.landmarks import NAMES, N_LANDMARKS, Landmarks, dlib
-from rgbd_retarget.keyshapes.method.align import umeyama
+from rgbd_retarget.keyshapes.method.align import affine_near
 from rgbd_retarget.keyshapes.method.closest import Surface, barycentric
 from rgbd_retarget.keyshapes.method.gradients import unique_edges, vertex_components
 from rgbd_retarget.keyshapes.method.parts import welded
@@ -26,11 +26,9 @@ from rgbd_retarget.keyshapes.method.proxy import decimated
 from rgbd_retarget.keyshapes.method.registration import register
 from rgbd_retarget.keyshapes.model import BlendshapeModel
 
-from .landmarks_auto import lids_on_margins
 
 FIVE = tuple(dlib(i) for i in (36, 45, 30, 48, 54))  # outer eye corners, nose tip, mouth corners
 MAX_VERTICES = 40_000  # a bigger face is registered on a decimated stand-in (the pipeline's proxy size)
-GIVEN_CONFIDENCE, MARGIN_CONFIDENCE = 1.0, 0.9
 
 
 @dataclass
@@ -86,7 +84,11 @@ def fit_landmarks(avatar: BlendshapeModel, source: BlendshapeModel, given: Landm
     q, on = work.closest(points[mask])
     rows = np.repeat(np.arange(mask.sum()), 3)
     pins = sp.csr_matrix((barycentric(q, v[f[on]]).ravel(), (rows, f[on].ravel())), shape=(mask.sum(), len(v)))
-    aligned = umeyama(points[mask], target[mask]).apply(v)
+    # an affine first guess, not a similarity: a face squashed or stretched against the source's (a cartoon, a
+    # muzzle) has its brows and cheeks where the source's stretched the same way would be; the registration's
+    # closest points pull across the surface, never along it, so a similarity's guess left the squashed warp's
+    # brows 0.06 eye spans high (its key shapes' error 0.15 against 0.095 from its own landmarks; affine: 0.096)
+    aligned = affine_near(points[mask], target[mask]).apply(v)
     source_surface = Surface(skin.neutral, skin.faces)
     moved = register(aligned, f, pins, target[mask], source_surface, source_surface.mean_edge)
     near, hit = Surface(moved, f).closest(target)
@@ -100,17 +102,14 @@ def fit_landmarks(avatar: BlendshapeModel, source: BlendshapeModel, given: Landm
     q, hit = Surface(avatar.neutral, avatar.faces[on_face]).closest(carried)
     hit = on_face[hit]
     marks = Landmarks(hit, barycentric(q, avatar.neutral[avatar.faces[hit]]), -np.ones(N_LANDMARKS, dtype=np.int64))
-    weld = welded(avatar.neutral, avatar.faces)[2]
-    # the lids on their openings' margins; not the inner lips: a skin's rim at the mouth is where the lips meet the
-    # mouth's inside, behind the lip line (ICT's: the inner-lip points moved 0.03-0.07 eye spans back, against
-    # 0.01 for the lids)
-    placed = lids_on_margins(avatar.neutral, avatar.faces, face, marks, weld)
-    moved_to_margin = (placed.face != marks.face) | (np.abs(placed.bary - marks.bary).max(axis=1) > 1e-9)
-    confidence[moved_to_margin] = MARGIN_CONFIDENCE
+    # The lids stay where the source's carried lands, not on the rim of an eye's opening (`landmarks auto`'s
+    # `lids_on_margins`): a skin's rim at the eye is the lid's back edge, against the eyeball, where the source's
+    # lid points (and a hand) sit on its front edge; moved there, ICT identity 1 squashed lost 0.03 eye spans at
+    # the lids and its blinks' error went 0.15 -> 0.65.
     for k in np.flatnonzero(mask):  # the given points stay exactly as given
-        placed.face[k], placed.bary[k], placed.vertex[k] = given.face[k], given.bary[k], given.vertex[k]
-    confidence[mask] = GIVEN_CONFIDENCE
-    return FittedLandmarks(placed, confidence, mask.copy())
+        marks.face[k], marks.bary[k], marks.vertex[k] = given.face[k], given.bary[k], given.vertex[k]
+    confidence[mask] = 1.0
+    return FittedLandmarks(marks, confidence, mask.copy())
 
 
 def face_of(avatar: BlendshapeModel, given: Landmarks) -> np.ndarray:

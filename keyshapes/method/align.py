@@ -56,6 +56,29 @@ def umeyama(src: np.ndarray, dst: np.ndarray) -> Similarity:
     return Similarity(s, r, mu_d - s * r @ mu_s)
 
 
+@dataclass
+class Affine:
+    """``x -> A x + t``."""
+
+    matrix: np.ndarray
+    translation: np.ndarray
+
+    def apply(self, x: np.ndarray) -> np.ndarray:
+        return x @ self.matrix.T + self.translation
+
+
+def affine_near(src: np.ndarray, dst: np.ndarray, stiffness: float = 0.01) -> Affine:
+    """The affine map taking points `src (k,3)` onto `dst (k,3)` in least squares, held near their Umeyama
+    similarity by ``stiffness · k · var(src) · |A - sR|²`` (five points fix an affine map only just; the pull
+    keeps a flat set from folding it)."""
+    sim = umeyama(src, dst)
+    x = np.c_[src, np.ones(len(src))]
+    pull = stiffness * ((src - src.mean(axis=0)) ** 2).sum() * np.diag([1.0, 1.0, 1.0, 0.0])
+    near = np.c_[sim.scale * sim.rotation, sim.translation]
+    m = np.linalg.solve(x.T @ x + pull, x.T @ dst + pull @ near.T).T
+    return Affine(m[:, :3], m[:, 3])
+
+
 def check_landmark_geometry(points: np.ndarray, where: str = "avatar landmarks") -> None:
     """Refuse landmarks that cannot fix a similarity: coincident or (nearly) collinear."""
     centred = points - points.mean(axis=0)
