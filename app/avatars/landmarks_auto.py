@@ -84,8 +84,8 @@ def find_landmarks(ctx, avatar: BlendshapeModel, detector=None, size: int = 640,
         if s > best:
             best_rot, best = rot, s
     if best_rot is None:
-        raise InputError("no human-like face found in any view of the avatar; place the landmarks with "
-                         "'retarget landmarks pick AVATAR'")
+        raise InputError("no human-like face found in any view of the avatar; click five points and place the rest "
+                         "on the page 'retarget landmarks pick AVATAR' opens (or 'retarget landmarks fit')")
     for step in (20.0, 8.0):  # refine around the best view
         for axis in "xyz":
             for sign in (-1, 1):

@@ -155,7 +155,7 @@ def along_ridge(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray) -> 
 
 
 def preview(ctx, avatar: BlendshapeModel, fitted: FittedLandmarks, size: int = 480) -> np.ndarray:
-    """`(size, 2*size, 3)` uint8: the avatar from the front of its fitted face and from its right, the given
+    """`(size, 2*size, 3)` uint8: the avatar's face from its front and from one side, the given
     points green, the placed ones yellow (red below 0.3 confidence); a point hidden by the surface is not drawn."""
     import cv2
     from scipy.spatial.transform import Rotation
@@ -169,10 +169,13 @@ def preview(ctx, avatar: BlendshapeModel, fitted: FittedLandmarks, size: int = 4
     colour = np.where(fitted.given[:, None], [60, 230, 90], np.where(fitted.confidence[:, None] < 0.3,
                                                                         [235, 60, 60], [255, 200, 40]))
     front = front_rotation(BlendshapeModel(avatar.neutral, avatar.faces, landmarks=fitted.landmarks))
+    centre = points.mean(axis=0)
+    reach = np.linalg.norm(points - centre, axis=1).max()
+    around = avatar.neutral[np.linalg.norm(avatar.neutral - centre, axis=1) < 1.6 * reach]  # the face, framed
     views = []
     for turn in (0.0, 60.0):
         rotation = Rotation.from_euler("y", turn, degrees=True).as_matrix() @ front
-        r, t = look_at_model(avatar.neutral, k, rotation, margin=1.1)
+        r, t = look_at_model(around, k, rotation, margin=1.1)
         renderer.draw(None, r, t)
         image, depth = renderer.read_color().copy(), renderer.read_depth()
         cam = points @ r.T + t

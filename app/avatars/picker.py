@@ -2,8 +2,11 @@
 
 The server renders the avatar for the page (so the page needs no 3D library) from the orbit the user drags,
 and casts each click through the same camera onto the mesh (open3d). Beside it, a picture of the source face
-shows which landmark comes next. It serves only its own page and API, validates every request, and listens on
-127.0.0.1 only. One thread serves requests, so the GL context stays on the thread that made it.
+shows which landmark comes next. A face no detector knows starts with the five the fit needs (the outer eye
+corners, the nose tip, the mouth corners, in that order); "place the rest" places the others from the points
+placed so far (`landmarks_fit`), each then dragged where it belongs. It serves only its own page and API,
+validates every request, and listens on 127.0.0.1 only. One thread serves requests, so the GL context stays on
+the thread that made it.
 """
 
 from __future__ import annotations
@@ -26,6 +29,8 @@ from rgbd_retarget.keyshapes.model import BlendshapeModel
 from rgbd_retarget.render.camera import Intrinsics, front_rotation, look_at_model
 from rgbd_retarget.render.renderer import Renderer
 
+from .landmarks_fit import FIVE, fit_landmarks
+
 MAX_SIDE = 2048
 PAGE = Path(__file__).with_name("picker.html")
 
@@ -47,9 +52,10 @@ class Picker:
         self.ctx, self.avatar, self.source, self.output = ctx, avatar, source, Path(output)
         self.base = front_rotation(avatar) if avatar.landmarks is not None else np.eye(3)
         self.points: list = [None] * N_LANDMARKS
-        if start is not None:
-            self.points = [(int(f), [float(x) for x in b]) for f, b in zip(start.face, start.bary)]
-        self.history: list = []
+        if start is not None:  # a partial start (null points) leaves those to place
+            self.points = [(int(f), [float(x) for x in b]) if f >= 0 else None for f, b in zip(start.face, start.bary)]
+        self.by_fit: set = set()  # the points the last "place the rest" placed (not given: a refit moves them)
+        self.history: list = []  # per step: [(index, its point before)], and `by_fit` before
         self.renderers = {}
         self.scene = o3d.t.geometry.RaycastingScene()
         self.scene.add_triangles(o3d.core.Tensor(avatar.neutral.astype(np.float32)),
@@ -95,7 +101,7 @@ class Picker:
         image = self.renderer(self.avatar, w, h).read_color().copy()
         for i, p in enumerate(points):
             if p is not None:
-                colour = (255, 200, 40) if i == current else (60, 230, 90)
+                colour = (255, 200, 40) if i == current else (90, 170, 255) if i in self.by_fit else (60, 230, 90)
                 cv2.circle(image, (int(round(p[0])), int(round(p[1]))), 5 if i == current else 3, colour, -1,
                            cv2.LINE_AA)
         return _png(image)
@@ -116,22 +122,48 @@ class Picker:
         face = int(hit["primitive_ids"].numpy()[0])
         p = origin + t_hit * ray[0, 3:]
         bary = barycentric(p[None], self.avatar.neutral[self.avatar.faces[face]][None])[0]
-        self.history.append((i, self.points[i]))
+        self.history.append(([(i, self.points[i])], set(self.by_fit)))
         self.points[i] = (face, [float(x) for x in bary])
+        self.by_fit.discard(i)  # placed by hand: given from now on
         return {"ok": True, "face": face, "bary": self.points[i][1], "next": self.next_free(i)}
 
     def next_free(self, after: int) -> int:
+        """The next landmark to place: the fit's five first (in their order), then the others after `after`."""
+        for j in FIVE:
+            if self.points[j] is None:
+                return j
         for j in list(range(after + 1, N_LANDMARKS)) + list(range(0, after + 1)):
             if self.points[j] is None:
                 return j
         return after
 
+    def place_rest(self) -> dict:
+        """Place every landmark not given (not placed, or placed by the last fit) from those given."""
+        given = [i for i, p in enumerate(self.points) if p is not None and i not in self.by_fit]
+        rest = [i for i in range(N_LANDMARKS) if i not in given]
+        if not rest:
+            return {"ok": False, "reason": "every landmark is placed by hand; nothing to place"}
+        marks = Landmarks(-np.ones(N_LANDMARKS, dtype=np.int64), np.tile([1.0, 0.0, 0.0], (N_LANDMARKS, 1)),
+                          -np.ones(N_LANDMARKS, dtype=np.int64))
+        for i in given:
+            marks.face[i], marks.bary[i] = self.points[i][0], self.points[i][1]
+        try:
+            fitted = fit_landmarks(self.avatar, self.source, marks, "the points placed")
+        except InputError as exc:
+            return {"ok": False, "reason": str(exc).removeprefix("the points placed: ")}
+        self.history.append(([(i, self.points[i]) for i in rest], set(self.by_fit)))
+        for i in rest:
+            self.points[i] = (int(fitted.landmarks.face[i]), [float(x) for x in fitted.landmarks.bary[i]])
+        self.by_fit = set(rest)
+        return {"ok": True, "placed": len(rest)}
+
     def undo(self) -> dict:
         if not self.history:
             return {"ok": False, "reason": "nothing to undo"}
-        i, previous = self.history.pop()
-        self.points[i] = previous
-        return {"ok": True, "index": i}
+        changes, self.by_fit = self.history.pop()
+        for i, previous in changes:
+            self.points[i] = previous
+        return {"ok": True, "index": changes[0][0], "count": len(changes)}
 
     def save(self) -> dict:
         missing = [i for i, p in enumerate(self.points) if p is None]
@@ -165,8 +197,9 @@ class Picker:
         return _png(image)
 
     def state(self) -> dict:
-        return {"names": list(NAMES), "placed": [p is not None for p in self.points],
-                "next": self.next_free(-1) if None in self.points else 0, "output": str(self.output)}
+        return {"names": list(NAMES), "placed": [p is not None for p in self.points], "five": list(FIVE),
+                "by_fit": sorted(self.by_fit), "next": self.next_free(-1) if None in self.points else 0,
+                "output": str(self.output)}
 
 
 def _png(rgb: np.ndarray) -> bytes:
@@ -237,6 +270,8 @@ def make_handler(picker: Picker):
                                                  _number(body, "u", 0, w), _number(body, "v", 0, h)))
                 elif url.path == "/api/undo":
                     self._json(200, picker.undo())
+                elif url.path == "/api/rest":
+                    self._json(200, picker.place_rest())
                 elif url.path == "/api/save":
                     self._json(200, picker.save())
                 else:

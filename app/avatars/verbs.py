@@ -285,15 +285,15 @@ def _pick(args, avatar) -> int:
 
     ctx = headless_context()
     output = args.output or Path(f"{args.avatar.stem}.landmarks.json")
-    if args.start:
-        start = load_landmarks(args.start, avatar.faces, avatar.n_vertices, avatar.file_vertices)
+    if args.start:  # a partial file (null for points not placed yet) is a start too
+        start = load_landmarks(args.start, avatar.faces, avatar.n_vertices, avatar.file_vertices, partial=True)
     else:
         try:
             start = find_landmarks(ctx, avatar, focus=head_focus(args.avatar)).landmarks
             print("starting from the automatic landmarks")
         except InputError:
             start = None
-    avatar.landmarks = start
+    avatar.landmarks = start if start is not None and start.given.all() else None  # the page's first view faces it
     server = serve(Picker(ctx, avatar, load_source(), output, start), args.port)
     return _serve(server, "landmark picker", f"saves to {output}", args.open)
 

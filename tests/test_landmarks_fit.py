@@ -1,0 +1,95 @@
+"""Landmarks from five (`retarget landmarks fit`), on heads that are not human, the way a user runs it: five
+points given in a landmark file of the usual scheme (null for the other 46), the other points placed, then key
+shapes made from them."""
+
+import json
+
+import numpy as np
+import pytest
+
+from rgbd_retarget.app.cli import main
+from rgbd_retarget.keyshapes import load_landmarks
+from rgbd_retarget.keyshapes.files.model_io import load_model
+from rgbd_retarget.keyshapes.landmarks import NAMES, dlib
+from rgbd_retarget.keyshapes.method.quality import blink_ratio, jaw_ratio
+
+from avatar_files import SNOUTED, build, creature_parts
+
+FIVE = [dlib(i) for i in (36, 45, 30, 48, 54)]
+
+
+@pytest.fixture(scope="module")
+def snouted(ict, tmp_path_factory):
+    """A head with a long snout and side-facing eyes (eyeballs and teeth as pieces of their own, the skin's UVs
+    cut down the back), its landmarks by construction, and the five a user gives as a partial file."""
+    folder = tmp_path_factory.mktemp("snouted")
+    path, marks = build(ict, folder, "glb", creature_parts(ict, SNOUTED), "snouted")
+    doc = json.loads(marks.read_text())
+    doc["points"] = [p if i in FIVE else None for i, p in enumerate(doc["points"])]
+    given = folder / "five.json"
+    given.write_text(json.dumps(doc))
+    return path, marks, given
+
+
+def run(capsys, *argv):
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_five_points_place_the_rest_and_make_key_shapes(snouted, tmp_path, capsys):
+    path, truth_file, given = snouted
+    out = tmp_path / "landmarks.json"
+    code, printed, _ = run(capsys, "landmarks", "fit", path, "--given", given, "-o", out, "--preview",
+                           tmp_path / "fit.png")
+    assert code == 0 and "51 landmarks (5 given, 46 placed" in printed, printed
+    avatar = load_model(path)
+    truth = load_landmarks(truth_file, avatar.faces, avatar.n_vertices)
+    fitted = load_landmarks(out, avatar.faces, avatar.n_vertices)
+    true, got = (m.positions(avatar.neutral, avatar.faces) for m in (truth, fitted))
+    span = np.linalg.norm(true[dlib(36)] - true[dlib(45)])
+    err = np.linalg.norm(got - true, axis=1) / span
+    assert err[FIVE].max() < 1e-9  # the given points stay as given
+    rest = np.setdiff1d(np.arange(51), FIVE)
+    assert np.median(err[rest]) < 0.10, sorted(zip(err[rest].round(3), np.array(NAMES)[rest]))[-5:]
+    confidence = np.array([p["confidence"] for p in json.loads(out.read_text())["points"]])
+    assert (confidence[FIVE] == 1).all() and (0 < confidence[rest]).all() and (confidence[rest] < 1).all()
+    assert (tmp_path / "fit.png").stat().st_size > 20_000
+    # the key shapes from them, beside those from the constructed landmarks, measured at those: each blink
+    # shuts its own eye and leaves the other open, the jaw opens as far
+    rigs = []
+    for name, marks in (("fitted", out), ("constructed", truth_file)):
+        rig = tmp_path / f"{name}.glb"
+        code, printed, _ = run(capsys, "keyshapes", path, "--landmarks", marks, "-o", rig)
+        assert code == 0, printed
+        rigs.append(load_model(rig))
+        rigs[-1].landmarks = load_landmarks(truth_file, rigs[-1].faces, rigs[-1].n_vertices)
+    made, hand = rigs
+    for side, other in (("L", "R"), ("R", "L")):
+        assert blink_ratio(made, f"eyeBlink_{side}", side) <= 0.2
+        assert blink_ratio(made, f"eyeBlink_{side}", other) >= 0.9
+    assert abs(jaw_ratio(made) / jaw_ratio(hand) - 1) < 0.1
+
+
+def _swap(points, a, b):
+    points[dlib(a)], points[dlib(b)] = points[dlib(b)], points[dlib(a)]
+
+
+@pytest.mark.parametrize("change,message", [
+    (lambda p: p.__setitem__(dlib(30), None), r"needs at least .*; missing: .*\(dlib 30\)$"),
+    (lambda p: p.__setitem__(dlib(48), {"face": 10 ** 7, "bary": [1, 0, 0]}), r"names face 10000000.*place it on"),
+    (lambda p: p.__setitem__(dlib(54), dict(p[dlib(48)])), r"\(dlib 48\) and .*\(dlib 54\) are the same point"),
+    (lambda p: _swap(p, 36, 45), r"eye corners are given for the wrong sides.*swap dlib 36 and 45"),
+])
+def test_bad_given_points_are_one_line(snouted, tmp_path, capsys, change, message):
+    import re
+
+    path, _, given = snouted
+    doc = json.loads(given.read_text())
+    change(doc["points"])
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(doc))
+    out = tmp_path / "landmarks.json"
+    code, _, err = run(capsys, "landmarks", "fit", path, "--given", bad, "-o", out)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and re.search(message, err), err
+    assert not out.exists()
