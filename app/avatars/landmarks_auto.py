@@ -218,7 +218,7 @@ def lids_on_margins(vertices: np.ndarray, faces: np.ndarray, skin: np.ndarray, m
     v = vertices[np.unique(weld, return_index=True)[1]]
     f_skin = weld[faces[skin]]
     border, by = boundary_edges(f_skin)
-    loops = _boundary_loops(border)
+    loops = boundary_loops(border)
     if not loops:
         return marks
     points = marks.positions(vertices, faces)
@@ -228,9 +228,8 @@ def lids_on_margins(vertices: np.ndarray, faces: np.ndarray, skin: np.ndarray, m
     for contour, ca, cb in EYES:
         idx = np.array([dlib(i) for i in contour])
         e = points[idx]
-        width = np.linalg.norm(e[ca] - e[cb])
-        loop = min(loops, key=lambda lp: _to_polyline(e, v[lp]).mean())
-        if _to_polyline(e, v[loop]).mean() > 0.25 * width or np.linalg.norm(np.ptp(v[loop], axis=0)) > 2 * width:
+        loop = loop_near(loops, v, e, np.linalg.norm(e[ca] - e[cb]))
+        if loop is None:
             continue
         ring = v[loop]
         a, b = (int(np.argmin(np.linalg.norm(ring - e[j], axis=1))) for j in (ca, cb))
@@ -255,6 +254,19 @@ def lids_on_margins(vertices: np.ndarray, faces: np.ndarray, skin: np.ndarray, m
     return out
 
 
+def loop_near(loops: list, vertices: np.ndarray, contour: np.ndarray, width: float):
+    """The boundary loop (`boundary_loops`) that is an eye's opening: the one nearest to the eye's contour points
+    `(k,3)`, if they lie within a quarter of the eye's `width` of it and it is no more than two widths across;
+    else None."""
+    if not loops:
+        return None
+    loop = min(loops, key=lambda lp: _to_polyline(contour, vertices[lp]).mean())
+    if _to_polyline(contour, vertices[loop]).mean() > 0.25 * width or \
+            np.linalg.norm(np.ptp(vertices[loop], axis=0)) > 2 * width:
+        return None
+    return loop
+
+
 def _to_polyline(p: np.ndarray, line: np.ndarray) -> np.ndarray:
     """Distances `(k,)` of points `p` to a closed polyline's vertices (enough for choosing a loop)."""
     return np.min(np.linalg.norm(p[:, None] - line[None], axis=2), axis=1)
@@ -275,7 +287,7 @@ def _at_fraction(arc: np.ndarray, ids: np.ndarray, s: float, origin: np.ndarray,
     return arc[i], (ids[i], ids[j])
 
 
-def _boundary_loops(border: np.ndarray) -> list:
+def boundary_loops(border: np.ndarray) -> list:
     """The closed loops of a mesh's boundary edges `(b,2)` (`boundary_edges`), each as its vertex ids in order;
     loops that branch (non-manifold rims) are left out."""
     nxt = {}

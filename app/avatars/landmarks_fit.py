@@ -28,6 +28,7 @@ from rgbd_retarget.keyshapes.model import BlendshapeModel
 
 
 FIVE = tuple(dlib(i) for i in (36, 45, 30, 48, 54))  # outer eye corners, nose tip, mouth corners
+RIM_MISMATCH = 0.1  # eye widths between the avatar's registered rim and the source's that call for pinning them
 MAX_VERTICES = 40_000  # a bigger face is registered on a decimated stand-in (the pipeline's proxy size)
 
 
@@ -91,8 +92,30 @@ def fit_landmarks(avatar: BlendshapeModel, source: BlendshapeModel, given: Landm
     aligned = affine_near(points[mask], target[mask]).apply(v)
     source_surface = Surface(skin.neutral, skin.faces)
     moved = register(aligned, f, pins, target[mask], source_surface, source_surface.mean_edge)
-    near, hit = Surface(moved, f).closest(target)
-    carried = np.einsum("ij,ijk->ik", barycentric(near, moved[f[hit]]), v[f[hit]])
+    carried, near = _carried(v, f, moved, target)
+    # Where both faces have openings at the eyes (eyeballs of their own) and the first registration left the
+    # avatar's rim off the source's (eyes bigger, smaller or turned), a second one pins each of the avatar's rims
+    # onto the source's, point by point at the same share of the way round from the outer corner, so the eyes'
+    # size, shape and facing come from the mesh (the big-eyed cartoon's blinks from the fitted landmarks left
+    # 0.29 of the gap, 0.04 with its rims). Where the rims already met (within `RIM_MISMATCH` eye widths: the
+    # muzzle 0.05, squashed 0.006), they are left be: pinned, the muzzle's key shapes lost 25 %.
+    pairs = []
+    eye_width = np.linalg.norm(target[dlib(36)] - target[dlib(39)])
+    for mine, theirs, outer in zip(eye_rims(v, f, carried, True), eye_rims(skin.neutral, skin.faces, target),
+                                   (dlib(36), dlib(45))):
+        if mine is None or theirs is None:
+            continue
+        off = np.linalg.norm(moved[mine] - closest_on_loop(moved[mine], skin.neutral[theirs]), axis=1).max()
+        if off > RIM_MISMATCH * eye_width:
+            pairs.append((mine, rim_targets(v[mine], skin.neutral[theirs], points[outer], target[outer], _up(points),
+                                            _up(target))))
+    if pairs:  # pinned as the given points are: held only as firmly as the rest, the rims stayed 9 mm off
+        ids = np.concatenate([mine for mine, _ in pairs])
+        rims = sp.csr_matrix((np.ones(len(ids)), (np.arange(len(ids)), ids)), shape=(len(ids), len(v)))
+        moved = register(aligned, f, sp.vstack([pins, rims]).tocsr(),
+                         np.concatenate([target[mask]] + [at for _, at in pairs]), source_surface,
+                         source_surface.mean_edge)
+        carried, near = _carried(v, f, moved, target)
     span = np.linalg.norm(target[dlib(36)] - target[dlib(45)])
     confidence = 0.8 * np.exp(-np.linalg.norm(near - target, axis=1) / (0.1 * span))
     carried[mask] = points[mask]
@@ -110,6 +133,68 @@ def fit_landmarks(avatar: BlendshapeModel, source: BlendshapeModel, given: Landm
         marks.face[k], marks.bary[k], marks.vertex[k] = given.face[k], given.bary[k], given.vertex[k]
     confidence[mask] = 1.0
     return FittedLandmarks(marks, confidence, mask.copy())
+
+
+def _carried(vertices: np.ndarray, faces: np.ndarray, moved: np.ndarray, target: np.ndarray):
+    """The avatar points `(51,3)` (its own frame, `vertices`) whose registered places (`moved`) are nearest the
+    source's landmarks `target`, and those nearest registered places."""
+    near, hit = Surface(moved, faces).closest(target)
+    return np.einsum("ij,ijk->ik", barycentric(near, moved[faces[hit]]), vertices[faces[hit]]), near
+
+
+def eye_rims(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, corners_only: bool = False) -> list:
+    """Each eye's opening (right, left) as its rim's vertex ids in order, or None where the mesh has none near
+    the eye's landmark points `points (51,3)` (`corners_only`: near its outer corner, the point a user gives;
+    the others, carried, can be off by half an eye where the eyes face the sides)."""
+    from .landmarks_auto import EYES, boundary_loops, loop_near
+    from rgbd_retarget.keyshapes.method.gradients import boundary_edges
+
+    wv, wf, index = welded(vertices, faces)
+    loops = boundary_loops(boundary_edges(wf)[0])
+    first = np.unique(index, return_index=True)[1]  # a welded vertex's first original one
+    out = []
+    for contour, a, b in EYES:
+        e = points[[dlib(i) for i in contour]]
+        outer = 3 if contour.start == 42 else 0
+        loop = loop_near(loops, wv, e[[outer]] if corners_only else e, np.linalg.norm(e[a] - e[b]))
+        out.append(None if loop is None else first[loop])
+    return out
+
+
+def closest_on_loop(points: np.ndarray, loop: np.ndarray) -> np.ndarray:
+    """The closest points `(k,3)` to `points (k,3)` on the closed polyline `loop (s,3)`."""
+    a, b = loop, np.roll(loop, -1, axis=0)
+    ab = b - a
+    t = np.clip(np.einsum("ksd,sd->ks", points[:, None] - a[None], ab) / (ab * ab).sum(1), 0, 1)
+    foot = a[None] + t[..., None] * ab[None]
+    best = np.argmin(np.linalg.norm(foot - points[:, None], axis=2), axis=1)
+    return foot[np.arange(len(points)), best]
+
+
+def _up(points: np.ndarray) -> np.ndarray:
+    """The face's up `(3,)` from the five: mouth corners' midpoint to the eye corners'."""
+    return points[list(FIVE[:2])].mean(axis=0) - points[list(FIVE[3:])].mean(axis=0)
+
+
+def rim_targets(mine: np.ndarray, theirs: np.ndarray, my_corner: np.ndarray, their_corner: np.ndarray,
+                my_up: np.ndarray, their_up: np.ndarray) -> np.ndarray:
+    """Each point of the rim `mine (r,3)` (a closed loop, in order) matched to the point of the rim `theirs
+    (s,3)` at the same share of the way round, both starting at the point nearest their outer corner and going
+    first along the upper lid (the neighbour higher along their `up`): `(r,3)`."""
+    def walk(loop, corner, up):
+        start = int(np.argmin(np.linalg.norm(loop - corner, axis=1)))
+        order = np.roll(np.arange(len(loop)), -start)
+        if loop[order[-1]] @ up > loop[order[1]] @ up:
+            order = np.r_[order[0], order[1:][::-1]]
+        closed = loop[np.r_[order, order[0]]]
+        arc = np.r_[0, np.cumsum(np.linalg.norm(np.diff(closed, axis=0), axis=1))]
+        return order, closed, arc / arc[-1]
+
+    order, _, share = walk(mine, my_corner, my_up)
+    _, line, their_share = walk(theirs, their_corner, their_up)
+    out = np.empty_like(mine)
+    out[order] = np.stack([np.interp(share[:-1], their_share, line[:, c]) for c in range(3)], axis=1)
+    return out
 
 
 def face_of(avatar: BlendshapeModel, given: Landmarks) -> np.ndarray:
