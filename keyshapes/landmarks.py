@@ -155,7 +155,10 @@ def parse_landmarks(text: str, faces: np.ndarray, where: str, file_vertices=None
                 raise InputError(f"{where}: scheme {doc['scheme']!r} is not supported; use \"dlib51\"")
             vertex, face, bary, vertex_only = [], [], [], []
             for p in points:
-                if p is None and partial:
+                if p is None and not partial:
+                    raise InputError(f"{where}: {NAMES[len(vertex)]} is null (not placed); place the rest with "
+                                     "'retarget landmarks fit AVATAR --given FILE'")
+                if p is None:
                     vertex.append(-1)
                     face.append(-1)
                     bary.append([1.0, 0.0, 0.0])

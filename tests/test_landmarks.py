@@ -49,6 +49,7 @@ def test_barycentric_points_round_trip(tmp_path):
     ('{"points": [{"face": 1, "bary": [0.5, 0.6, 0.5]}]}', "expected 51"),
     ('{"scheme": "dlib68", "points": []}', "not supported"),
     ("{not json", "not a landmark file"),
+    ('{"points": [{"vertex": 1}, null]}', r"right brow 2 \(outer to inner\) \(dlib 18\) is null \(not placed\); place the rest with 'retarget landmarks fit"),
 ])
 def test_bad_landmark_files(tmp_path, text, message):
     path = tmp_path / ("l.json" if text.startswith("{") else "l.txt")
