@@ -28,7 +28,7 @@ from rgbd_retarget.keyshapes.model import BlendshapeModel
 
 
 FIVE = tuple(dlib(i) for i in (36, 45, 30, 48, 54))  # outer eye corners, nose tip, mouth corners
-RIM_MISMATCH = 0.1  # eye widths between the avatar's registered rim and the source's that call for pinning them
+RIM_MISMATCH = 0.1  # an opening's widths between the avatar's registered rim and the source's that call for pins
 MAX_VERTICES = 40_000  # a bigger face is registered on a decimated stand-in (the pipeline's proxy size)
 
 
@@ -91,8 +91,9 @@ def fit_landmarks(avatar: BlendshapeModel, source: BlendshapeModel, given: Landm
     # brows 0.06 eye spans high (its key shapes' error 0.15 against 0.095 from its own landmarks; affine: 0.096)
     aligned = affine_near(points[mask], target[mask]).apply(v)
     source_surface = Surface(skin.neutral, skin.faces)
+    target_normals = source_surface.normals[skin.landmarks.face]
     moved = register(aligned, f, pins, target[mask], source_surface, source_surface.mean_edge)
-    carried, near = _carried(v, f, moved, target)
+    carried, near = _carried(v, f, moved, target, target_normals)
     # Where both faces have openings at the eyes (eyeballs of their own) and the first registration left the
     # avatar's rim off the source's (eyes bigger, smaller or turned), a second one pins each of the avatar's rims
     # onto the source's, point by point at the same share of the way round from the outer corner, so the eyes'
@@ -100,22 +101,22 @@ def fit_landmarks(avatar: BlendshapeModel, source: BlendshapeModel, given: Landm
     # 0.29 of the gap, 0.04 with its rims). Where the rims already met (within `RIM_MISMATCH` eye widths: the
     # muzzle 0.05, squashed 0.006), they are left be: pinned, the muzzle's key shapes lost 25 %.
     pairs = []
-    eye_width = np.linalg.norm(target[dlib(36)] - target[dlib(39)])
-    for mine, theirs, outer in zip(eye_rims(v, f, carried, True), eye_rims(skin.neutral, skin.faces, target),
-                                   (dlib(36), dlib(45))):
+    for mine, theirs, (_, (a, b), start) in zip(rims(v, f, carried, True), rims(skin.neutral, skin.faces, target),
+                                                OPENINGS):
         if mine is None or theirs is None:
             continue
         off = np.linalg.norm(moved[mine] - closest_on_loop(moved[mine], skin.neutral[theirs]), axis=1).max()
-        if off > RIM_MISMATCH * eye_width:
-            pairs.append((mine, rim_targets(v[mine], skin.neutral[theirs], points[outer], target[outer], _up(points),
-                                            _up(target))))
+        if off > RIM_MISMATCH * np.linalg.norm(target[dlib(a)] - target[dlib(b)]):
+            pairs.append((mine, rim_targets(v[mine], skin.neutral[theirs], points[dlib(start)], target[dlib(start)],
+                                            _up(points), _up(target)), theirs, start))
     if pairs:  # pinned as the given points are: held only as firmly as the rest, the rims stayed 9 mm off
-        ids = np.concatenate([mine for mine, _ in pairs])
-        rims = sp.csr_matrix((np.ones(len(ids)), (np.arange(len(ids)), ids)), shape=(len(ids), len(v)))
-        moved = register(aligned, f, sp.vstack([pins, rims]).tocsr(),
-                         np.concatenate([target[mask]] + [at for _, at in pairs]), source_surface,
+        ids = np.concatenate([pair[0] for pair in pairs])
+        on_rims = sp.csr_matrix((np.ones(len(ids)), (np.arange(len(ids)), ids)), shape=(len(ids), len(v)))
+        moved = register(aligned, f, sp.vstack([pins, on_rims]).tocsr(),
+                         np.concatenate([target[mask]] + [pair[1] for pair in pairs]), source_surface,
                          source_surface.mean_edge)
-        carried, near = _carried(v, f, moved, target)
+        carried, near = _carried(v, f, moved, target, target_normals)
+        carried = lids_beside_rims(carried, v, f, skin, target, points, pairs)
     span = np.linalg.norm(target[dlib(36)] - target[dlib(45)])
     confidence = 0.8 * np.exp(-np.linalg.norm(near - target, axis=1) / (0.1 * span))
     carried[mask] = points[mask]
@@ -135,28 +136,39 @@ def fit_landmarks(avatar: BlendshapeModel, source: BlendshapeModel, given: Landm
     return FittedLandmarks(marks, confidence, mask.copy())
 
 
-def _carried(vertices: np.ndarray, faces: np.ndarray, moved: np.ndarray, target: np.ndarray):
+def _carried(vertices: np.ndarray, faces: np.ndarray, moved: np.ndarray, target: np.ndarray,
+             normals: np.ndarray):
     """The avatar points `(51,3)` (its own frame, `vertices`) whose registered places (`moved`) are nearest the
-    source's landmarks `target`, and those nearest registered places."""
-    near, hit = Surface(moved, faces).closest(target)
+    source's landmarks `target` among those facing their way (`normals (51,3)`, the source's there: closest
+    *valid* points, paper §4.2.2; where a closed mouth's lips meet, the nearest point can be the other lip's),
+    and those registered places."""
+    surface = Surface(moved, faces)
+    near, hit, valid = surface.closest_valid(target, normals)
+    if not valid.all():
+        near[~valid], hit[~valid] = surface.closest(target[~valid])
     return np.einsum("ij,ijk->ik", barycentric(near, moved[faces[hit]]), vertices[faces[hit]]), near
 
 
-def eye_rims(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, corners_only: bool = False) -> list:
-    """Each eye's opening (right, left) as its rim's vertex ids in order, or None where the mesh has none near
-    the eye's landmark points `points (51,3)` (`corners_only`: near its outer corner, the point a user gives;
-    the others, carried, can be off by half an eye where the eyes face the sides)."""
-    from .landmarks_auto import EYES, boundary_loops, loop_near
+# The openings a rim can pin: each one's contour (dlib points), the two corners that give its width, and the
+# given point its rim is walked from (`rim_targets`): the eyes from their outer corners, the mouth (its rim,
+# where the lips meet the mouth's inside) from its right corner.
+OPENINGS = ((range(36, 42), (36, 39), 36), (range(42, 48), (42, 45), 45), (range(60, 68), (60, 64), 48))
+
+
+def rims(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, given_only: bool = False) -> list:
+    """Each of `OPENINGS` as its rim's vertex ids in order, or None where the mesh has no opening near its
+    landmark points `points (51,3)` (`given_only`: near the given corner it is walked from; the others,
+    carried, can be half an eye off where the eyes face the sides)."""
+    from .landmarks_auto import boundary_loops, loop_near
     from rgbd_retarget.keyshapes.method.gradients import boundary_edges
 
     wv, wf, index = welded(vertices, faces)
     loops = boundary_loops(boundary_edges(wf)[0])
     first = np.unique(index, return_index=True)[1]  # a welded vertex's first original one
     out = []
-    for contour, a, b in EYES:
-        e = points[[dlib(i) for i in contour]]
-        outer = 3 if contour.start == 42 else 0
-        loop = loop_near(loops, wv, e[[outer]] if corners_only else e, np.linalg.norm(e[a] - e[b]))
+    for contour, (a, b), start in OPENINGS:
+        near = points[[dlib(start)]] if given_only else points[[dlib(i) for i in contour]]
+        loop = loop_near(loops, wv, near, np.linalg.norm(points[dlib(a)] - points[dlib(b)]))
         out.append(None if loop is None else first[loop])
     return out
 
@@ -171,30 +183,98 @@ def closest_on_loop(points: np.ndarray, loop: np.ndarray) -> np.ndarray:
     return foot[np.arange(len(points)), best]
 
 
+def lids_beside_rims(carried, v, f, skin, target, points, pairs) -> np.ndarray:
+    """`carried (51,3)` with each pinned eye's six points standing to its rim as the source's stand to theirs
+    (`beside_rim`)."""
+    from rgbd_retarget.keyshapes.method.gradients import vertex_normals
+
+    out = carried.copy()
+    my_normals, their_normals = vertex_normals(v, f), vertex_normals(skin.neutral, skin.faces)
+    for mine, _, theirs, start in pairs:
+        if start == 48:  # the inner lips placed so by the mouth's rim: the muzzle's key shapes lost 6 %
+            continue
+        idx = [dlib(i) for i in (range(36, 42) if start == 36 else range(42, 48))]
+        rims_walked = []
+        for loop, normals, corner, up in ((v[mine], my_normals[mine], points[dlib(start)], _up(points)),
+                                          (skin.neutral[theirs], their_normals[theirs], target[dlib(start)],
+                                           _up(target))):
+            order, closed, share, far = _walk(loop, corner, up)
+            rims_walked.append((closed, normals[np.r_[order, order[0]]], share, far))
+        out[idx] = beside_rim(target[idx], rims_walked[1], rims_walked[0])
+    return out
+
+
 def _up(points: np.ndarray) -> np.ndarray:
     """The face's up `(3,)` from the five: mouth corners' midpoint to the eye corners'."""
     return points[list(FIVE[:2])].mean(axis=0) - points[list(FIVE[3:])].mean(axis=0)
 
 
+def _walk(loop: np.ndarray, corner: np.ndarray, up: np.ndarray):
+    """A closed rim `loop (r,3)` walked from its point nearest `corner`, first along the upper lid or lip (the
+    half higher along `up`): the order `(r,)`, the walked points closed `(r+1,3)`, each one's share `(r+1,)` of
+    the way round and the share of the point farthest from the start (the other corner)."""
+    start = int(np.argmin(np.linalg.norm(loop - corner, axis=1)))
+    order = np.roll(np.arange(len(loop)), -start)
+    half = len(loop) // 2
+    if (loop[order[1:half]] @ up).mean() < (loop[order[half + 1:]] @ up).mean():
+        order = np.r_[order[0], order[1:][::-1]]
+    closed = loop[np.r_[order, order[0]]]
+    arc = np.r_[0, np.cumsum(np.linalg.norm(np.diff(closed, axis=0), axis=1))]
+    share = arc / arc[-1]
+    return order, closed, share, share[np.argmax(np.linalg.norm(closed - closed[0], axis=1))]
+
+
+def _reshare(share: np.ndarray, far: float, to_far: float) -> np.ndarray:
+    """Shares of the way round one rim `(k,)` as shares of another's, the far ends (the other corner: the point
+    farthest from where the walk starts) matched: each lid's share stretched to the other's."""
+    return np.where(share <= far, share * to_far / far, to_far + (share - far) * (1 - to_far) / (1 - far))
+
+
 def rim_targets(mine: np.ndarray, theirs: np.ndarray, my_corner: np.ndarray, their_corner: np.ndarray,
                 my_up: np.ndarray, their_up: np.ndarray) -> np.ndarray:
     """Each point of the rim `mine (r,3)` (a closed loop, in order) matched to the point of the rim `theirs
-    (s,3)` at the same share of the way round, both starting at the point nearest their outer corner and going
-    first along the upper lid (the neighbour higher along their `up`): `(r,3)`."""
-    def walk(loop, corner, up):
-        start = int(np.argmin(np.linalg.norm(loop - corner, axis=1)))
-        order = np.roll(np.arange(len(loop)), -start)
-        if loop[order[-1]] @ up > loop[order[1]] @ up:
-            order = np.r_[order[0], order[1:][::-1]]
-        closed = loop[np.r_[order, order[0]]]
-        arc = np.r_[0, np.cumsum(np.linalg.norm(np.diff(closed, axis=0), axis=1))]
-        return order, closed, arc / arc[-1]
-
-    order, _, share = walk(mine, my_corner, my_up)
-    _, line, their_share = walk(theirs, their_corner, their_up)
+    (s,3)` at the same share of the way along its lid, both walked from their corner (`_walk`): `(r,3)`."""
+    order, _, share, far = _walk(mine, my_corner, my_up)
+    _, line, their_share, their_far = _walk(theirs, their_corner, their_up)
     out = np.empty_like(mine)
-    out[order] = np.stack([np.interp(share[:-1], their_share, line[:, c]) for c in range(3)], axis=1)
+    at = _reshare(share[:-1], far, their_far)
+    out[order] = np.stack([np.interp(at, their_share, line[:, c]) for c in range(3)], axis=1)
     return out
+
+
+def _rim_frame(closed: np.ndarray, normals: np.ndarray, share: np.ndarray, at: np.ndarray):
+    """Points `(k,3)` of a walked rim at shares `at (k,)`, and there the rim's direction, the surface's normal
+    and the direction across the rim in the surface, each `(k,3)`."""
+    j = np.clip(np.searchsorted(share, at, side="right") - 1, 0, len(share) - 2)
+    w = ((at - share[j]) / np.maximum(share[j + 1] - share[j], 1e-12))[:, None]
+    point = closed[j] + w * (closed[j + 1] - closed[j])
+    along = closed[j + 1] - closed[j]
+    along /= np.linalg.norm(along, axis=1, keepdims=True)
+    normal = normals[j] + w * (normals[j + 1] - normals[j])
+    normal -= (normal * along).sum(1, keepdims=True) * along
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    return point, along, normal, np.cross(normal, along)
+
+
+def beside_rim(theirs: np.ndarray, their_rim: tuple, mine: tuple) -> np.ndarray:
+    """The source's contour points `theirs (k,3)` carried to stand to the avatar's rim as they stand to the
+    source's: each one's nearest rim point, by share of the way round, and its offset in the rim's frame there
+    (along it, off the surface, across it), scaled by the rims' lengths. A rim is (walked points `(r+1,3)`, their
+    normals `(r+1,3)`, shares `(r+1,)`, the far end's share): `_walk`'s, with the surface's normals."""
+    closed, normals, share, far = their_rim
+    seg_a, seg_b = closed[:-1], closed[1:]
+    d = seg_b - seg_a
+    t = np.clip(np.einsum("ksd,sd->ks", theirs[:, None] - seg_a[None], d) / (d * d).sum(1), 0, 1)
+    foot = seg_a[None] + t[..., None] * d[None]
+    j = np.argmin(np.linalg.norm(foot - theirs[:, None], axis=2), axis=1)
+    at = share[j] + t[np.arange(len(j)), j] * (share[j + 1] - share[j])
+    p, u, n, x = _rim_frame(closed, normals, share, at)
+    offset = theirs - p
+    coords = [(offset * e).sum(1, keepdims=True) for e in (u, n, x)]
+    length = lambda rim: np.linalg.norm(np.diff(rim, axis=0), axis=1).sum()  # noqa: E731
+    scale = length(mine[0]) / length(closed)
+    q, u, n, x = _rim_frame(*mine[:3], _reshare(at, far, mine[3]))
+    return q + scale * (coords[0] * u + coords[1] * n + coords[2] * x)
 
 
 def face_of(avatar: BlendshapeModel, given: Landmarks) -> np.ndarray:
