@@ -133,7 +133,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=capture.cmd_synth)
 
     p = verbs.add_parser("track", help="track head pose and blendshape weights through a recording (JSON lines)")
-    p.add_argument("recording", type=Path, help="a recording folder (or TUM RGB-D folder)")
+    p.add_argument("recording", type=Path, help="a recording folder, a TUM RGB-D folder or a video file (mp4, mov, "
+                                               "webm, avi, mpg: colour only)")
+    p.add_argument("--fov", type=float, help=FOV_HELP)
     p.add_argument("-o", "--output", type=Path, required=True, help="track.jsonl")
     p.add_argument("--source", type=Path, help="source model (default: the sample ICT-FaceKit)")
     p.add_argument("--strict", action="store_true", help="refuse a recording with damaged frames (default: skip them)")
@@ -162,7 +164,8 @@ def build_parser() -> argparse.ArgumentParser:
     for name, helptext in (("live", "drive an avatar from a camera"), ("replay", "drive an avatar from a recording")):
         p = verbs.add_parser(name, help=helptext)
         if name == "replay":
-            p.add_argument("recording", type=Path)
+            p.add_argument("recording", type=Path, help="a recording folder, a TUM RGB-D folder or a video file")
+            p.add_argument("--fov", type=float, help=FOV_HELP)
             p.add_argument("--every-frame", action="store_true",
                            help="track and write every frame, as fast as it goes (offline renders); by default the "
                                 "recording plays at its own timestamps like a camera, and frames the tracker cannot "
@@ -192,6 +195,10 @@ def build_parser() -> argparse.ArgumentParser:
         _tracker_flags(p)
         p.set_defaults(run=sessions.cmd_session)
     return parser
+
+
+FOV_HELP = ("a video file's camera: its horizontal field of view in degrees (default 60, a webcam's); it sets how "
+            "far the head is from the camera, not how it moves")
 
 
 def _tracker_flags(p) -> None:

@@ -35,21 +35,22 @@ def cmd_track(args) -> int:
     from rgbd_retarget.tracking.capture.sources import open_recording
     from rgbd_retarget.tracking.tracker import Tracker
 
-    recording = open_recording(args.recording, strict=args.strict)
+    recording = open_recording(args.recording, strict=args.strict, fov=args.fov)
     tracker = Tracker(load_source(args.source), **_tracker_options(args))
     bar = Progress()
-    tracked = 0
+    tracked = seen = 0
     frame_ms = []
     with atomic_path(args.output) as tmp, open(tmp, "w") as out:
         for frame in recording:
             record = tracker.track(frame)
             tracked += record["status"] == "tracked"
+            seen += 1
             frame_ms.append(record["timings_ms"].get("total", 0.0))
             out.write(json.dumps(record) + "\n")
-            bar("track", frame.index + 1, len(recording))
+            bar("track", frame.index + 1, max(len(recording), frame.index + 1))
     bar.done()
     recording.close()
-    print(f"{args.output}: {tracked} of {len(recording)} frames tracked, median {np.median(frame_ms):.1f} ms a frame")
+    print(f"{args.output}: {tracked} of {seen} frames tracked, median {np.median(frame_ms):.1f} ms a frame")
     _say_damaged(getattr(recording, "damaged", {}))
     if tracker.calibration_s is not None:
         print(f"calibrated to the face in the first {args.calibrate_seconds:g} s ({tracker.calibration_s:.1f} s)")
@@ -80,7 +81,7 @@ def cmd_session(args) -> int:
     source_model = load_source(args.source)
     # the source first: a recording refused at the door leaves no empty output behind
     if getattr(args, "recording", None) is not None:
-        frames = open_replay(args.recording, args.every_frame, args.speed, args.strict)
+        frames = open_replay(args.recording, args.every_frame, args.speed, args.strict, args.fov)
         every = args.every_frame
     else:
         frames = open_camera(args.camera)

@@ -1,4 +1,5 @@
-"""Opening a frame source by name: `oak[:ID]`, `webcam[:N]`, a recording folder, or a TUM RGB-D folder."""
+"""Opening a frame source by name: `oak[:ID]`, `webcam[:N]`, a recording folder, a TUM RGB-D folder, or a
+video file."""
 
 from __future__ import annotations
 
@@ -26,13 +27,20 @@ def open_camera(spec: str, width: int = 640, height: int = 480, fps: float = 30.
     raise InputError(f"--camera {spec}: unknown camera; use oak, oak:ID, webcam or webcam:N")
 
 
-def open_recording(path, strict: bool = False):
-    """A recorded sequence: this project's format (meta.json) or the TUM RGB-D layout (rgb.txt). Damaged
+def open_recording(path, strict: bool = False, fov: float | None = None):
+    """A recorded sequence: this project's format (meta.json), the TUM RGB-D layout (rgb.txt) or a video file
+    (colour only, intrinsics from the horizontal field of view `fov`, degrees; default a webcam's). Damaged
     frames of this project's format are skipped and listed in `damaged`; `strict` refuses them instead."""
     from .recording import Recording
     from .tum import TumSequence
+    from .video import SUFFIXES, VideoFile
+    from .webcam import NOMINAL_FOV_DEG
 
     path = Path(path)
+    if path.suffix.lower() in SUFFIXES and not path.is_dir():
+        return VideoFile(path, NOMINAL_FOV_DEG if fov is None else fov)
+    if fov is not None:
+        raise InputError(f"--fov is for a video file; {path} is a recording, which has its own intrinsics")
     if (path / "rgb.txt").is_file() and not (path / "meta.json").exists():
         return TumSequence(path)
     return Recording(path, strict=strict)
@@ -65,10 +73,11 @@ class Paced:
         self.source.close()
 
 
-def open_replay(path, every_frame: bool = False, speed: float = 1.0, strict: bool = False):
+def open_replay(path, every_frame: bool = False, speed: float = 1.0, strict: bool = False,
+                fov: float | None = None):
     """A recording as `retarget replay`, the demo and the benchmarks play it: at its own timestamps like a camera
     (`speed` times as fast), or with `every_frame` every frame as fast as the session takes them (offline)."""
-    recording = open_recording(path, strict=strict)
+    recording = open_recording(path, strict=strict, fov=fov)
     if every_frame:
         if speed != 1.0:
             raise InputError("--speed paces a replay; --every-frame does not pace it: give one or the other")
