@@ -17,7 +17,7 @@ from .models import shape_predictor_68
 
 class LandmarkDetector(Protocol):
     def find(self, gray: np.ndarray) -> tuple[tuple[int, int, int, int], float] | None:
-        """The most confident face box (left, top, right, bottom) and its score, or None."""
+        """The nearest face's box (left, top, right, bottom: the biggest of those found) and its score, or None."""
 
     def find_near(self, gray: np.ndarray, box) -> tuple[tuple[int, int, int, int], float] | None:
         """Like `find`, but only around a box where the face was (cheap; confirms the face is still there)."""
@@ -54,7 +54,8 @@ class Dlib68:
         rects, scores, _ = self._detector.run(np.ascontiguousarray(gray), self.upsample, self.min_score)
         if not len(rects):
             return None
-        best = int(np.argmax(scores))
+        # the nearest face, not the surest: a second person behind the user (or a face on a poster) can score higher
+        best = int(np.argmax([r.width() * r.height() for r in rects]))
         r = rects[best]
         return (r.left(), r.top(), r.right(), r.bottom()), float(scores[best])
 
