@@ -21,7 +21,7 @@ def _calibration(args):
 def _tracker_options(args) -> dict:
     """The Tracker's calibration and pupil finder as the flags give them (the finder as a spec: it may go to a
     tracker process)."""
-    pupils = {"disc": "disc", "off": None}.get(args.pupils) or data.gaze_model()
+    pupils = data.gaze_model() if args.pupils == "net" else {"disc": "disc", "off": None}[args.pupils]
     from rgbd_retarget.tracking.calibration import checked_ipd
 
     return {"calibration": _calibration(args), "pupils": pupils,
