@@ -73,15 +73,15 @@ class _Opening:
         cv2.circle(disc, (self.radius, self.radius), self.radius, 1.0, -1)
         return cv2.filter2D(self.piece, -1, disc / disc.sum(), borderType=cv2.BORDER_REPLICATE)
 
-    def shut(self) -> float:
-        """How surely the eye is shut, in [0, 1] (`shut`): the opening's brightest (95th percentile) over the
-        skin above and below the eye (the crop's top and bottom four rows), relative, against `SCLERA`."""
+    def brightness(self) -> float:
+        """The opening's brightest (95th percentile) over the skin above and below the eye (the crop's top and
+        bottom four rows), relative: an open eye's white shows over the skin; NaN where there is no opening."""
         inside = self.piece[self.inside > 0]
         if not inside.size:
-            return 0.0
+            return float("nan")
         skin = max(float(np.median(np.r_[self.piece[:4].ravel(), self.piece[-4:].ravel()])), 1.0)
-        bright = (np.percentile(inside, 95) - skin) / skin
-        return float(np.clip((SCLERA[1] - bright) / (SCLERA[1] - SCLERA[0]), 0, 1))
+        return float((np.percentile(inside, 95) - skin) / skin)
+
 
     def shown(self, at: np.ndarray, pupil: np.ndarray | None = None) -> float:
         """How much a pupil shows, in [0, 1]: the iris's disc at crop pixel `at` darker than the opening, and the
@@ -118,19 +118,62 @@ def _openings(pieces: np.ndarray, frames: list, points: np.ndarray) -> list:
     return [_Opening(p, f, points[list(c)]) for p, f, (_, _, c) in zip(pieces, frames, EYES.values())]
 
 
-def shut(image: np.ndarray, points: np.ndarray) -> np.ndarray:
+def openings(image: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Each eye's (left, right) opening brightness `(2,)` (`_Opening.brightness`) from the image and the 68
+    points `(68,2)`."""
+    return np.array([eye.brightness() for eye in _openings(*crops(image, points), points)])
+
+
+def shut(image: np.ndarray, points: np.ndarray, sclera=SCLERA) -> np.ndarray:
     """How surely each eye (left, right) is shut, in [0, 1], from the image and the 68 points `(68,2)`.
 
     An open eye shows its white inside its contour, brighter than the skin above and below the eye; a shut one
     shows lid and lashes there, no brighter. On webcam-like frames dlib's lid points stay apart on a shut eye
     (the template, performance 5: the fit's eyeBlink 0.04-0.34 in the six frames where the truth's eyes were
     shut); this reads it from the pixels: the opening's brightest (95th percentile) over the skin, relative,
-    at or below `SCLERA[0]` is shut, at or above `SCLERA[1]` open. Ad hoc, three webcam-like performances
-    (the template's 5 and 13, identity 0's 9): 23 of the 30 eye-frames where the truth's eye was shut read
-    0.83 or more (the rest where dlib's points had left the eye, or a side-lit eye half way); 3 of 1,382 open
-    ones read over 0.2 (a side-lit eye, whose skin was nearly as bright as its white).
+    at or below `sclera[0]` is shut, at or above `sclera[1]` open (`SCLERA`, or a person's, `ShutCue`). Ad hoc,
+    three webcam-like performances (the template's 5 and 13, identity 0's 9): 23 of the 30 eye-frames where the
+    truth's eye was shut read 0.83 or more (the rest where dlib's points had left the eye, or a side-lit eye half
+    way); 3 of 1,382 open ones read over 0.2 (a side-lit eye, whose skin was nearly as bright as its white).
     """
-    return np.array([eye.shut() for eye in _openings(*crops(image, points), points)])
+    return _shut(openings(image, points), np.broadcast_to(np.asarray(sclera, float), (2, 2)))
+
+
+def _shut(bright: np.ndarray, sclera: np.ndarray) -> np.ndarray:
+    """`(2,)` in [0, 1] from each eye's opening brightness against its (shut, open) levels `sclera (2,2)`."""
+    out = np.clip((sclera[:, 1] - bright) / (sclera[:, 1] - sclera[:, 0]), 0, 1)
+    return np.where(np.isnan(bright), 0.0, out)
+
+
+class ShutCue:
+    """`shut` against each eye's own open level, learnt over the session: a real person's white can show no
+    brighter than the skin around it (a small, shadowed or low-resolution eye: the 400x300 webcam clip's open
+    eyes read -0.11 and -0.25, under `SCLERA`'s shut level, and the fit held them shut, eyeBlink 0.9 in 96 % of
+    its frames). An eye is open most of the time, so the median brightness of its last `window` frames (once
+    `settle` have come) is open; `margin` under it is where "open" starts, and `SCLERA`'s span under that shut.
+    An eye whose median stands `margin` over `SCLERA`'s open level keeps `SCLERA` (the synthetic performer's
+    did: 0.10-1.9)."""
+
+    def __init__(self, window: int = 300, settle: int = 15, margin: float = 0.05):
+        from collections import deque
+
+        self.seen = deque(maxlen=window)
+        self.settle, self.margin = settle, margin
+
+    def __call__(self, image: np.ndarray, points: np.ndarray) -> np.ndarray:
+        bright = openings(image, points)
+        self.seen.append(bright)
+        return _shut(bright, self.levels())
+
+    def levels(self) -> np.ndarray:
+        """Each eye's (shut, open) brightness levels `(2,2)`."""
+        levels = np.tile(np.asarray(SCLERA, float), (2, 1))
+        if len(self.seen) >= self.settle:
+            with np.errstate(all="ignore"):
+                median = np.nanmedian(np.array(self.seen), axis=0)
+            opened = np.where(np.isnan(median), SCLERA[1], np.minimum(SCLERA[1], median - self.margin))
+            levels = np.stack([opened - (SCLERA[1] - SCLERA[0]), opened], axis=1)
+        return levels
 
 
 def pupil_finder(spec) -> "PupilFinder | None":

@@ -29,7 +29,7 @@ from .calibration import (CalibrationOptions, NeutralObservations, calibrated_mo
 from .detector import Dlib68
 from .filters import OneEuro
 from .fitter import FitWeights, Fitter
-from .pupils import SEEN_WHOLE, pupil_finder, shut
+from .pupils import SEEN_WHOLE, ShutCue, pupil_finder
 
 
 @dataclass(frozen=True)
@@ -117,6 +117,7 @@ class Detection:
 
     def __init__(self, detector=None, pupils="disc", options: TrackerOptions = TrackerOptions()):
         self.detector, self.pupils = detector, pupil_finder(pupils)
+        self.shut = ShutCue()  # each eye's open level, the session's
         self.box = FaceBox(options)
 
     def prepare(self) -> None:
@@ -141,7 +142,7 @@ class Detection:
         found = None
         if self.pupils is not None:
             t = time.perf_counter()
-            found = (*self.pupils.find(gray, points), shut(gray, points))
+            found = (*self.pupils.find(gray, points), self.shut(gray, points))
             timings["pupils"] = 1000 * (time.perf_counter() - t)
         return points, spread[17:], found
 
