@@ -1,0 +1,78 @@
+"""Real faces (the data folder's real/ clips, no truth) tracked as `retarget track clip` tracks them, against the
+frames labelled by looking (`tests/labels/real.json`). Per clip: the larger eyeBlink on open-eye frames
+(median, p95, share above 0.5), on shut ones (median, how many read over 0.5), on winks the shut eye's and the
+open one's, mouthSmile (the larger side) on smiling frames and on the others, jawOpen wide open and closed, and
+the tracker's milliseconds a frame (median). MediaPipe's raw scores would stand beside ours; `mediapipe` is not
+in this environment yet (issue 46), so only ours are printed.
+
+    python benchmarks/bench_real.py [CLIP ...]
+"""
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from common import machine, private_cache
+
+private_cache()
+machine()
+from rgbd_retarget.app.data import data_dir, ict_dir  # noqa: E402
+from rgbd_retarget.keyshapes.source.ict import load_ict  # noqa: E402
+from rgbd_retarget.tracking.calibration import CalibrationOptions  # noqa: E402
+from rgbd_retarget.tracking.capture.video import VideoFile  # noqa: E402
+from rgbd_retarget.tracking.tracker import Tracker  # noqa: E402
+
+LABELS = json.loads((Path(__file__).resolve().parents[1] / "tests" / "labels" / "real.json").read_text())["clips"]
+
+
+def track(model, clip: str):
+    """Every frame's weights (None where not tracked) and the tracker's milliseconds a frame."""
+    tracker = Tracker(model, calibration=CalibrationOptions())
+    weights, ms = [], []
+    for frame in VideoFile(data_dir() / "real" / clip):
+        t = time.perf_counter()
+        record = tracker.track(frame)
+        ms.append(1000 * (time.perf_counter() - t))
+        weights.append(record["weights"] if record["status"] == "tracked" else None)
+    return weights, float(np.median(ms))
+
+
+def at(weights, frames, read):
+    return np.array([np.nan if weights[i] is None else read(weights[i]) for i in frames])
+
+
+def main():
+    model = load_ict(ict_dir())
+    clips = sys.argv[1:] or sorted(LABELS)
+    larger = lambda a, b: lambda w: max(w[a], w[b])  # noqa: E731
+    blink, smile = larger("eyeBlink_L", "eyeBlink_R"), larger("mouthSmile_L", "mouthSmile_R")
+    for clip in clips:
+        labels = LABELS[clip]
+        weights, ms = track(model, clip)
+        parts = []
+        opened = at(weights, labels["eyes_open"], blink)
+        parts.append(f"open eyes {np.nanmedian(opened):.2f} / p95 {np.nanpercentile(opened, 95):.2f} / "
+                     f"{np.mean(opened > 0.5):.0%} over 0.5 ({len(opened)})")
+        if "eyes_shut" in labels:
+            shut = at(weights, labels["eyes_shut"], blink)
+            parts.append(f"shut {np.nanmedian(shut):.2f}, {int((shut > 0.5).sum())} of {len(shut)} over 0.5")
+        if "wink_right" in labels:
+            right = at(weights, labels["wink_right"], lambda w: w["eyeBlink_R"])
+            left = at(weights, labels["wink_right"], lambda w: w["eyeBlink_L"])
+            parts.append(f"right winks: shut eye {np.nanmedian(right):.2f}, open eye {np.nanmedian(left):.2f}")
+        if "smile" in labels:
+            parts.append(f"smile {np.nanmedian(at(weights, labels['smile'], smile)):.2f} against "
+                         f"{np.nanmedian(at(weights, labels['no_smile'], smile)):.2f} without")
+        if "jaw_open" in labels:
+            parts.append(f"jawOpen wide {np.nanmedian(at(weights, labels['jaw_open'], lambda w: w['jawOpen'])):.2f}"
+                         f" against {np.nanmedian(at(weights, labels['mouth_closed'], lambda w: w['jawOpen'])):.2f}"
+                         " closed")
+        tracked = sum(w is not None for w in weights)
+        print(f"{clip}: {tracked} of {len(weights)} frames tracked, {ms:.1f} ms a frame; " + "; ".join(parts),
+              flush=True)
+
+
+if __name__ == "__main__":
+    main()
