@@ -1,8 +1,7 @@
 """Real faces (the data folder's real/ clips, no truth) tracked as `retarget track clip` tracks them, against the
 frames labelled by looking (`tests/labels/real.json`). Per clip: the larger eyeBlink on open-eye frames
-(median, p95, share above 0.5), on shut ones (median, how many read over 0.5), on winks the shut eye's and the
-open one's, mouthSmile (the larger side) on smiling frames and on the others, jawOpen wide open and closed, and
-the tracker's milliseconds a frame (median). MediaPipe's raw scores would stand beside ours; `mediapipe` is not
+(median, p95, share above 0.5), on shut ones (median, how many read over 0.5), mouthSmile (the larger side) on
+smiling frames and on the others, jawOpen wide open and closed, and the tracker's milliseconds a frame (median). MediaPipe's raw scores would stand beside ours; `mediapipe` is not
 in this environment yet (issue 46), so only ours are printed.
 
     python benchmarks/bench_real.py [CLIP ...]
@@ -58,10 +57,6 @@ def main():
         if "eyes_shut" in labels:
             shut = at(weights, labels["eyes_shut"], blink)
             parts.append(f"shut {np.nanmedian(shut):.2f}, {int((shut > 0.5).sum())} of {len(shut)} over 0.5")
-        if "wink_right" in labels:
-            right = at(weights, labels["wink_right"], lambda w: w["eyeBlink_R"])
-            left = at(weights, labels["wink_right"], lambda w: w["eyeBlink_L"])
-            parts.append(f"right winks: shut eye {np.nanmedian(right):.2f}, open eye {np.nanmedian(left):.2f}")
         if "smile" in labels:
             parts.append(f"smile {np.nanmedian(at(weights, labels['smile'], smile)):.2f} against "
                          f"{np.nanmedian(at(weights, labels['no_smile'], smile)):.2f} without")
