@@ -1,12 +1,15 @@
 """`retarget landmarks fit`: the 51 landmarks of any face from a few the user gives (at least the outer eye
 corners, the nose tip and the mouth corners), for faces no human-face detector knows (a horse, a goat, a cartoon).
 
-The source face is carried onto the avatar through the given points: the avatar's face, aligned to the source by
-them (Umeyama), is registered onto the source surface with the given points pinned (the method's step 2, paper
-eqs. 10-13, the given points as its only landmark constraints), and each landmark not given goes to the avatar
-point that lands nearest to the source's. Then each is put on its feature where the mesh shows one: the lids and
-lids on the margins of the eyes' openings (an avatar with separate eyeballs has a hole at each eye), the nose
-bridge down the snout's ridge (a shortest path on the surface from between the eyes to the tip).
+The source face is carried onto the avatar through the given points: the avatar's face, mapped to the source by
+the affine map nearest their similarity that takes the given points onto the source's (so a face squashed or
+stretched against the source's has its brows and cheeks where the source's stretched so would be), is
+registered onto the source surface with the given points pinned (the method's step 2, paper eqs. 10-13, the
+given points as its only landmark constraints), and each landmark not given goes to the closest registered point
+that faces its way. Where both faces have openings (eyes with eyeballs of their own, a mouth) whose rims the
+registration left apart, the rims are pinned onto each other and registered again, and the lids set beside
+their rim as the source's stand to theirs; the nose bridge goes down the snout's ridge (a shortest path on the
+surface from between the eyes to the tip).
 """
 
 from __future__ import annotations
@@ -94,21 +97,7 @@ def fit_landmarks(avatar: BlendshapeModel, source: BlendshapeModel, given: Landm
     target_normals = source_surface.normals[skin.landmarks.face]
     moved = register(aligned, f, pins, target[mask], source_surface, source_surface.mean_edge)
     carried, near = _carried(v, f, moved, target, target_normals)
-    # Where both faces have openings at the eyes (eyeballs of their own) and the first registration left the
-    # avatar's rim off the source's (eyes bigger, smaller or turned), a second one pins each of the avatar's rims
-    # onto the source's, point by point at the same share of the way round from the outer corner, so the eyes'
-    # size, shape and facing come from the mesh (the big-eyed cartoon's blinks from the fitted landmarks left
-    # 0.29 of the gap, 0.04 with its rims). Where the rims already met (within `RIM_MISMATCH` eye widths: the
-    # muzzle 0.05, squashed 0.006), they are left be: pinned, the muzzle's key shapes lost 25 %.
-    pairs = []
-    for mine, theirs, (_, (a, b), start) in zip(rims(v, f, carried, True), rims(skin.neutral, skin.faces, target),
-                                                OPENINGS):
-        if mine is None or theirs is None:
-            continue
-        off = np.linalg.norm(moved[mine] - closest_on_loop(moved[mine], skin.neutral[theirs]), axis=1).max()
-        if off > RIM_MISMATCH * np.linalg.norm(target[dlib(a)] - target[dlib(b)]):
-            pairs.append((mine, rim_targets(v[mine], skin.neutral[theirs], points[dlib(start)], target[dlib(start)],
-                                            _up(points), _up(target)), theirs, start))
+    pairs = rim_pins(v, f, moved, carried, skin, target, points)
     if pairs:  # pinned as the given points are: held only as firmly as the rest, the rims stayed 9 mm off
         ids = np.concatenate([pair[0] for pair in pairs])
         on_rims = sp.csr_matrix((np.ones(len(ids)), (np.arange(len(ids)), ids)), shape=(len(ids), len(v)))
@@ -121,19 +110,39 @@ def fit_landmarks(avatar: BlendshapeModel, source: BlendshapeModel, given: Landm
     confidence = 0.8 * np.exp(-np.linalg.norm(near - target, axis=1) / (0.1 * span))
     carried[mask] = points[mask]
     carried = along_ridge(v, f, carried)
-    # every point on the user's mesh (the face's pieces), then the contours on the openings' margins
+    # every point on the user's mesh (the face's pieces); the lids beside a rim (above), never on it: a skin's rim
+    # at the eye is the lid's back edge, against the eyeball, where the source's lid points (and a hand) sit on
+    # its front edge (moved onto it, as `landmarks auto`'s `lids_on_margins` does, ICT identity 1 squashed lost
+    # 0.03 eye spans at the lids and its blinks' error went 0.15 -> 0.65)
     on_face = np.flatnonzero(face)
     q, hit = Surface(avatar.neutral, avatar.faces[on_face]).closest(carried)
     hit = on_face[hit]
     marks = Landmarks(hit, barycentric(q, avatar.neutral[avatar.faces[hit]]), -np.ones(N_LANDMARKS, dtype=np.int64))
-    # The lids stay where the source's carried lands, not on the rim of an eye's opening (`landmarks auto`'s
-    # `lids_on_margins`): a skin's rim at the eye is the lid's back edge, against the eyeball, where the source's
-    # lid points (and a hand) sit on its front edge; moved there, ICT identity 1 squashed lost 0.03 eye spans at
-    # the lids and its blinks' error went 0.15 -> 0.65.
     for k in np.flatnonzero(mask):  # the given points stay exactly as given
         marks.face[k], marks.bary[k], marks.vertex[k] = given.face[k], given.bary[k], given.vertex[k]
     confidence[mask] = 1.0
     return FittedLandmarks(marks, confidence, mask.copy())
+
+
+def rim_pins(v, f, moved, carried, skin, target, points) -> list:
+    """Where both faces have an opening (an eye's, eyeballs of their own; the mouth's) and the first registration
+    (`moved (n,3)` of the avatar's `v, f`) left the avatar's rim off the source's (eyes bigger, smaller or
+    turned), each rim's pins for a second one: [(its vertex ids, their targets on the source's rim (`rim_targets`),
+    the source rim's ids, the corner it is walked from)], so the openings' size, shape and facing come from the
+    mesh (the big-eyed cartoon's blinks from the fitted landmarks left 0.29 of the gap, 0.04 pinned). Rims that
+    already met (within `RIM_MISMATCH` of their opening: the muzzle's 0.05, squashed 0.006) are left be: pinned,
+    the muzzle's key shapes lost 25 %. `carried`, `target`, `points` `(51,3)`: the avatar's landmarks so far,
+    the source's, the given ones (in their rows)."""
+    pairs = []
+    for mine, theirs, (_, (a, b), start) in zip(rims(v, f, carried, True), rims(skin.neutral, skin.faces, target),
+                                                OPENINGS):
+        if mine is None or theirs is None:
+            continue
+        off = np.linalg.norm(moved[mine] - closest_on_loop(moved[mine], skin.neutral[theirs]), axis=1).max()
+        if off > RIM_MISMATCH * np.linalg.norm(target[dlib(a)] - target[dlib(b)]):
+            pairs.append((mine, rim_targets(v[mine], skin.neutral[theirs], points[dlib(start)], target[dlib(start)],
+                                            _up(points), _up(target)), theirs, start))
+    return pairs
 
 
 def _carried(vertices: np.ndarray, faces: np.ndarray, moved: np.ndarray, target: np.ndarray,
