@@ -1,7 +1,9 @@
 """Real faces (the data folder's real/ clips, no truth) tracked as `retarget track clip` tracks them, against the
 frames labelled by looking (`tests/labels/real.json`). Per clip: the larger eyeBlink on open-eye frames
-(median, p95, share above 0.5), on shut ones (median, how many read over 0.5), mouthSmile (the larger side) on
-smiling frames and on the others, jawOpen wide open and closed, and the tracker's milliseconds a frame (median). MediaPipe's raw scores would stand beside ours; `mediapipe` is not
+(median, p95, share above 0.5), on shut ones (median, how many read over 0.5), on winks the shut eye's and the
+open one's, the brows (the largest of browInnerUp and browOuterUp) raised and at rest, mouthSmile (the larger
+side) on smiling frames and on the others, jawOpen wide open and closed, and the tracker's milliseconds a frame
+(median). MediaPipe's raw scores would stand beside ours; `mediapipe` is not
 in this environment yet (issue 46), so only ours are printed.
 
     python benchmarks/bench_real.py [CLIP ...]
@@ -57,6 +59,16 @@ def main():
         if "eyes_shut" in labels:
             shut = at(weights, labels["eyes_shut"], blink)
             parts.append(f"shut {np.nanmedian(shut):.2f}, {int((shut > 0.5).sum())} of {len(shut)} over 0.5")
+        for side, shut_eye, open_eye in (("left", "eyeBlink_L", "eyeBlink_R"), ("right", "eyeBlink_R", "eyeBlink_L")):
+            if f"wink_{side}" in labels:
+                shut = np.nanmedian(at(weights, labels[f"wink_{side}"], lambda w: w[shut_eye]))
+                other = np.nanmedian(at(weights, labels[f"wink_{side}"], lambda w: w[open_eye]))
+                parts.append(f"{side} winks: the shut eye {shut:.2f}, the open one {other:.2f}")
+        if "brows_raised" in labels:
+            brows = lambda w: max(w[n] for n in ("browInnerUp_L", "browInnerUp_R", "browOuterUp_L",  # noqa: E731
+                                                 "browOuterUp_R"))
+            parts.append(f"brows raised {np.nanmedian(at(weights, labels['brows_raised'], brows)):.2f} against "
+                         f"{np.nanmedian(at(weights, labels['brows_rest'], brows)):.2f} at rest")
         if "smile" in labels:
             parts.append(f"smile {np.nanmedian(at(weights, labels['smile'], smile)):.2f} against "
                          f"{np.nanmedian(at(weights, labels['no_smile'], smile)):.2f} without")
