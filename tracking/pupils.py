@@ -161,19 +161,18 @@ class ShutCue:
         self.settle, self.margin = settle, margin
 
     def __call__(self, image: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """How surely each eye is shut `(2,)`; nothing (zeros) until `settle` frames have shown its open level:
+        a dark eye read against `SCLERA` would read shut."""
         bright = openings(image, points)
         self.seen.append(bright)
-        return _shut(bright, self.levels())
+        return _shut(bright, self.levels()) if len(self.seen) >= self.settle else np.zeros(2)
 
     def levels(self) -> np.ndarray:
-        """Each eye's (shut, open) brightness levels `(2,2)`."""
-        levels = np.tile(np.asarray(SCLERA, float), (2, 1))
-        if len(self.seen) >= self.settle:
-            with np.errstate(all="ignore"):
-                median = np.nanmedian(np.array(self.seen), axis=0)
-            opened = np.where(np.isnan(median), SCLERA[1], np.minimum(SCLERA[1], median - self.margin))
-            levels = np.stack([opened - (SCLERA[1] - SCLERA[0]), opened], axis=1)
-        return levels
+        """Each eye's (shut, open) brightness levels `(2,2)` from the frames seen."""
+        with np.errstate(all="ignore"):
+            median = np.nanmedian(np.array(self.seen), axis=0)
+        opened = np.where(np.isnan(median), SCLERA[1], np.minimum(SCLERA[1], median - self.margin))
+        return np.stack([opened - (SCLERA[1] - SCLERA[0]), opened], axis=1)
 
 
 def pupil_finder(spec) -> "PupilFinder | None":

@@ -248,7 +248,8 @@ class Tracker:
         spread = pupils = seen = None
         # while calibration collects the neutral face the eyes look ahead, not fitted: a pupil misread there (a
         # head turned far, a lid low) would bend the lids' landmark offsets it learns; what the finder saw
-        # (`seen`) is kept for the calibration, which learns where it puts a pupil looking ahead
+        # (`seen`) is kept for the calibration, which learns where it puts a pupil looking ahead. A blink there
+        # is still read (the image's shut-eye cue)
         collecting = self.observations is not None
         if landmarks is None:
             if detected is None:
@@ -261,7 +262,9 @@ class Tracker:
             if found is None:
                 return self._lost(frame, timings, start, stale)
             points, spread, pupils = found
-            seen, pupils = pupils, (None if collecting else pupils)
+            seen = pupils
+            if collecting and pupils is not None:  # the gaze held (no pupil shows), the image's word on shut eyes
+                pupils = (pupils[0], np.zeros_like(pupils[1]), pupils[2])  # heard: a blink in the first second
         else:
             points = np.asarray(landmarks, dtype=np.float64)
             points = np.vstack([np.full((17, 2), np.nan), points]) if len(points) == 51 else points
@@ -294,7 +297,7 @@ class Tracker:
             rotation, translation = cv2.Rodrigues(pose[:3])[0], pose[3:]
         timings["filter"] = 1000 * (time.perf_counter() - t)
         return self._record(frame, "tracked", rotation, translation, weights, points, timings, start, stale,
-                            None if pupils is None else pupils[0])
+                            None if pupils is None or collecting else pupils[0])
 
     @property
     def face2d(self) -> np.ndarray | None:
