@@ -95,10 +95,10 @@ def auto():
                   f"{off} of 51 on an eyeball, iris, tooth, tongue or off the face; {seconds:.1f} s")
 
 
-def given_five(truth: Landmarks) -> Landmarks:
-    """The partial landmarks a user gives: the five of `truth`, the other points not given."""
+def given_five(truth: Landmarks, more=()) -> Landmarks:
+    """The partial landmarks a user gives: the five of `truth` (and the dlib points `more`), the others not given."""
     out = Landmarks(truth.face.copy(), truth.bary.copy(), truth.vertex.copy())
-    rest = np.setdiff1d(np.arange(51), FIVE)
+    rest = np.setdiff1d(np.arange(51), list(FIVE) + [dlib(i) for i in more])
     out.face[rest], out.vertex[rest] = -1, -1
     return out
 
@@ -155,6 +155,18 @@ def five():
             print(f"{name:24s} {np.median(err):6.3f} {np.percentile(err, 90):5.3f} {err.max():5.3f}  "
                   f"{NAMES[worst][:32]:32s} {np.median(times):5.2f}  {b[0]:5.2f}/{b[1]:5.2f} ({o[0]:4.2f}/{o[1]:4.2f})"
                   f" {j:5.2f}  {hb[0]:5.2f}/{hb[1]:5.2f} ({ho[0]:4.2f}/{ho[1]:4.2f}) {hj:5.2f}", flush=True)
+    print("\nthe goat with more given: the inner eye corners too (seven), and the inner lips' middles (nine)")
+    goat = load_model(avatar_path("goathead"))
+    truth = load_landmarks(HAND / "goathead.json", goat.faces, goat.n_vertices)
+    for more in ((39, 42), (39, 42, 62, 66)):
+        given = given_five(truth, more)
+        fitted = fit_landmarks(goat, model, given)
+        true, got = (m.positions(goat.neutral, goat.faces) for m in (truth, fitted.landmarks))
+        rest = np.flatnonzero(~given.given)
+        err = np.linalg.norm(got - true, axis=1)[rest] / np.linalg.norm(true[dlib(36)] - true[dlib(45)])
+        b, o, j = rig_figures(goat, fitted.landmarks, truth, source)[:3]
+        print(f"  {len(FIVE) + len(more)} given: median {np.median(err):.3f}, worst {err.max():.3f}; blink "
+              f"{b[0]:.2f}/{b[1]:.2f} ({o[0]:.2f}/{o[1]:.2f}), jaw {j:.2f}", flush=True)
     print("\nthe truth benchmark's warps (ICT identity 1, skin): mean relative error of the key shapes from the "
           "landmarks fitted from five, over that from the avatar's own")
     skin = identity_skin(model, ict_dir(), 1)

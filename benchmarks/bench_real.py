@@ -3,10 +3,11 @@ frames labelled by looking (`tests/labels/real.json`). Per clip: the larger eyeB
 (median, p95, share above 0.5), on shut ones (median, how many read over 0.5), on winks the shut eye's and the
 open one's, the brows (the largest of browInnerUp and browOuterUp) raised and at rest, mouthSmile (the larger
 side) on smiling frames and on the others, jawOpen wide open and closed, and the tracker's milliseconds a frame
-(median). MediaPipe's raw scores would stand beside ours; `mediapipe` is not
-in this environment yet (issue 46), so only ours are printed.
+(median); and over every tracked frame, labelled or not, the larger eyeBlink's median and share above 0.5 (a
+clip without labels, named on the command line, gets that alone). MediaPipe's raw scores would stand beside
+ours; `mediapipe` is not in this environment yet (issue 46), so only ours are printed.
 
-    python benchmarks/bench_real.py [CLIP ...]
+    python benchmarks/bench_real.py [CLIP ...]   (default: the labelled clips)
 """
 
 import json
@@ -50,12 +51,14 @@ def main():
     larger = lambda a, b: lambda w: max(w[a], w[b])  # noqa: E731
     blink, smile = larger("eyeBlink_L", "eyeBlink_R"), larger("mouthSmile_L", "mouthSmile_R")
     for clip in clips:
-        labels = LABELS[clip]
+        labels = LABELS.get(clip, {})
         weights, ms = track(model, clip)
-        parts = []
-        opened = at(weights, labels["eyes_open"], blink)
-        parts.append(f"open eyes {np.nanmedian(opened):.2f} / p95 {np.nanpercentile(opened, 95):.2f} / "
-                     f"{np.mean(opened > 0.5):.0%} over 0.5 ({len(opened)})")
+        every = np.array([blink(w) for w in weights if w is not None])
+        parts = [f"every frame {np.median(every):.2f} / {np.mean(every > 0.5):.0%} over 0.5"]
+        if "eyes_open" in labels:
+            opened = at(weights, labels["eyes_open"], blink)
+            parts.append(f"open eyes {np.nanmedian(opened):.2f} / p95 {np.nanpercentile(opened, 95):.2f} / "
+                         f"{np.mean(opened > 0.5):.0%} over 0.5 ({len(opened)})")
         if "eyes_shut" in labels:
             shut = at(weights, labels["eyes_shut"], blink)
             parts.append(f"shut {np.nanmedian(shut):.2f}, {int((shut > 0.5).sum())} of {len(shut)} over 0.5")

@@ -82,7 +82,6 @@ class _Opening:
         skin = max(float(np.median(np.r_[self.piece[:4].ravel(), self.piece[-4:].ravel()])), 1.0)
         return float((np.percentile(inside, 95) - skin) / skin)
 
-
     def shown(self, at: np.ndarray, pupil: np.ndarray | None = None) -> float:
         """How much a pupil shows, in [0, 1]: the iris's disc at crop pixel `at` darker than the opening, and the
         pupil's own disc at `pupil` (default `at`) inside the contour."""
@@ -124,19 +123,19 @@ def openings(image: np.ndarray, points: np.ndarray) -> np.ndarray:
     return np.array([eye.brightness() for eye in _openings(*crops(image, points), points)])
 
 
-def shut(image: np.ndarray, points: np.ndarray, sclera=SCLERA) -> np.ndarray:
+def shut(image: np.ndarray, points: np.ndarray) -> np.ndarray:
     """How surely each eye (left, right) is shut, in [0, 1], from the image and the 68 points `(68,2)`.
 
     An open eye shows its white inside its contour, brighter than the skin above and below the eye; a shut one
     shows lid and lashes there, no brighter. On webcam-like frames dlib's lid points stay apart on a shut eye
     (the template, performance 5: the fit's eyeBlink 0.04-0.34 in the six frames where the truth's eyes were
     shut); this reads it from the pixels: the opening's brightest (95th percentile) over the skin, relative,
-    at or below `sclera[0]` is shut, at or above `sclera[1]` open (`SCLERA`, or a person's, `ShutCue`). Ad hoc,
+    at or below `SCLERA[0]` is shut, at or above `SCLERA[1]` open (against a person's own levels: `ShutCue`). Ad hoc,
     three webcam-like performances (the template's 5 and 13, identity 0's 9): 23 of the 30 eye-frames where the
     truth's eye was shut read 0.83 or more (the rest where dlib's points had left the eye, or a side-lit eye half
     way); 3 of 1,382 open ones read over 0.2 (a side-lit eye, whose skin was nearly as bright as its white).
     """
-    return _shut(openings(image, points), np.broadcast_to(np.asarray(sclera, float), (2, 2)))
+    return _shut(openings(image, points), np.tile(np.asarray(SCLERA, float), (2, 1)))
 
 
 def _shut(bright: np.ndarray, sclera: np.ndarray) -> np.ndarray:

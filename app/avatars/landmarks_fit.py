@@ -23,7 +23,7 @@ from rgbd_retarget.keyshapes.errors import InputError
 from rgbd_retarget.keyshapes.landmarks import NAMES, N_LANDMARKS, Landmarks, dlib
 from rgbd_retarget.keyshapes.method.align import affine_near
 from rgbd_retarget.keyshapes.method.closest import Surface, barycentric
-from rgbd_retarget.keyshapes.method.gradients import unique_edges, vertex_components
+from rgbd_retarget.keyshapes.method.gradients import vertex_components
 from rgbd_retarget.keyshapes.method.parts import welded
 from rgbd_retarget.keyshapes.method.proxy import decimated
 from rgbd_retarget.keyshapes.method.registration import register
@@ -109,7 +109,7 @@ def fit_landmarks(avatar: BlendshapeModel, source: BlendshapeModel, given: Landm
     span = np.linalg.norm(target[dlib(36)] - target[dlib(45)])
     confidence = 0.8 * np.exp(-np.linalg.norm(near - target, axis=1) / (0.1 * span))
     carried[mask] = points[mask]
-    carried = along_ridge(v, f, carried)
+    carried = along_ridge(work, carried)
     # every point on the user's mesh (the face's pieces); the lids beside a rim (above), never on it: a skin's rim
     # at the eye is the lid's back edge, against the eyeball, where the source's lid points (and a hand) sit on
     # its front edge (moved onto it, as `landmarks auto`'s `lids_on_margins` does, ICT identity 1 squashed lost
@@ -182,14 +182,20 @@ def rims(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, given_only
     return out
 
 
-def closest_on_loop(points: np.ndarray, loop: np.ndarray) -> np.ndarray:
-    """The closest points `(k,3)` to `points (k,3)` on the closed polyline `loop (s,3)`."""
-    a, b = loop, np.roll(loop, -1, axis=0)
+def _on_segments(points: np.ndarray, a: np.ndarray, b: np.ndarray):
+    """Each of `points (k,3)`'s closest point on the segments `a (s,3)` -> `b (s,3)` `(k,3)`, which segment
+    `(k,)` and where along it `(k,)` in [0, 1]."""
     ab = b - a
     t = np.clip(np.einsum("ksd,sd->ks", points[:, None] - a[None], ab) / (ab * ab).sum(1), 0, 1)
     foot = a[None] + t[..., None] * ab[None]
-    best = np.argmin(np.linalg.norm(foot - points[:, None], axis=2), axis=1)
-    return foot[np.arange(len(points)), best]
+    j = np.argmin(np.linalg.norm(foot - points[:, None], axis=2), axis=1)
+    k = np.arange(len(points))
+    return foot[k, j], j, t[k, j]
+
+
+def closest_on_loop(points: np.ndarray, loop: np.ndarray) -> np.ndarray:
+    """The closest points `(k,3)` to `points (k,3)` on the closed polyline `loop (s,3)`."""
+    return _on_segments(points, loop, np.roll(loop, -1, axis=0))[0]
 
 
 def lids_beside_rims(carried, v, f, skin, target, points, pairs) -> np.ndarray:
@@ -271,12 +277,8 @@ def beside_rim(theirs: np.ndarray, their_rim: tuple, mine: tuple) -> np.ndarray:
     (along it, off the surface, across it), scaled by the rims' lengths. A rim is (walked points `(r+1,3)`, their
     normals `(r+1,3)`, shares `(r+1,)`, the far end's share): `_walk`'s, with the surface's normals."""
     closed, normals, share, far = their_rim
-    seg_a, seg_b = closed[:-1], closed[1:]
-    d = seg_b - seg_a
-    t = np.clip(np.einsum("ksd,sd->ks", theirs[:, None] - seg_a[None], d) / (d * d).sum(1), 0, 1)
-    foot = seg_a[None] + t[..., None] * d[None]
-    j = np.argmin(np.linalg.norm(foot - theirs[:, None], axis=2), axis=1)
-    at = share[j] + t[np.arange(len(j)), j] * (share[j + 1] - share[j])
+    _, j, t = _on_segments(theirs, closed[:-1], closed[1:])
+    at = share[j] + t * (share[j + 1] - share[j])
     p, u, n, x = _rim_frame(closed, normals, share, at)
     offset = theirs - p
     coords = [(offset * e).sum(1, keepdims=True) for e in (u, n, x)]
@@ -296,25 +298,23 @@ def face_of(avatar: BlendshapeModel, given: Landmarks) -> np.ndarray:
 
 def _source_skin(source: BlendshapeModel) -> BlendshapeModel:
     """The source's matching surface (for ICT: face, head and neck) with its landmarks."""
-    skin, _ = source.restricted(source.surface_faces())
+    used, faces = np.unique(source.faces[source.surface_faces()], return_inverse=True)
+    skin = BlendshapeModel(source.neutral[used], faces.reshape(-1, 3))  # no key shapes: only its surface is used
     positions = source.landmark_positions()
     q, face = Surface(skin.neutral, skin.faces).closest(positions)
     skin.landmarks = Landmarks(face, barycentric(q, skin.neutral[skin.faces[face]]), -np.ones(len(face), np.int64))
     return skin
 
 
-def along_ridge(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray) -> np.ndarray:
+def along_ridge(surface: Surface, points: np.ndarray) -> np.ndarray:
     """`points (51,3)` with the nose bridge's two middle points (dlib 28, 29) at a third and two thirds of the
-    shortest path on the surface from its top (27) to the tip (30): down a long snout's ridge, where a carried
+    shortest path on `surface` from its top (27) to the tip (30): down a long snout's ridge, where a carried
     source nose (short) leaves them bunched at the top."""
     from scipy.sparse.csgraph import dijkstra
 
-    e = unique_edges(faces)
-    n = len(vertices)
-    length = np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1)
-    graph = sp.coo_matrix((length, (e[:, 0], e[:, 1])), shape=(n, n)).tocsr()
+    vertices = surface.vertices
     top, tip = (int(np.argmin(np.linalg.norm(vertices - points[dlib(i)], axis=1))) for i in (27, 30))
-    _, before = dijkstra(graph, directed=False, indices=top, return_predecessors=True)
+    _, before = dijkstra(surface.graph, directed=True, indices=top, return_predecessors=True)
     path = [tip]
     while path[-1] != top and before[path[-1]] >= 0:
         path.append(int(before[path[-1]]))
