@@ -4,8 +4,9 @@ SHELL := /bin/bash
 VENV ?= .venv
 PY := $(VENV)/bin/python
 # What the demo and every user-facing verb need: open3d needs libusb; moderngl's headless EGL needs Mesa; node and
-# npm install the viewer's three.js and three-vrm (app/web/package-lock.json), copied into app/avatars/viewer-lib.
-DEBS := libusb-1.0-0 libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 nodejs
+# npm install the viewer's three.js and three-vrm (app/web/package-lock.json), copied into app/avatars/viewer-lib;
+# the OpenCV build mediapipe asks for links libGL and GLib.
+DEBS := libusb-1.0-0 libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libglib2.0-0 nodejs
 # What only the tests add: the picker's and viewer's tests drive Debian's chromium (Playwright never downloads a
 # browser here); the window's test runs on Xvfb; the tests import a baked performance with Blender's own glTF
 # importer (which needs Debian's numpy); npm's development dependency is the Khronos glTF validator.
@@ -48,6 +49,9 @@ $(VENV)/.test-debs:
 $(VENV)/.installed: pyproject.toml setup.py $(VENV)/.debs
 	@[ -x $(PY) ] || python3 -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
+	@# an older checkout's headless OpenCV shares cv2/ with the build that replaces it: both go, the new one comes back
+	@if $(PY) -m pip show -q opencv-contrib-python-headless 2>/dev/null; then \
+	  $(PY) -m pip uninstall -y -q opencv-contrib-python-headless opencv-contrib-python; fi
 	$(PY) -m pip install -q -e '.[cluster]'
 	@touch $@
 

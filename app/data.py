@@ -53,6 +53,15 @@ def gaze_model() -> Path:
     return path
 
 
+def face_landmarker_model() -> Path:
+    """MediaPipe's Face Landmarker (Apache-2.0), or a clear error saying how to get it."""
+    path = data_dir() / "models" / "mediapipe" / "face_landmarker.task"
+    if not path.is_file():
+        raise InputError(f"no MediaPipe face landmarker at {path}; set RETARGET_DATA to the sample-data folder or "
+                         "run 'retarget data fetch' (or use --landmarks dlib)")
+    return path
+
+
 def avatar_path(name: str) -> Path:
     """The mesh of a sample avatar (demosthenes, goathead, nefertiti)."""
     folder = data_dir() / "avatars" / name

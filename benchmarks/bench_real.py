@@ -2,10 +2,13 @@
 frames labelled by looking (`tests/labels/real.json`). Per clip: the larger eyeBlink on open-eye frames
 (median, p95, share above 0.5), on shut ones (median, how many read over 0.5), on winks the shut eye's and the
 open one's, the brows (the largest of browInnerUp and browOuterUp) raised and at rest, mouthSmile (the larger
-side) on smiling frames and on the others, jawOpen wide open and closed, and the tracker's milliseconds a frame
-(median); and over every tracked frame, labelled or not, the larger eyeBlink's median and share above 0.5 (a
-clip without labels, named on the command line, gets that alone). MediaPipe's raw scores would stand beside
-ours; `mediapipe` is not in this environment yet (issue 46), so only ours are printed.
+side) on smiling frames and on the others, jawOpen wide open and closed, mouthPucker pushed out and at rest, and the tracker's
+milliseconds a frame (median); and over every tracked frame, labelled or not, the larger eyeBlink's median and
+share above 0.5 (a clip without labels, named on the command line, gets that alone).
+
+Three ways a clip, in one run: ours with MediaPipe's points (`--landmarks mediapipe`), ours with dlib's
+(`--landmarks dlib`), and MediaPipe's raw ARKit scores (browInnerUp for both halves), what webcam VTuber tools
+drive avatars with.
 
     python benchmarks/bench_real.py [CLIP ...]   (default: the labelled clips)
 """
@@ -20,24 +23,36 @@ from common import machine, private_cache
 
 private_cache()
 machine()
-from rgbd_retarget.app.data import data_dir, ict_dir  # noqa: E402
+from rgbd_retarget.app.data import data_dir, face_landmarker_model, ict_dir  # noqa: E402
 from rgbd_retarget.keyshapes.source.ict import load_ict  # noqa: E402
 from rgbd_retarget.tracking.calibration import CalibrationOptions  # noqa: E402
 from rgbd_retarget.tracking.capture.video import VideoFile  # noqa: E402
+from rgbd_retarget.tracking.face_mesh import FaceMesh, model_scores  # noqa: E402
 from rgbd_retarget.tracking.tracker import Tracker  # noqa: E402
+
+WAYS = ("ours, mediapipe", "ours, dlib", "MediaPipe raw")
 
 LABELS = json.loads((Path(__file__).resolve().parents[1] / "tests" / "labels" / "real.json").read_text())["clips"]
 
 
-def track(model, clip: str):
-    """Every frame's weights (None where not tracked) and the tracker's milliseconds a frame."""
-    tracker = Tracker(model, calibration=CalibrationOptions())
+def track(model, clip: str, way: str):
+    """Every frame's weights (None where not tracked) and milliseconds a frame."""
+    if way == "MediaPipe raw":
+        mesh = FaceMesh(face_landmarker_model())
+    else:
+        tracker = Tracker(model, calibration=CalibrationOptions(),
+                          detector=face_landmarker_model() if way == "ours, mediapipe" else "dlib")
     weights, ms = [], []
     for frame in VideoFile(data_dir() / "real" / clip):
         t = time.perf_counter()
-        record = tracker.track(frame)
+        if way == "MediaPipe raw":
+            seen = mesh.observe(frame.color, frame.timestamp_ns)
+            w = None if seen is None else dict(zip(model.names, np.nan_to_num(model_scores(seen[1], model.names))))
+        else:
+            record = tracker.track(frame)
+            w = record["weights"] if record["status"] == "tracked" else None
         ms.append(1000 * (time.perf_counter() - t))
-        weights.append(record["weights"] if record["status"] == "tracked" else None)
+        weights.append(w)
     return weights, float(np.median(ms))
 
 
@@ -50,9 +65,9 @@ def main():
     clips = sys.argv[1:] or sorted(LABELS)
     larger = lambda a, b: lambda w: max(w[a], w[b])  # noqa: E731
     blink, smile = larger("eyeBlink_L", "eyeBlink_R"), larger("mouthSmile_L", "mouthSmile_R")
-    for clip in clips:
+    for clip, way in ((c, w) for c in clips for w in WAYS):
         labels = LABELS.get(clip, {})
-        weights, ms = track(model, clip)
+        weights, ms = track(model, clip, way)
         every = np.array([blink(w) for w in weights if w is not None])
         parts = [f"every frame {np.median(every):.2f} / {np.mean(every > 0.5):.0%} over 0.5"]
         if "eyes_open" in labels:
@@ -79,8 +94,12 @@ def main():
             parts.append(f"jawOpen wide {np.nanmedian(at(weights, labels['jaw_open'], lambda w: w['jawOpen'])):.2f}"
                          f" against {np.nanmedian(at(weights, labels['mouth_closed'], lambda w: w['jawOpen'])):.2f}"
                          " closed")
+        if "pucker" in labels:
+            parts.append(f"pucker {np.nanmedian(at(weights, labels['pucker'], lambda w: w['mouthPucker'])):.2f}"
+                         f" against {np.nanmedian(at(weights, labels['no_pucker'], lambda w: w['mouthPucker'])):.2f}"
+                         " at rest")
         tracked = sum(w is not None for w in weights)
-        print(f"{clip}: {tracked} of {len(weights)} frames tracked, {ms:.1f} ms a frame; " + "; ".join(parts),
+        print(f"{clip} ({way}): {tracked} of {len(weights)} frames tracked, {ms:.1f} ms a frame; " + "; ".join(parts),
               flush=True)
 
 

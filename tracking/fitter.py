@@ -121,6 +121,9 @@ class FitWeights:
     # shapes have their own tie (`conjugate`)
     symmetry: float = 100.0
     asymmetry: float = 0.2
+    # MediaPipe's scores against the person's rest (`face_mesh.ScoreLevels`), where the tracker has them: each
+    # scored shape is pulled toward its score with this strength (units of one residual; None: not heard)
+    score_pull: float | None = 200.0
 
 
 @dataclass
@@ -383,13 +386,15 @@ class Fitter:
 
     def fit(self, uv: np.ndarray, depth: np.ndarray | None, k: Intrinsics, rotation=None, translation=None,
             previous=None, outer: int = 2, pose_steps: int = 2, spread: np.ndarray | None = None,
-            pupils: tuple | None = None, held=None) -> Fit:
+            pupils: tuple | None = None, held=None, scores: np.ndarray | None = None) -> Fit:
         """Fit pose and weights to 51 landmarks `uv (51,2)` (dlib 17-67) and a depth map (or None). `previous`
         and the result's weights are the model's `(n_shapes,)`; the unobserved shapes come back 0. `spread`
         `(51,)` (pixels): the detector's doubt about each landmark, added to `landmark_px` in quadrature (a
         point the predictor puts in different places from different framings of the face is worth less).
         `pupils`: (pupils `(2,2)` pixels, how much each shows `(2,)` in [0, 1]), eyes left and right. `held`
-        `(n_shapes,)`: the gaze an eye whose pupil does not show holds (its eyeLook entries; default `previous`)."""
+        `(n_shapes,)`: the gaze an eye whose pupil does not show holds (its eyeLook entries; default `previous`).
+        `scores` `(n_shapes,)`: a further observation of each weight in [0, 1] (NaN: none), pulled toward with
+        `FitWeights.score_pull`."""
         cfg = self.w
         shown = np.zeros(2) if pupils is None or self.eyes is None else np.clip(pupils[1], 0, 1)
         spread = np.zeros(len(uv)) if spread is None else np.asarray(spread, dtype=np.float64)
@@ -411,6 +416,11 @@ class Fitter:
             eye, hold = self.gaze_eye == e, cfg.hold_gaze * (1 - shown[e])
             temporal[eye] = cfg.temporal_gaze + hold
             pull[eye] = cfg.temporal_gaze * w_prev[eye] + hold * w_held[eye]
+        if scores is not None and cfg.score_pull is not None:
+            heard = np.asarray(scores, dtype=np.float64)[self.active]
+            heard = np.isfinite(heard) & (self.gaze_eye < 0), np.nan_to_num(heard)
+            temporal[heard[0]] += cfg.score_pull
+            pull[heard[0]] += cfg.score_pull * heard[1][heard[0]]
         w = w_prev.copy()
         if rotation is None:
             rotation, translation = self.initial_pose(uv, k, w)

@@ -66,7 +66,7 @@ def _detect(conn, fit_conn, kwargs) -> None:
                 detection.box.follow(fit_conn.recv())
             timings, found = {}, None
             if landmarks is None:
-                found = detection(_slot(slots, name, shape).gray, timings)
+                found = detection(_slot(slots, name, shape).gray, timings, timestamp_ns)
             fit_conn.send(("frame", (message, found, timings)))
         except Exception as exc:  # the fit process passes it on with the frame's place in the order
             fit_conn.send(("error", f"{type(exc).__name__}: {exc}"))

@@ -16,10 +16,12 @@ from __future__ import annotations
 import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
 
+from rgbd_retarget.keyshapes.arkit import ARKIT_52
 from rgbd_retarget.keyshapes.model import BlendshapeModel
 from rgbd_retarget.keyshapes.source.eyes import Eyes, look_sides
 from rgbd_retarget.tracking.capture.frames import RGBDFrame
@@ -27,6 +29,7 @@ from rgbd_retarget.tracking.capture.frames import RGBDFrame
 from .calibration import (CalibrationOptions, NeutralObservations, calibrated_model, fit_neutral, landmark_offsets,
                           mouth_offsets, pupil_offsets, scaled_to_ipd)
 from .detector import Dlib68
+from .face_mesh import BLINKS, IRISES, SCORE_TOPS, FaceMesh, ScoreLevels, model_scores
 from .filters import OneEuro
 from .fitter import FitWeights, Fitter
 from .pupils import SEEN_WHOLE, ShutCue, pupil_finder
@@ -116,21 +119,42 @@ class Detection:
     runs one in its own process; `tracking.process` runs it in a process of its own beside the fit."""
 
     def __init__(self, detector=None, pupils="disc", options: TrackerOptions = TrackerOptions()):
+        """`detector`: a `LandmarkDetector`, None or "dlib" (`Dlib68`), or the path of MediaPipe's Face
+        Landmarker model (`face_mesh.FaceMesh`: its irises are the pupils, its scores the shut-eye cue and the
+        weights' further observation; `pupils` is then unused)."""
         self.detector, self.pupils = detector, pupil_finder(pupils)
+        self.mesh = None
+        if isinstance(detector, (str, Path)) and detector != "dlib":
+            self.detector, self.pupils = None, None
+            self.mesh_path = detector
+        elif detector == "dlib":
+            self.detector = None
         self.shut = ShutCue()  # each eye's open level, the session's
         self.box = FaceBox(options)
+
+    @property
+    def gaze(self) -> bool:
+        """Whether pupils come with the landmarks."""
+        return self.pupils is not None or hasattr(self, "mesh_path")
 
     def prepare(self) -> None:
         """Load the detector now (most of a second), not on the first frame: a live session would drop the
         frames that arrive meanwhile."""
-        if self.detector is None:
+        if hasattr(self, "mesh_path"):
+            if self.mesh is None:
+                self.mesh = FaceMesh(self.mesh_path)
+                self.levels = ScoreLevels(SCORE_TOPS)
+        elif self.detector is None:
             self.detector = Dlib68()
 
-    def __call__(self, gray: np.ndarray, timings: dict):
-        """(points `(68,2)`, spread `(51,)`, eyes or None), or None where no face is found; the eyes: pupils
-        `(2,2)`, how much each shows `(2,)` and how surely each eye is shut `(2,)` (`pupils.shut`). `timings`
-        gets the stages' milliseconds."""
+    def __call__(self, gray: np.ndarray, timings: dict, timestamp_ns: int = 0):
+        """(points `(68,2)`, spread `(51,)`, eyes or None, scores or None), or None where no face is found; the
+        eyes: pupils `(2,2)`, how much each shows `(2,)` and how surely each eye is shut `(2,)` (`pupils.shut`);
+        the scores: MediaPipe's 52 against the person's rest (`ScoreLevels`, ARKit's order; NaN while it
+        learns). `timings` gets the stages' milliseconds."""
         self.prepare()
+        if self.mesh is not None:
+            return self._mesh(gray, timings, timestamp_ns)
         t = time.perf_counter()
         box = self.box.find(self.detector, gray)
         timings["detect"] = 1000 * (time.perf_counter() - t)
@@ -144,7 +168,21 @@ class Detection:
             t = time.perf_counter()
             found = (*self.pupils.find(gray, points), self.shut(gray, points))
             timings["pupils"] = 1000 * (time.perf_counter() - t)
-        return points, spread[17:], found
+        return points, spread[17:], found, None
+
+    def _mesh(self, gray: np.ndarray, timings: dict, timestamp_ns: int):
+        t = time.perf_counter()
+        seen = self.mesh.observe(gray, timestamp_ns)
+        timings["landmarks"] = 1000 * (time.perf_counter() - t)
+        if seen is None:
+            return None
+        mesh, raw = seen
+        points = np.vstack([np.full((17, 2), np.nan), self.mesh.map51 @ mesh])
+        scores = self.levels(np.array([raw.get(n, np.nan) for n in ARKIT_52]))
+        shut = np.nan_to_num(scores[list(BLINKS)])
+        # a pupil shows as the lid leaves it: wholly open below a third of a blink, hidden from two thirds
+        shown = np.clip(2.0 - 3.0 * shut, 0.0, 1.0)
+        return points, np.zeros(51), (mesh[list(IRISES)], shown, shut), scores
 
 
 class Tracker:
@@ -163,7 +201,7 @@ class Tracker:
         self.options = options
         self._look_eye = look_sides(model.names)
         self.detection = Detection(detector, pupils, options)
-        self.gaze = self.detection.pupils is not None
+        self.gaze = self.detection.gaze
         self.fit_weights, self.face_region = fit_weights, face_region
         self._use(model)
         self.calibration, self.background = calibration, background
@@ -245,7 +283,7 @@ class Tracker:
             return {**self.last, "frame": frame.index, "timings_ms": {"total": 0.0}}
         stale = self.last is not None and frame.timestamp_ns < self.last["timestamp_ns"]
         timings = {}
-        spread = pupils = seen = None
+        spread = pupils = seen = scores = None
         # while calibration collects the neutral face the eyes look ahead, not fitted: a pupil misread there (a
         # head turned far, a lid low) would bend the lids' landmark offsets it learns; what the finder saw
         # (`seen`) is kept for the calibration, which learns where it puts a pupil looking ahead. A blink there
@@ -254,14 +292,14 @@ class Tracker:
         if landmarks is None:
             if detected is None:
                 gray = cv2.cvtColor(frame.color, cv2.COLOR_RGB2GRAY) if gray is None else gray
-                found = self.detection(gray, timings)
+                found = self.detection(gray, timings, frame.timestamp_ns)
             else:
                 found, found_timings = detected
                 timings.update(found_timings)
                 start -= 1e-3 * sum(found_timings.values())  # its time (in another process) counts in the total
             if found is None:
                 return self._lost(frame, timings, start, stale)
-            points, spread, pupils = found
+            points, spread, pupils, scores = found
             seen = pupils
             if collecting and pupils is not None:  # the gaze held (no pupil shows), the image's word on shut eyes
                 pupils = (pupils[0], np.zeros_like(pupils[1]), pupils[2])  # heard: a blink in the first second
@@ -271,13 +309,14 @@ class Tracker:
         t = time.perf_counter()
         seconds = frame.timestamp_ns * 1e-9
         held = self._held_gaze(seconds)
+        heard = None if scores is None else model_scores(dict(zip(ARKIT_52, scores)), self.model.names)
         fit = self.fitter.fit(points[17:], frame.depth, frame.intrinsics, self.rotation, self.translation,
-                              self.weights, spread=spread, pupils=pupils, held=held)
+                              self.weights, spread=spread, pupils=pupils, held=held, scores=heard)
         timings["fit"] = 1000 * (time.perf_counter() - t)
         if fit.residual_px > self.options.max_residual_px and self.rotation is not None:
             # the warm start led astray (a sudden turn): fit again from the landmarks alone
             fit = self.fitter.fit(points[17:], frame.depth, frame.intrinsics, None, None, np.zeros(self.model.n_shapes),
-                                  spread=spread, pupils=pupils, held=held)
+                                  spread=spread, pupils=pupils, held=held, scores=heard)
         if fit.residual_px > self.options.max_residual_px:
             return self._lost(frame, timings, start, stale)
         if not stale:

@@ -19,12 +19,13 @@ def _calibration(args):
 
 
 def _tracker_options(args) -> dict:
-    """The Tracker's calibration and pupil finder as the flags give them (the finder as a spec: it may go to a
-    tracker process)."""
+    """The Tracker's calibration, landmark source and pupil finder as the flags give them (as specs: they may
+    go to a tracker process)."""
     pupils = data.gaze_model() if args.pupils == "net" else {"disc": "disc", "off": None}[args.pupils]
+    detector = data.face_landmarker_model() if args.landmarks == "mediapipe" else "dlib"
     from rgbd_retarget.tracking.calibration import checked_ipd
 
-    return {"calibration": _calibration(args), "pupils": pupils,
+    return {"calibration": _calibration(args), "pupils": pupils, "detector": detector,
             "ipd_m": None if args.ipd is None else checked_ipd(args.ipd / 1000)}
 
 

@@ -1,0 +1,143 @@
+"""MediaPipe's Face Landmarker (Google, Apache-2.0) as the landmark source: 478 points a frame (the irises
+among them) and ARKit's 52 blendshape scores, from one network run on the CPU.
+
+The fitter reads the source model's 51 landmarks (dlib 17-67, `keyshapes.landmarks`), so each is carried into
+MediaPipe's mesh once (`face_mesh_51.json`, made by `face_mesh_correspondence.py` from the synthetic performer,
+whose true landmarks are known): a fixed affine combination of a few of the 478. The points come out where the
+model's own landmarks are, on the model's own definition of a lid or a lip line, which dlib's are not (hence
+dlib's calibration offsets). The irises give the pupils; the scores, learnt against each person's own rest
+(`ScoreLevels`), say how shut each eye is and what the brows and lips do, where the points see little.
+
+It runs in VIDEO mode: after the first frame it follows the face from the last one's points instead of
+detecting it again (4 ms a frame at 400x300 here, the detector's run included when the face is lost).
+"""
+
+from __future__ import annotations
+
+import json
+import weakref
+from collections import deque
+from contextlib import contextmanager, nullcontext
+from pathlib import Path
+
+import numpy as np
+
+from rgbd_retarget.keyshapes.arkit import ARKIT_52, MERGED, ict_name
+from rgbd_retarget.keyshapes.errors import InputError
+
+CORRESPONDENCE = Path(__file__).with_name("face_mesh_51.json")
+IRISES = (473, 468)  # each iris's centre among the 478, eyes in the fitter's order (the image's right, its left)
+BLINKS = (ARKIT_52.index("eyeBlinkLeft"), ARKIT_52.index("eyeBlinkRight"))  # the same eyes' eyeBlink scores
+# the raw score that reads 1: MediaPipe's blinks peak at 0.7-0.75 on real faces (the others reach 0.9 and more)
+TOPS = {"eyeBlinkLeft": 0.65, "eyeBlinkRight": 0.65}
+SCORE_TOPS = np.array([TOPS.get(n, 1.0) for n in ARKIT_52])
+
+
+def correspondence(path: Path = CORRESPONDENCE) -> np.ndarray:
+    """The map `(51,478)` from MediaPipe's points to the model's 51 landmarks (rows sum to 1)."""
+    data = json.loads(Path(path).read_text())
+    m = np.zeros((51, 478))
+    for row, (idx, w) in enumerate(data["landmarks"]):
+        m[row, idx] = w
+    return m
+
+
+@contextmanager
+def quiet():
+    """Standard error closed at the descriptor: MediaPipe's native code logs a dozen INFO lines as it sets up
+    and tears down, through no switch the Python side can reach."""
+    import os
+    import sys
+
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
+def _close(landmarker) -> None:
+    with quiet():
+        landmarker.close()
+
+
+class FaceMesh:
+    """The Face Landmarker over a frame at a time (`observe`), following the face from frame to frame."""
+
+    def __init__(self, model_path, faces: int = 1):
+        from mediapipe.tasks.python import BaseOptions, vision
+
+        path = Path(model_path)
+        if not path.is_file():
+            raise InputError(f"{path}: no MediaPipe face landmarker model; run 'retarget data fetch' "
+                             "(or use --landmarks dlib)")
+        self._vision = vision
+        options = vision.FaceLandmarkerOptions(
+            base_options=BaseOptions(model_asset_path=str(path)), running_mode=vision.RunningMode.VIDEO,
+            num_faces=faces, output_face_blendshapes=True)
+        with quiet():
+            self._landmarker = vision.FaceLandmarker.create_from_options(options)
+        # closed before the interpreter tears its modules down (the landmarker's own __del__ then fails)
+        self.close = weakref.finalize(self, _close, self._landmarker)
+        self._last_ms = -1
+        self.map51 = correspondence() if CORRESPONDENCE.is_file() else None
+
+    def observe(self, image: np.ndarray, timestamp_ns: int):
+        """(points `(478,2)` pixels, scores `{ARKit name: score}`) of the biggest face in `image` (RGB or grey
+        `(h,w[,3])` uint8), or None. Timestamps must grow: a frame no later than the last is given the next
+        millisecond (the landmarker's own smoothing keys on them)."""
+        import mediapipe as mp
+
+        if image.ndim == 2:
+            image = np.repeat(image[..., None], 3, axis=2)
+        ms = max(int(timestamp_ns // 1_000_000), self._last_ms + 1)
+        frame = mp.Image(image_format=mp.ImageFormat.SRGB, data=np.ascontiguousarray(image))
+        with quiet() if self._last_ms < 0 else nullcontext():  # the first run logs its set-up
+            result = self._landmarker.detect_for_video(frame, ms)
+        self._last_ms = ms
+        if not result.face_landmarks:
+            return None
+        h, w = image.shape[:2]
+        meshes = [np.array([[p.x * w, p.y * h] for p in face]) for face in result.face_landmarks]
+        best = int(np.argmax([np.prod(np.ptp(m, axis=0)) for m in meshes]))
+        scores = {c.category_name: c.score for c in result.face_blendshapes[best]}
+        return meshes[best], scores
+
+
+def model_scores(scores: dict, names) -> np.ndarray:
+    """ARKit scores as the model's weights `(len(names),)`, NaN for a shape with no score (a merged ARKit shape
+    gives both its ICT halves its score)."""
+    by_ict = {}
+    for arkit in ARKIT_52:
+        if arkit in scores:
+            for name in MERGED.get(arkit, (ict_name(arkit),)):
+                by_ict[name] = scores[arkit]
+    return np.array([by_ict.get(n, np.nan) for n in names])
+
+
+class ScoreLevels:
+    """Each score against the person's own rest, learnt over the session: the `rest` percentile of a score over
+    the last `window` frames is where this face rests, and the span from it to `top` is 0 to 1. Nothing is said
+    until `settle` frames have come.
+
+    A face rests most of the time, but not at every shape: the median put a webcam smile held for two thirds
+    of its clip at rest (0.88 read 0.57); the 25th percentile keeps it, and still takes a rest that MediaPipe
+    reads high for this face (lp_d10's arched brows: browInnerUp 0.85 at rest) as rest. The 10th read open eyes
+    higher (cap12 0.11 against 0.06)."""
+
+    def __init__(self, top: np.ndarray, window: int = 900, settle: int = 15, rest: float = 25.0):
+        self.top = np.asarray(top, dtype=np.float64)
+        self.seen = deque(maxlen=window)
+        self.settle, self.rest = settle, rest
+
+    def __call__(self, raw: np.ndarray) -> np.ndarray:
+        self.seen.append(raw)
+        if len(self.seen) < self.settle:
+            return np.full_like(raw, np.nan)
+        rest = np.percentile(np.array(self.seen), self.rest, axis=0)
+        span = np.maximum(self.top - rest, 0.05)
+        return np.clip((raw - rest) / span, 0.0, 1.0)
