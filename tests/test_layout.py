@@ -94,3 +94,21 @@ def test_every_folder_says_what_it_holds_and_ships():
     packaged = {f"{NAME}." + ".".join(f.relative_to(ROOT).parts) for f in folders}
     assert set(setuptools["packages"]) == packaged
     assert setuptools["package-dir"] == {f"{NAME}.{top}": top for top in ("app", "keyshapes", "render", "tracking")}
+
+
+def test_the_environment_has_one_opencv_and_pip_check_finds_nothing_of_ours():
+    """mediapipe asks for opencv-contrib-python by name, so that is the project's one OpenCV: a headless build
+    beside it would be a second cv2 over the same files. `pip check` finds nothing amiss but depthai's own
+    packaging: its WHEEL file puts a blank line before its Tag lines, so pip reads no platform tag in it."""
+    import subprocess
+    import sys
+    from importlib.metadata import distributions
+
+    builds = sorted({d.metadata["Name"].lower() for d in distributions()
+                     if d.metadata["Name"] and d.metadata["Name"].lower().startswith("opencv")})
+    assert builds == ["opencv-contrib-python"], builds
+    check = subprocess.run([sys.executable, "-m", "pip", "check"], capture_output=True, text=True)
+    complaints = [line for line in check.stdout.splitlines()
+                  if line.strip() and "No broken requirements" not in line
+                  and not (line.startswith("depthai ") and line.endswith("is not supported on this platform"))]
+    assert not complaints, check.stdout

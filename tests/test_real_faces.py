@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rgbd_retarget.app.data import data_dir
+from rgbd_retarget.app.data import data_dir, face_landmarker_model
 from rgbd_retarget.tracking.calibration import CalibrationOptions
 from rgbd_retarget.tracking.capture.video import VideoFile
 from rgbd_retarget.tracking.tracker import Tracker
@@ -16,13 +16,16 @@ from rgbd_retarget.tracking.tracker import Tracker
 LABELS = json.loads((Path(__file__).with_name("labels") / "real.json").read_text())["clips"]
 
 
+@pytest.mark.parametrize("landmarks", ("mediapipe", "dlib"))
 @pytest.mark.parametrize("clip", sorted(LABELS))
-def test_real_faces_read_as_labelled(ict, clip):
+def test_real_faces_read_as_labelled(ict, clip, landmarks):
     """The webcam clip's man (cap12) has small, shadowed eyes whose white shows no brighter than his skin: read
-    against the image's fixed level they were shut all along (the larger eyeBlink 0.9 in 96 % of the frames)."""
+    against the image's fixed level they were shut all along (the larger eyeBlink 0.9 in 96 % of the frames).
+    With MediaPipe's points and scores a pucker is read too (dlib's read 0.12 and 0.00)."""
     labels = LABELS[clip]
     last = max(max(frames) for key, frames in labels.items())
-    tracker = Tracker(ict, calibration=CalibrationOptions())
+    tracker = Tracker(ict, calibration=CalibrationOptions(),
+                      detector=face_landmarker_model() if landmarks == "mediapipe" else "dlib")
     weights = {}
     for frame in VideoFile(data_dir() / "real" / clip):
         record = tracker.track(frame)
@@ -38,6 +41,12 @@ def test_real_faces_read_as_labelled(ict, clip):
         assert (read("eyes_shut", "eyeBlink_L", "eyeBlink_R") >= 0.5).all()
     if "smile" in labels:
         smiling = np.nanmedian(read("smile", "mouthSmile_L", "mouthSmile_R"))
-        assert smiling >= 0.5 and smiling >= np.nanmedian(read("no_smile", "mouthSmile_L", "mouthSmile_R")) + 0.15
+        # WolfgangLanger's frames without a smile are a crying face, its mouth stretched wide: MediaPipe's raw
+        # scores read it as more of a smile than her smile (0.85 against 0.80), and with them ours stand closer
+        margin = 0.1 if landmarks == "mediapipe" else 0.15
+        assert smiling >= 0.5 and smiling >= np.nanmedian(read("no_smile", "mouthSmile_L", "mouthSmile_R")) + margin
     if "jaw_open" in labels:
         assert np.nanmedian(read("jaw_open", "jawOpen")) >= np.nanmedian(read("mouth_closed", "jawOpen")) + 0.15
+    if "pucker" in labels and landmarks == "mediapipe":
+        puckered = np.nanmedian(read("pucker", "mouthPucker"))
+        assert puckered >= 0.5 and puckered >= np.nanmedian(read("no_pucker", "mouthPucker")) + 0.3
