@@ -124,7 +124,6 @@ class FitWeights:
     # MediaPipe's scores against the person's rest (`face_mesh.ScoreLevels`), where the tracker has them: each
     # scored shape is pulled toward its score with this strength (units of one residual; None: not heard)
     score_pull: float | None = 200.0
-    unscored: tuple = ()  # shapes whose scores are not heard
 
 
 @dataclass
@@ -419,8 +418,7 @@ class Fitter:
             pull[eye] = cfg.temporal_gaze * w_prev[eye] + hold * w_held[eye]
         if scores is not None and cfg.score_pull is not None:
             heard = np.asarray(scores, dtype=np.float64)[self.active]
-            heard = (np.isfinite(heard) & (self.gaze_eye < 0) & ~np.isin(np.asarray(self.model.names)[self.active],
-                                                                         cfg.unscored)), np.nan_to_num(heard)
+            heard = np.isfinite(heard) & (self.gaze_eye < 0), np.nan_to_num(heard)
             temporal[heard[0]] += cfg.score_pull
             pull[heard[0]] += cfg.score_pull * heard[1][heard[0]]
         w = w_prev.copy()
