@@ -211,7 +211,8 @@ def _tracker_flags(p) -> None:
                         "blendshape scores too (default), or dlib's 68 with --pupils")
     p.add_argument("--pupils", choices=("disc", "net", "off"), default="disc",
                    help="with --landmarks dlib, how the gaze's pupils are found: the darkest iris-sized disc in "
-                        "each eye (default), OpenSeeFace's pupil network from the data folder, or not at all")
+                        "each eye (default), OpenSeeFace's pupil network from the data folder, or not at all "
+                        "(off: no gaze, with MediaPipe too, whose irises are otherwise the pupils)")
     p.add_argument("--ipd", type=float, metavar="MM",
                    help="your interpupillary distance in mm (an optician's PD): sets the head's distance from a "
                         "webcam's colour alone (default: the adult mean, 63 mm)")

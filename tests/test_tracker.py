@@ -143,8 +143,15 @@ def frame_like(frame, **changes):
     return RGBDFrame(**fields)
 
 
-def test_no_face_is_lost_and_eases_to_neutral(ict, sequence):
-    tracker = Tracker(ict, face_region=FACE)
+def detector(landmarks: str):
+    from rgbd_retarget.app.data import face_landmarker_model
+
+    return face_landmarker_model() if landmarks == "mediapipe" else "dlib"
+
+
+@pytest.mark.parametrize("landmarks", ["dlib", "mediapipe"])
+def test_no_face_is_lost_and_eases_to_neutral(ict, sequence, landmarks):
+    tracker = Tracker(ict, face_region=FACE, detector=detector(landmarks))
     for frame, _ in sequence[:10]:
         tracker.track(frame)
     before = sum(tracker.last["weights"].values())
@@ -156,14 +163,15 @@ def test_no_face_is_lost_and_eases_to_neutral(ict, sequence):
     assert tracker.track(sequence[20][0])["status"] == "tracked"  # and it finds the face again
 
 
-def test_of_two_faces_the_nearer_is_tracked_and_held(ict, sequence):
+@pytest.mark.parametrize("landmarks", ["dlib", "mediapipe"])
+def test_of_two_faces_the_nearer_is_tracked_and_held(ict, sequence, landmarks):
     """The user, near (a big face, in dim light), and someone farther off whose smaller face dlib scores higher
     (1.45 against 1.28 here): the tracker takes the nearer and keeps it, colour only, over its confirmations."""
     from rgbd_retarget.tracking.capture.frames import Intrinsics
 
     k = Intrinsics.from_fov(1280, 480, 90.0)
     records = []
-    tracker = Tracker(ict, face_region=FACE, calibration=None)
+    tracker = Tracker(ict, face_region=FACE, calibration=None, detector=detector(landmarks))
     for frame, _ in sequence[:25]:
         canvas = np.full((480, 1280, 3), 110, np.uint8)
         canvas[:, :640] = (0.6 * frame.color + 0.4 * 110).astype(np.uint8)
@@ -171,7 +179,7 @@ def test_of_two_faces_the_nearer_is_tracked_and_held(ict, sequence):
         records.append(tracker.track(frame_like(frame, color=canvas, depth=np.zeros((480, 1280), np.float32),
                                                 intrinsics=k)))
     assert all(r["status"] == "tracked" for r in records)
-    assert all(np.max(np.asarray(r["landmarks2d"])[:, 0]) < 640 for r in records)  # on the near face, all along
+    assert all(max(p[0] for p in r["landmarks2d"] if p is not None) < 640 for r in records)  # the near face, always
 
 
 @pytest.mark.parametrize("depth", ["zeros", "nan", "holes"])

@@ -66,7 +66,10 @@ def _close(landmarker) -> None:
 
 
 class FaceMesh:
-    """The Face Landmarker over a frame at a time (`observe`), following the face from frame to frame."""
+    """The Face Landmarker over a frame at a time (`observe`), following the faces from frame to frame: up to
+    `faces` of them, the nearest (biggest) given. One: the landmarker's detector took the nearer of two faces in
+    `tests/test_tracker.py`, and with two asked for a one-face clip read otherwise and slower (ad hoc, one run:
+    cap12's blinks 0.90 -> 0.83, 7.1 -> 8.2 ms a frame; why, not looked into)."""
 
     def __init__(self, model_path, faces: int = 1):
         from mediapipe.tasks.python import BaseOptions, vision

@@ -121,12 +121,12 @@ class Detection:
     def __init__(self, detector=None, pupils="disc", options: TrackerOptions = TrackerOptions()):
         """`detector`: a `LandmarkDetector`, None or "dlib" (`Dlib68`), or the path of MediaPipe's Face
         Landmarker model (`face_mesh.FaceMesh`: its irises are the pupils, its scores the shut-eye cue and the
-        weights' further observation; `pupils` is then unused)."""
+        weights' further observation; `pupils` then only says whether there is gaze: None, none)."""
         self.detector, self.pupils = detector, pupil_finder(pupils)
         self.mesh = None
         if isinstance(detector, (str, Path)) and detector != "dlib":
+            self.mesh_path, self.irises = detector, self.pupils is not None  # pupils None: no gaze here either
             self.detector, self.pupils = None, None
-            self.mesh_path = detector
         elif detector == "dlib":
             self.detector = None
         self.shut = ShutCue()  # each eye's open level, the session's
@@ -135,7 +135,7 @@ class Detection:
     @property
     def gaze(self) -> bool:
         """Whether pupils come with the landmarks."""
-        return self.pupils is not None or hasattr(self, "mesh_path")
+        return self.pupils is not None or getattr(self, "irises", False)
 
     def prepare(self) -> None:
         """Load the detector now (most of a second), not on the first frame: a live session would drop the
