@@ -21,7 +21,8 @@ LABELS = json.loads((Path(__file__).with_name("labels") / "real.json").read_text
 def test_real_faces_read_as_labelled(ict, clip, landmarks):
     """The webcam clip's man (cap12) has small, shadowed eyes whose white shows no brighter than his skin: read
     against the image's fixed level they were shut all along (the larger eyeBlink 0.9 in 96 % of the frames).
-    With MediaPipe's points and scores a pucker is read too (dlib's read 0.12 and 0.00)."""
+    With MediaPipe's points and scores a pucker is read too (dlib's read 0.12 and 0.00), and lp_d3's raised brows
+    (dlib's 0.00)."""
     labels = LABELS[clip]
     last = max(max(frames) for key, frames in labels.items())
     tracker = Tracker(ict, calibration=CalibrationOptions(),
@@ -50,3 +51,6 @@ def test_real_faces_read_as_labelled(ict, clip, landmarks):
     if "pucker" in labels and landmarks == "mediapipe":
         puckered = np.nanmedian(read("pucker", "mouthPucker"))
         assert puckered >= 0.5 and puckered >= np.nanmedian(read("no_pucker", "mouthPucker")) + 0.3
+    if "brows_raised" in labels and landmarks == "mediapipe":  # against her own range (`face_mesh.ScoreLevels`)
+        brows = ("browInnerUp_L", "browInnerUp_R", "browOuterUp_L", "browOuterUp_R")
+        assert np.nanmedian(read("brows_raised", *brows)) >= 0.5 and np.nanmedian(read("brows_rest", *brows)) <= 0.15

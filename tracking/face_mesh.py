@@ -31,6 +31,14 @@ BLINKS = (ARKIT_52.index("eyeBlinkLeft"), ARKIT_52.index("eyeBlinkRight"))  # th
 # the raw score that reads 1: MediaPipe's blinks peak at 0.7-0.75 on real faces (the others reach 0.9 and more)
 TOPS = {"eyeBlinkLeft": 0.65, "eyeBlinkRight": 0.65}
 SCORE_TOPS = np.array([TOPS.get(n, 1.0) for n in ARKIT_52])
+# The smallest span a score's own range may have (below, a face that has not made the shape yet would read its
+# noise as the shape); the brows' alone is learnt: MediaPipe reads lp_d3's raised brows 0.18 against 0.04 at rest,
+# 0.06 against the top, 0.59 against her own range (ad hoc, one run each: a floor of 0.15 0.63, of 0.25 0.49; on
+# the synthetic performer, whose brows never pass 0.56, r(browOuterUp) 0.77-0.89 against 0.83-0.93 unlearnt, the
+# MAE 0.051-0.058 against 0.042-0.051). Learnt for every score (spans of at least 0.3-0.4) the blinks of the clip
+# with most shut frames peaked lower (WolfgangLanger 0.94 -> 0.75; ad hoc, bench_real's clips)
+FLOORS = {"browInnerUp": 0.2, "browOuterUpLeft": 0.2, "browOuterUpRight": 0.2}
+SCORE_FLOORS = np.array([FLOORS.get(n, np.inf) for n in ARKIT_52])
 
 
 def correspondence(path: Path = CORRESPONDENCE) -> np.ndarray:
@@ -123,24 +131,32 @@ def model_scores(scores: dict, names) -> np.ndarray:
 
 
 class ScoreLevels:
-    """Each score against the person's own rest, learnt over the session: the `rest` percentile of a score over
-    the last `window` frames is where this face rests, and the span from it to `top` is 0 to 1. Nothing is said
-    until `settle` frames have come.
+    """Each score against the person's own range, learnt over the session: the `rest` percentile of a score
+    over the last `window` frames is where this face rests, its `high` percentile how far this face goes, and
+    the span between them is 0 to 1, held between `floor` (a face that has not yet made the shape: its noise
+    must not read as the shape) and the span from rest to `top` (the raw score that reads 1 on anyone); an
+    infinite floor keeps the span at the latter, unlearnt. Until `settle` frames have come the first stands for
+    those not yet seen: the rest is that frame's until others say otherwise (a wink in the first half second
+    reads; with nothing said until then lp_d3's first wink read 0.29, now 0.61; a rest of 0 instead read the
+    template's half-shut eyes into cap12's first frames, 0.62).
 
     A face rests most of the time, but not at every shape: the median put a webcam smile held for two thirds
     of its clip at rest (0.88 read 0.57); the 25th percentile keeps it, and still takes a rest that MediaPipe
     reads high for this face (lp_d10's arched brows: browInnerUp 0.85 at rest) as rest. The 10th read open eyes
     higher (cap12 0.11 against 0.06)."""
 
-    def __init__(self, top: np.ndarray, window: int = 900, settle: int = 15, rest: float = 25.0):
-        self.top = np.asarray(top, dtype=np.float64)
+    def __init__(self, top: np.ndarray, floor: np.ndarray, window: int = 900, settle: int = 15,
+                 rest: float = 25.0, high: float = 99.0):
+        self.top, self.floor = np.asarray(top, dtype=np.float64), np.asarray(floor, dtype=np.float64)
         self.seen = deque(maxlen=window)
-        self.settle, self.rest = settle, rest
+        self.settle, self.rest, self.high = settle, rest, high
 
     def __call__(self, raw: np.ndarray) -> np.ndarray:
         self.seen.append(raw)
-        if len(self.seen) < self.settle:
-            return np.full_like(raw, np.nan)
-        rest = np.percentile(np.array(self.seen), self.rest, axis=0)
-        span = np.maximum(self.top - rest, 0.05)
+        seen = np.array(self.seen)
+        if len(seen) < self.settle:  # until then the first frame stands for the rest not yet seen
+            seen = np.vstack([seen, np.repeat(seen[:1], self.settle - len(seen), axis=0)])
+        rest, high = np.percentile(seen, [self.rest, self.high], axis=0)
+        most = np.maximum(self.top - rest, 0.05)
+        span = np.clip(high - rest, np.minimum(self.floor, most), most)
         return np.clip((raw - rest) / span, 0.0, 1.0)

@@ -29,7 +29,7 @@ from rgbd_retarget.tracking.capture.frames import RGBDFrame
 from .calibration import (CalibrationOptions, NeutralObservations, calibrated_model, fit_neutral, landmark_offsets,
                           mouth_offsets, pupil_offsets, scaled_to_ipd)
 from .detector import Dlib68
-from .face_mesh import BLINKS, IRISES, SCORE_TOPS, FaceMesh, ScoreLevels, model_scores
+from .face_mesh import BLINKS, IRISES, SCORE_FLOORS, SCORE_TOPS, FaceMesh, ScoreLevels, model_scores
 from .filters import OneEuro
 from .fitter import FitWeights, Fitter
 from .pupils import SEEN_WHOLE, ShutCue, pupil_finder
@@ -143,15 +143,14 @@ class Detection:
         if hasattr(self, "mesh_path"):
             if self.mesh is None:
                 self.mesh = FaceMesh(self.mesh_path)
-                self.levels = ScoreLevels(SCORE_TOPS)
+                self.levels = ScoreLevels(SCORE_TOPS, SCORE_FLOORS)
         elif self.detector is None:
             self.detector = Dlib68()
 
     def __call__(self, gray: np.ndarray, timings: dict, timestamp_ns: int = 0):
         """(points `(68,2)`, spread `(51,)`, eyes or None, scores or None), or None where no face is found; the
         eyes: pupils `(2,2)`, how much each shows `(2,)` and how surely each eye is shut `(2,)` (`pupils.shut`);
-        the scores: MediaPipe's 52 against the person's rest (`ScoreLevels`, ARKit's order; NaN while it
-        learns). `timings` gets the stages' milliseconds."""
+        the scores: MediaPipe's 52 against the person's own range (`ScoreLevels`, ARKit's order). `timings` gets the stages' milliseconds."""
         self.prepare()
         if self.mesh is not None:
             return self._mesh(gray, timings, timestamp_ns)
