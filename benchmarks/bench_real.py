@@ -2,11 +2,11 @@
 frames labelled by looking (`tests/labels/real.json`). Per clip: the larger eyeBlink on open-eye frames
 (median, p95, share above 0.5), on shut ones (median, how many read over 0.5), on winks the shut eye's and the
 open one's, the brows (the largest of browInnerUp and browOuterUp) raised and at rest, mouthSmile (the larger
-side) on smiling frames and on the others, jawOpen wide open and closed, mouthPucker pushed out and at rest, and the tracker's
-milliseconds a frame (median); and over every tracked frame, labelled or not, the larger eyeBlink's median and
-share above 0.5 (a clip without labels, named on the command line, gets that alone).
+side) on smiling frames and on the others, jawOpen wide open and closed, mouthPucker pushed out and at rest, and
+the tracker's milliseconds a frame (median); and over every tracked frame, labelled or not, the larger eyeBlink's
+median and share above 0.5 (a clip without labels, named on the command line, gets that alone).
 
-Three ways a clip, in one run: ours with MediaPipe's points (`--landmarks mediapipe`), ours with dlib's
+Three ways a clip, in one run: ours with MediaPipe's points and scores (`--landmarks mediapipe`), ours with dlib's
 (`--landmarks dlib`), and MediaPipe's raw ARKit scores (browInnerUp for both halves), what webcam VTuber tools
 drive avatars with.
 

@@ -1,6 +1,7 @@
 """Replay of a 640x480 recording through tracker and renderer, headless: frames tracked and shown a second of
 the recording, end-to-end latency and the stage that bounds it, and the video's length against the recording's.
-Played as `retarget replay` plays it (at its own timestamps like a camera, stale frames dropped), and every
+Played as `retarget replay` plays it (at its own timestamps like a camera, stale frames dropped; dlib's points, and
+MediaPipe's once, as the CLI's verbs find them), and every
 frame; with the meshes a CPU rasteriser gets by default (`--lod auto`: reduced on llvmpipe) beside the full
 meshes (the configuration before render/lod.py), and under a CPU load on every core (a machine about 2x
 slower). Each run prints the summary line `retarget replay` prints; then `retarget replay` itself runs the
@@ -28,6 +29,7 @@ from pathlib import Path
 from common import machine, median_time, private_cache, tracker_alone, tracker_stages
 
 private_cache()
+from rgbd_retarget.app.data import face_landmarker_model  # noqa: E402
 from rgbd_retarget.app.sessions.demo import demo_avatar  # noqa: E402
 from rgbd_retarget.app.sessions.outputs import VideoOutput  # noqa: E402
 from rgbd_retarget.app.sessions.session import Session, Views  # noqa: E402
@@ -137,6 +139,7 @@ def main():
     paced, whole = (lambda: open_replay(root / "rec")), (lambda: open_replay(root / "rec", every_frame=True))
     runs = [("paced, full", paced, False, "process", "side_by_side", "full", False),
             ("paced", paced, False, "process", "side_by_side", "auto", False),
+            ("paced, mediapipe", paced, False, "process", "side_by_side", "auto", False),
             ("every frame", whole, True, "process", "side_by_side", "auto", False),
             ("paced, thread", paced, False, "thread", "side_by_side", "auto", False),
             ("avatar, full", paced, False, "process", "avatar", "full", False),
@@ -151,7 +154,9 @@ def main():
     for label, frames, every, where, picture, lod, loaded in runs:
         src = frames()
         views = Views(ctx, source, rig, src.intrinsics, lod=lod)
-        tracker = TrackerProcess(source) if where == "process" else Tracker(source)
+        # the library's Tracker finds dlib's points unless told; the CLI's verbs, MediaPipe's
+        points = {"detector": face_landmarker_model()} if "mediapipe" in label else {}
+        tracker = TrackerProcess(source, **points) if where == "process" else Tracker(source)
         if where == "thread":
             tracker.prepare()  # as the process does before it says it is ready
         output = VideoOutput(root / "out.mp4", picture=picture)

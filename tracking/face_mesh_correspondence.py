@@ -6,8 +6,8 @@ webcam does) is run through the Face Landmarker; in every frame where it finds t
 landmarks are projected into the image (`evaluation.true_landmarks`). Each landmark takes the `k` points nearest
 it (median image distance over the frames) and the weights, summing to 1, that put their combination on it in
 the least-squares sense over all frames: a lid point follows the lids as MediaPipe sees them, turned and
-blinking. Run: `RETARGET_DATA=... python -m rgbd_retarget.tracking.face_mesh_correspondence` (a few minutes); it prints each
-landmark's residual.
+blinking. Run: `RETARGET_DATA=... python -m rgbd_retarget.tracking.face_mesh_correspondence` (a few minutes);
+it prints each landmark's residual.
 """
 
 from __future__ import annotations
@@ -80,7 +80,8 @@ def main() -> None:
     if cache.is_file():  # the collected frames kept from an earlier run (only to try other fits)
         meshes, truths = np.load(cache)["meshes"], np.load(cache)["truths"]
     else:
-        meshes, truths = collect(data / "models" / "mediapipe" / "face_landmarker.task", data / "source" / "ict-facekit")
+        meshes, truths = collect(data / "models" / "mediapipe" / "face_landmarker.task",
+                                 data / "source" / "ict-facekit")
         if cache.parent.is_dir():
             np.savez(cache, meshes=meshes, truths=truths)
     rows = fit(meshes, truths)

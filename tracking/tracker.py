@@ -123,7 +123,8 @@ class Detection:
         Landmarker model (`face_mesh.FaceMesh`: its irises are the pupils, its scores the shut-eye cue and the
         weights' further observation; `pupils` then only says whether there is gaze: None, none)."""
         self.detector, self.pupils = detector, pupil_finder(pupils)
-        self.mesh = None
+        self.mesh = self.mesh_path = None
+        self.irises = False
         if isinstance(detector, (str, Path)) and detector != "dlib":
             self.mesh_path, self.irises = detector, self.pupils is not None  # pupils None: no gaze here either
             self.detector, self.pupils = None, None
@@ -135,12 +136,12 @@ class Detection:
     @property
     def gaze(self) -> bool:
         """Whether pupils come with the landmarks."""
-        return self.pupils is not None or getattr(self, "irises", False)
+        return self.pupils is not None or self.irises
 
     def prepare(self) -> None:
         """Load the detector now (most of a second), not on the first frame: a live session would drop the
         frames that arrive meanwhile."""
-        if hasattr(self, "mesh_path"):
+        if self.mesh_path is not None:
             if self.mesh is None:
                 self.mesh = FaceMesh(self.mesh_path)
                 self.levels = ScoreLevels(SCORE_TOPS, SCORE_FLOORS)
@@ -150,7 +151,8 @@ class Detection:
     def __call__(self, gray: np.ndarray, timings: dict, timestamp_ns: int = 0):
         """(points `(68,2)`, spread `(51,)`, eyes or None, scores or None), or None where no face is found; the
         eyes: pupils `(2,2)`, how much each shows `(2,)` and how surely each eye is shut `(2,)` (`pupils.shut`);
-        the scores: MediaPipe's 52 against the person's own range (`ScoreLevels`, ARKit's order). `timings` gets the stages' milliseconds."""
+        the scores: MediaPipe's 52 against the person's own range (`ScoreLevels`, ARKit's order). `timings` gets
+        the stages' milliseconds."""
         self.prepare()
         if self.mesh is not None:
             return self._mesh(gray, timings, timestamp_ns)
