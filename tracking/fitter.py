@@ -122,8 +122,13 @@ class FitWeights:
     symmetry: float = 100.0
     asymmetry: float = 0.2
     # MediaPipe's scores against the person's rest (`face_mesh.ScoreLevels`), where the tracker has them: each
-    # scored shape is pulled toward its score with this strength (units of one residual; None: not heard)
+    # scored shape is pulled toward its score with this strength (units of one residual; None: not heard) but
+    # the `unheard`, whose scores cost more than they bought (ad hoc, the synthetic performer, four
+    # performances): the squints rise with smiles and blinks in MediaPipe's reading and took the blinks' place
+    # (unheard, real shut eyes 0.82-0.96 -> 0.85-0.99 and the weights' MAE 0.055 -> 0.051)
     score_pull: float | None = 200.0
+    unheard: tuple = ("eyeSquint_L", "eyeSquint_R", "cheekSquint_L", "cheekSquint_R", "mouthUpperUp_L",
+                      "mouthUpperUp_R")
 
 
 @dataclass
@@ -217,6 +222,7 @@ class Fitter:
         self.k = len(self.active)
         names = np.asarray(model.names)[self.active]
         self.temporal = np.where(np.isin(names, weights.fast), weights.temporal_fast, weights.temporal)
+        self.unheard = np.isin(names, weights.unheard)
         self.gaze_eye = sides[self.active]  # which eye each fitted shape turns (0 left, 1 right, -1 neither)
         self.sparsity = np.where(self.gaze_eye >= 0, weights.sparsity_gaze, weights.sparsity)
         # the eyes' pairs of shapes that turn them the same way: up with up, the left eye out with the right in
@@ -418,7 +424,7 @@ class Fitter:
             pull[eye] = cfg.temporal_gaze * w_prev[eye] + hold * w_held[eye]
         if scores is not None and cfg.score_pull is not None:
             heard = np.asarray(scores, dtype=np.float64)[self.active]
-            heard = np.isfinite(heard) & (self.gaze_eye < 0), np.nan_to_num(heard)
+            heard = np.isfinite(heard) & (self.gaze_eye < 0) & ~self.unheard, np.nan_to_num(heard)
             temporal[heard[0]] += cfg.score_pull
             pull[heard[0]] += cfg.score_pull * heard[1][heard[0]]
         w = w_prev.copy()
