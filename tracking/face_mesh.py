@@ -3,9 +3,9 @@ among them) and ARKit's 52 blendshape scores, from one network run on the CPU.
 
 The fitter reads the source model's 51 landmarks (dlib 17-67, `keyshapes.landmarks`), so each is carried into
 MediaPipe's mesh once (`face_mesh_51.json`, made by `face_mesh_correspondence.py` from the synthetic performer,
-whose true landmarks are known): a fixed affine combination of a few of the 478. The points come out where the
+whose true landmarks are known): a fixed convex combination of a few of the 478. The points come out where the
 model's own landmarks are, on the model's own definition of a lid or a lip line, which dlib's are not (hence
-dlib's calibration offsets). The irises give the pupils; the scores, learnt against each person's own rest
+dlib's calibration offsets). The irises give the pupils; the scores, read against each person's own range
 (`ScoreLevels`), say how shut each eye is and what the brows and lips do, where the points see little.
 
 It runs in VIDEO mode: after the first frame it follows the face from the last one's points instead of
@@ -86,7 +86,6 @@ class FaceMesh:
         if not path.is_file():
             raise InputError(f"{path}: no MediaPipe face landmarker model; run 'retarget data fetch' "
                              "(or use --landmarks dlib)")
-        self._vision = vision
         options = vision.FaceLandmarkerOptions(
             base_options=BaseOptions(model_asset_path=str(path)), running_mode=vision.RunningMode.VIDEO,
             num_faces=faces, output_face_blendshapes=True)
@@ -95,6 +94,7 @@ class FaceMesh:
         # closed before the interpreter tears its modules down (the landmarker's own __del__ then fails)
         self.close = weakref.finalize(self, _close, self._landmarker)
         self._last_ms = -1
+        # None only while `face_mesh_correspondence` makes the file, from this class's points
         self.map51 = correspondence() if CORRESPONDENCE.is_file() else None
 
     def observe(self, image: np.ndarray, timestamp_ns: int):
