@@ -54,3 +54,28 @@ def test_real_faces_read_as_labelled(ict, clip, landmarks):
     if "brows_raised" in labels and landmarks == "mediapipe":  # against her own range (`face_mesh.ScoreLevels`)
         brows = ("browInnerUp_L", "browInnerUp_R", "browOuterUp_L", "browOuterUp_R")
         assert np.nanmedian(read("brows_raised", *brows)) >= 0.5 and np.nanmedian(read("brows_rest", *brows)) <= 0.15
+
+
+def test_a_near_face_stays_tracked(ict):
+    """A face twice as near (lp_d18's frames at twice their size): the fit's pixel error doubles with it
+    (MediaPipe's points: 6.3 px median at a 100 px eye span), and the tracker takes the face as lost only where
+    the error is large for the face's size, not at a fixed 8 px (at which most of these frames were lost)."""
+    import cv2
+
+    from rgbd_retarget.tracking.capture.frames import RGBDFrame
+    from rgbd_retarget.tracking.tracker import TrackerOptions
+
+    frames = []
+    for frame in VideoFile(data_dir() / "real" / "lp_d18.mp4"):
+        k = frame.intrinsics
+        big = cv2.resize(frame.color, None, fx=2, fy=2, interpolation=cv2.INTER_LINEAR)
+        twice = type(k)(2 * k.fx, 2 * k.fy, 2 * k.cx + 0.5, 2 * k.cy + 0.5, 2 * k.width, 2 * k.height)
+        frames.append(RGBDFrame(big, np.zeros(big.shape[:2], np.float32), twice, frame.timestamp_ns, frame.index))
+        if frame.index == 89:
+            break
+    tracked = {}
+    for span in (TrackerOptions().max_residual_span, 0.0):
+        tracker = Tracker(ict, calibration=CalibrationOptions(), detector=face_landmarker_model(),
+                          options=TrackerOptions(max_residual_span=span))
+        tracked[span] = sum(tracker.track(f)["status"] == "tracked" for f in frames)
+    assert tracked[TrackerOptions().max_residual_span] == len(frames) and tracked[0.0] < 0.5 * len(frames), tracked

@@ -44,7 +44,11 @@ class TrackerOptions:
     pose_min_cutoff: float = 10.0
     pose_beta: float = 20.0
     lost_decay: float = 0.8        # weights multiply by this each frame without a face
-    max_residual_px: float = 8.0   # a worse fit means the landmarks drifted: detect again
+    # a worse fit than this means the landmarks drifted: detect again. In pixels, or in eye spans (outer corner
+    # to outer corner in the image), whichever allows more: a near face's fit errs by more pixels (MediaPipe's
+    # points on a 100 px eye span, lp_d18: 6.3 px median, 8.0 at most; at 8 px alone a face twice as near was lost)
+    max_residual_px: float = 8.0
+    max_residual_span: float = 0.12
     confirm_every: int = 10        # while tracking, confirm the face with the detector every this many frames (0: never)
     box_memory: int = 30           # the face box is the mean of up to this many detections' places
     # an eye whose pupil hides (a blink) holds the gaze it had when its pupil last showed whole, for up to this
@@ -314,11 +318,13 @@ class Tracker:
         fit = self.fitter.fit(points[17:], frame.depth, frame.intrinsics, self.rotation, self.translation,
                               self.weights, spread=spread, pupils=pupils, held=held, scores=heard)
         timings["fit"] = 1000 * (time.perf_counter() - t)
-        if fit.residual_px > self.options.max_residual_px and self.rotation is not None:
+        worst = max(self.options.max_residual_px,
+                    self.options.max_residual_span * float(np.linalg.norm(points[45] - points[36])))
+        if fit.residual_px > worst and self.rotation is not None:
             # the warm start led astray (a sudden turn): fit again from the landmarks alone
             fit = self.fitter.fit(points[17:], frame.depth, frame.intrinsics, None, None, np.zeros(self.model.n_shapes),
                                   spread=spread, pupils=pupils, held=held, scores=heard)
-        if fit.residual_px > self.options.max_residual_px:
+        if fit.residual_px > worst:
             return self._lost(frame, timings, start, stale)
         if not stale:
             self._saw_pupils(pupils, fit.weights, seconds)
