@@ -207,12 +207,11 @@ def _tracker_flags(p) -> None:
     p.add_argument("--calibrate-seconds", type=float, default=1.0, metavar="S",
                    help="seconds of neutral face at the start that calibration learns from (default 1)")
     p.add_argument("--landmarks", choices=("mediapipe", "dlib"), default="mediapipe",
-                   help="the face's points: MediaPipe's Face Landmarker from the data folder, its irises and "
-                        "blendshape scores too (default), or dlib's 68 with --pupils")
+                   help="the face's points: MediaPipe's Face Landmarker from the data folder, its blendshape "
+                        "scores too (default), or dlib's 68")
     p.add_argument("--pupils", choices=("disc", "net", "off"), default="disc",
-                   help="with --landmarks dlib, how the gaze's pupils are found: the darkest iris-sized disc in "
-                        "each eye (default), OpenSeeFace's pupil network from the data folder, or not at all "
-                        "(off: no gaze, with MediaPipe too, whose irises are otherwise the pupils)")
+                   help="how the gaze's pupils are found: the darkest iris-sized disc in each eye (default), "
+                        "OpenSeeFace's pupil network from the data folder, or not at all (no gaze)")
     p.add_argument("--ipd", type=float, metavar="MM",
                    help="your interpupillary distance in mm (an optician's PD): sets the head's distance from a "
                         "webcam's colour alone (default: the adult mean, 63 mm)")

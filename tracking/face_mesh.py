@@ -5,8 +5,10 @@ The fitter reads the source model's 51 landmarks (dlib 17-67, `keyshapes.landmar
 MediaPipe's mesh once (`face_mesh_51.json`, made by `face_mesh_correspondence.py` from the synthetic performer,
 whose true landmarks are known): a fixed convex combination of a few of the 478. The points come out where the
 model's own landmarks are, on the model's own definition of a lid or a lip line, which dlib's are not (hence
-dlib's calibration offsets). The irises give the pupils; the scores, read against each person's own range
-(`ScoreLevels`), say how shut each eye is and what the brows and lips do, where the points see little.
+dlib's calibration offsets). The scores, read against each person's own range (`ScoreLevels`), say how shut
+each eye is and what the brows and lips do, where the points see little. The pupils are found in the image
+between the mapped eye points, as with dlib's (`pupils.py`): MediaPipe's own iris centres read the synthetic
+performer's gaze 10-12° off (the disc finder between its points: 3.2-3.4°; ad hoc, performances 5 and 9).
 
 It runs in VIDEO mode: after the first frame it follows the face from the last one's points instead of
 detecting it again (4 ms a frame at 400x300 here, the detector's run included when the face is lost).
@@ -26,8 +28,8 @@ from rgbd_retarget.keyshapes.arkit import ARKIT_52, MERGED, ict_name
 from rgbd_retarget.keyshapes.errors import InputError
 
 CORRESPONDENCE = Path(__file__).with_name("face_mesh_51.json")
-IRISES = (473, 468)  # each iris's centre among the 478, eyes in the fitter's order (the image's right, its left)
-BLINKS = (ARKIT_52.index("eyeBlinkLeft"), ARKIT_52.index("eyeBlinkRight"))  # the same eyes' eyeBlink scores
+# each eye's eyeBlink score, eyes in the fitter's order (the subject's left, the image's right, first)
+BLINKS = (ARKIT_52.index("eyeBlinkLeft"), ARKIT_52.index("eyeBlinkRight"))
 # the raw score that reads 1: MediaPipe's blinks peak at 0.7-0.75 on real faces (the others reach 0.9 and more)
 TOPS = {"eyeBlinkLeft": 0.65, "eyeBlinkRight": 0.65}
 SCORE_TOPS = np.array([TOPS.get(n, 1.0) for n in ARKIT_52])

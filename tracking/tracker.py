@@ -29,7 +29,7 @@ from rgbd_retarget.tracking.capture.frames import RGBDFrame
 from .calibration import (CalibrationOptions, NeutralObservations, calibrated_model, fit_neutral, landmark_offsets,
                           mouth_offsets, pupil_offsets, scaled_to_ipd)
 from .detector import Dlib68
-from .face_mesh import BLINKS, IRISES, SCORE_FLOORS, SCORE_TOPS, FaceMesh, ScoreLevels, model_scores
+from .face_mesh import BLINKS, SCORE_FLOORS, SCORE_TOPS, FaceMesh, ScoreLevels, model_scores
 from .filters import OneEuro
 from .fitter import FitWeights, Fitter
 from .pupils import SEEN_WHOLE, ShutCue, pupil_finder
@@ -124,14 +124,12 @@ class Detection:
 
     def __init__(self, detector=None, pupils="disc", options: TrackerOptions = TrackerOptions()):
         """`detector`: a `LandmarkDetector`, None or "dlib" (`Dlib68`), or the path of MediaPipe's Face
-        Landmarker model (`face_mesh.FaceMesh`: its irises are the pupils, its scores the shut-eye cue and the
-        weights' further observation; `pupils` then only says whether there is gaze: None, none)."""
+        Landmarker model (`face_mesh.FaceMesh`: its points mapped onto the model's 51, its scores the shut-eye
+        cue and the weights' further observation). `pupils` finds the pupils between either's eye points."""
         self.detector, self.pupils = detector, pupil_finder(pupils)
         self.mesh = self.mesh_path = None
-        self.irises = False
         if isinstance(detector, (str, Path)) and detector != "dlib":
-            self.mesh_path, self.irises = detector, self.pupils is not None  # pupils None: no gaze here either
-            self.detector, self.pupils = None, None
+            self.mesh_path, self.detector = detector, None
         elif detector == "dlib":
             self.detector = None
         self.shut = ShutCue()  # each eye's open level, the session's
@@ -140,7 +138,7 @@ class Detection:
     @property
     def gaze(self) -> bool:
         """Whether pupils come with the landmarks."""
-        return self.pupils is not None or self.irises
+        return self.pupils is not None
 
     def prepare(self) -> None:
         """Load the detector now (most of a second), not on the first frame: a live session would drop the
@@ -185,9 +183,12 @@ class Detection:
         points = np.vstack([np.full((17, 2), np.nan), self.mesh.map51 @ mesh])
         scores = self.levels(np.array([raw.get(n, np.nan) for n in ARKIT_52]))
         shut = np.nan_to_num(scores[list(BLINKS)])
-        # a pupil shows as the lid leaves it: wholly open below a third of a blink, hidden from two thirds
-        shown = np.clip(2.0 - 3.0 * shut, 0.0, 1.0)
-        return points, np.zeros(51), (mesh[list(IRISES)], shown, shut), scores
+        eyes = None
+        if self.pupils is not None:
+            t = time.perf_counter()
+            eyes = (*self.pupils.find(gray, points), shut)
+            timings["pupils"] = 1000 * (time.perf_counter() - t)
+        return points, np.zeros(51), eyes, scores
 
 
 class Tracker:
