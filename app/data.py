@@ -44,22 +44,23 @@ def ict_dir() -> Path:
     return path
 
 
+def _model(relative: str, what: str, instead: str) -> Path:
+    """A model file in the data folder, or a clear error naming `what` it is and the flag that does `instead`."""
+    path = data_dir() / "models" / relative
+    if not path.is_file():
+        raise InputError(f"no {what} at {path}; set RETARGET_DATA to the sample-data folder or run "
+                         f"'retarget data fetch' (or use {instead})")
+    return path
+
+
 def gaze_model() -> Path:
     """OpenSeeFace's pupil network (BSD-2-Clause), or a clear error saying how to get it."""
-    path = data_dir() / "models" / "openseeface" / "mnv3_gaze32_split_opt.onnx"
-    if not path.is_file():
-        raise InputError(f"no pupil network at {path}; set RETARGET_DATA to the sample-data folder or run "
-                         "'retarget data fetch' (or use --pupils disc)")
-    return path
+    return _model("openseeface/mnv3_gaze32_split_opt.onnx", "pupil network", "--pupils disc")
 
 
 def face_landmarker_model() -> Path:
     """MediaPipe's Face Landmarker (Apache-2.0), or a clear error saying how to get it."""
-    path = data_dir() / "models" / "mediapipe" / "face_landmarker.task"
-    if not path.is_file():
-        raise InputError(f"no MediaPipe face landmarker at {path}; set RETARGET_DATA to the sample-data folder or "
-                         "run 'retarget data fetch' (or use --landmarks dlib)")
-    return path
+    return _model("mediapipe/face_landmarker.task", "MediaPipe face landmarker", "--landmarks dlib")
 
 
 def avatar_path(name: str) -> Path:

@@ -27,7 +27,7 @@ from rgbd_retarget.app.data import data_dir, face_landmarker_model, ict_dir  # n
 from rgbd_retarget.keyshapes.source.ict import load_ict  # noqa: E402
 from rgbd_retarget.tracking.calibration import CalibrationOptions  # noqa: E402
 from rgbd_retarget.tracking.capture.video import VideoFile  # noqa: E402
-from rgbd_retarget.tracking.face_mesh import FaceMesh, model_scores  # noqa: E402
+from rgbd_retarget.tracking.face_mesh import FaceMesh, arkit_columns, model_scores  # noqa: E402
 from rgbd_retarget.tracking.tracker import Tracker  # noqa: E402
 
 WAYS = ("ours, mediapipe", "ours, dlib", "MediaPipe raw")
@@ -38,7 +38,7 @@ LABELS = json.loads((Path(__file__).resolve().parents[1] / "tests" / "labels" / 
 def track(model, clip: str, way: str):
     """Every frame's weights (None where not tracked) and milliseconds a frame."""
     if way == "MediaPipe raw":
-        mesh = FaceMesh(face_landmarker_model())
+        mesh, columns = FaceMesh(face_landmarker_model()), arkit_columns(model.names)
     else:
         tracker = Tracker(model, calibration=CalibrationOptions(),
                           detector=face_landmarker_model() if way == "ours, mediapipe" else "dlib")
@@ -47,7 +47,7 @@ def track(model, clip: str, way: str):
         t = time.perf_counter()
         if way == "MediaPipe raw":
             seen = mesh.observe(frame.color, frame.timestamp_ns)
-            w = None if seen is None else dict(zip(model.names, np.nan_to_num(model_scores(seen[1], model.names))))
+            w = None if seen is None else dict(zip(model.names, np.nan_to_num(model_scores(seen[1], columns))))
         else:
             record = tracker.track(frame)
             w = record["weights"] if record["status"] == "tracked" else None

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from rgbd_retarget.tracking.face_mesh import CORRESPONDENCE, ScoreLevels, correspondence, model_scores
+from rgbd_retarget.tracking.face_mesh import CORRESPONDENCE, ScoreLevels, arkit_columns, correspondence, model_scores
 from rgbd_retarget.tracking.face_mesh_correspondence import IRIS_FIRST, fit
 
 
@@ -76,7 +76,7 @@ def test_a_range_learnt_reads_a_small_raise_full_and_still_noise_low():
 
 def test_ict_names_take_arkit_scores_and_merged_ones_give_both_halves():
     names = ["browInnerUp_L", "browInnerUp_R", "eyeBlink_L", "jawLeft", "cheekRaiser_L"]
-    got = model_scores({"browInnerUp": 0.4, "eyeBlinkLeft": 0.7, "jawLeft": 0.1}, names)
+    got = model_scores({"browInnerUp": 0.4, "eyeBlinkLeft": 0.7, "jawLeft": 0.1}, arkit_columns(names))
     assert got[:4].tolist() == [0.4, 0.4, 0.7, 0.1] and np.isnan(got[4])
 
 

@@ -18,10 +18,10 @@ from __future__ import annotations
 
 import json
 import weakref
-from collections import deque
 from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from rgbd_retarget.keyshapes.arkit import ARKIT_52, MERGED, ict_name
@@ -106,7 +106,7 @@ class FaceMesh:
         import mediapipe as mp
 
         if image.ndim == 2:
-            image = np.repeat(image[..., None], 3, axis=2)
+            image = cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
         ms = max(int(timestamp_ns // 1_000_000), self._last_ms + 1)
         frame = mp.Image(image_format=mp.ImageFormat.SRGB, data=np.ascontiguousarray(image))
         with quiet() if self._last_ms < 0 else nullcontext():  # the first run logs its set-up
@@ -121,15 +121,19 @@ class FaceMesh:
         return meshes[best], scores
 
 
-def model_scores(scores: dict, names) -> np.ndarray:
-    """ARKit scores as the model's weights `(len(names),)`, NaN for a shape with no score (a merged ARKit shape
-    gives both its ICT halves its score)."""
-    by_ict = {}
-    for arkit in ARKIT_52:
-        if arkit in scores:
-            for name in MERGED.get(arkit, (ict_name(arkit),)):
-                by_ict[name] = scores[arkit]
-    return np.array([by_ict.get(n, np.nan) for n in names])
+def arkit_columns(names) -> np.ndarray:
+    """For each of the model's shape `names`, the index of its ARKit score in `ARKIT_52` `(len(names),)`, -1 where
+    it has none (a merged ARKit shape gives both its ICT halves its score)."""
+    by_ict = {name: k for k, arkit in enumerate(ARKIT_52) for name in MERGED.get(arkit, (ict_name(arkit),))}
+    return np.array([by_ict.get(n, -1) for n in names])
+
+
+def model_scores(scores, columns: np.ndarray) -> np.ndarray:
+    """Scores in `ARKIT_52`'s order `(52,)` (or a dict by ARKit name) as the model's weights, by `arkit_columns`;
+    NaN for a shape with no score."""
+    if isinstance(scores, dict):
+        scores = np.array([scores.get(n, np.nan) for n in ARKIT_52])
+    return np.where(columns >= 0, np.asarray(scores, dtype=np.float64)[columns], np.nan)
 
 
 class ScoreLevels:
@@ -150,14 +154,16 @@ class ScoreLevels:
     def __init__(self, top: np.ndarray, floor: np.ndarray, window: int = 900, settle: int = 15,
                  rest: float = 25.0, high: float = 99.0):
         self.top, self.floor = np.asarray(top, dtype=np.float64), np.asarray(floor, dtype=np.float64)
-        self.seen = deque(maxlen=window)
+        self.seen = np.zeros((window, len(self.top)))  # a ring: the last `window` frames' scores, in any order
+        self.count = 0
         self.settle, self.rest, self.high = settle, rest, high
 
     def __call__(self, raw: np.ndarray) -> np.ndarray:
-        self.seen.append(raw)
-        seen = np.array(self.seen)
-        if len(seen) < self.settle:  # until then the first frame stands for the rest not yet seen
-            seen = np.vstack([seen, np.repeat(seen[:1], self.settle - len(seen), axis=0)])
+        if self.count == 0:  # until `settle` have come the first frame stands for the rest not yet seen
+            self.seen[: self.settle] = raw
+        self.seen[self.count % len(self.seen)] = raw
+        self.count += 1
+        seen = self.seen[: max(min(self.count, len(self.seen)), self.settle)]
         rest, high = np.percentile(seen, [self.rest, self.high], axis=0)
         most = np.maximum(self.top - rest, 0.05)
         span = np.clip(high - rest, np.minimum(self.floor, most), most)

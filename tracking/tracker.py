@@ -29,7 +29,7 @@ from rgbd_retarget.tracking.capture.frames import RGBDFrame
 from .calibration import (CalibrationOptions, NeutralObservations, calibrated_model, fit_neutral, landmark_offsets,
                           mouth_offsets, pupil_offsets, scaled_to_ipd)
 from .detector import Dlib68
-from .face_mesh import BLINKS, SCORE_FLOORS, SCORE_TOPS, FaceMesh, ScoreLevels, model_scores
+from .face_mesh import BLINKS, SCORE_FLOORS, SCORE_TOPS, FaceMesh, ScoreLevels, arkit_columns, model_scores
 from .filters import OneEuro
 from .fitter import FitWeights, Fitter
 from .pupils import SEEN_WHOLE, ShutCue, pupil_finder
@@ -233,6 +233,7 @@ class Tracker:
     def _use(self, model: BlendshapeModel, landmark_offsets: np.ndarray | None = None,
              pupil_offsets: np.ndarray | None = None) -> None:
         self.model = model
+        self._scored = arkit_columns(model.names)  # each shape's MediaPipe score, where it has one
         self.fitter = Fitter(model, self.fit_weights, face_region=self.face_region, landmark_offsets=landmark_offsets,
                              gaze=self.gaze, pupil_offsets=pupil_offsets)
         self.eyes = self.fitter.eyes or Eyes.of(model)  # gaze is reported even where it is not fitted
@@ -315,7 +316,7 @@ class Tracker:
         t = time.perf_counter()
         seconds = frame.timestamp_ns * 1e-9
         held = self._held_gaze(seconds)
-        heard = None if scores is None else model_scores(dict(zip(ARKIT_52, scores)), self.model.names)
+        heard = None if scores is None else model_scores(scores, self._scored)
         fit = self.fitter.fit(points[17:], frame.depth, frame.intrinsics, self.rotation, self.translation,
                               self.weights, spread=spread, pupils=pupils, held=held, scores=heard)
         timings["fit"] = 1000 * (time.perf_counter() - t)
