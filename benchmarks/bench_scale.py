@@ -6,8 +6,8 @@ that person's own expressions (exact: subdivision is linear). Per level:
   (median of `--repeats`), its peak memory (the process's resident high-water mark, as `/usr/bin/time` shows it;
   the helper it forks shares most of its pages), the pipeline's laps from its report, the files' read and write,
   and the rig's mean relative error against the truth;
-- beside it, in a process of its own, the pipeline with the proxy decimated by open3d alone (the one-stage proxy
-  of issue 33) and, where it fits (up to 200k vertices), the full-resolution solve;
+- beside it, in a process of its own, the pipeline with the face decimated by open3d whole, in one slab (the proxy
+  before `slabs.py`) and, where it fits (up to 200k vertices), the full-resolution solve;
 - `retarget info` on the OBJ (median of `--repeats`) and what loading it costs step by step (trimesh's parse, the
   face-index check, the clean-up report; median of 3 in this process).
 
@@ -82,18 +82,18 @@ def error(rig_deltas, truth) -> float:
 
 
 def in_process(folder: Path, level: int, proxy: bool) -> dict:
-    """The pipeline alone in a child process, the proxy decimated by open3d alone (`proxy.NEAR` infinite) or no proxy:
+    """The pipeline alone in a child process, the face decimated by open3d whole (one slab) or no proxy:
     seconds, laps, the run's own peak (from its start) and error."""
     script = f"""
 import json, sys, time
 import numpy as np
 from rgbd_retarget.keyshapes.files.model_io import load_model
 from rgbd_retarget.keyshapes.landmarks import load_landmarks
-from rgbd_retarget.keyshapes.method import proxy
+from rgbd_retarget.keyshapes.method import slabs
 from rgbd_retarget.keyshapes.method.pipeline import Options, Source, generate
 from rgbd_retarget.keyshapes.source.ict import load_ict
 from rgbd_retarget.app.data import ict_dir
-proxy.NEAR = float("inf")  # every vertex near the face: open3d decimates the whole skin, as before issue 48
+slabs.slab_count = lambda faces, cores: 1  # one slab: open3d decimates the face whole, as before its slabs
 source = Source(load_ict(ict_dir())).prepare()
 avatar = load_model({str(folder / f"level{level}.obj")!r})
 avatar.landmarks = load_landmarks({str(folder / f"level{level}.json")!r}, avatar.faces, avatar.n_vertices)
@@ -200,7 +200,7 @@ def main() -> None:
                 if proxy and n <= 40_000 or not proxy and n > FULL_UP_TO:
                     continue
                 r = in_process(folder, level, proxy)
-                way = "proxy by open3d alone" if proxy else "full resolution"
+                way = "the face by open3d whole" if proxy else "full resolution"
                 if "failed" in r:
                     print(f"{n:>8} vertices, {way}: {r['failed']}")
                     continue

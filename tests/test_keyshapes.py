@@ -377,6 +377,72 @@ def test_the_far_skin_is_decimated_first_and_meets_the_face_where_it_did(ict):
     assert after["components"] == before["components"]
 
 
+def _strip(outer_x: float, seam_x: float, ys: list[float]) -> tuple[np.ndarray, np.ndarray]:
+    """A flat piece between an outer side (two corners) and a seam at x = `seam_x` with vertices at `ys`,
+    triangulated as a fan, counter-clockwise seen from +z."""
+    seam = [(seam_x, y, 0.0) for y in ys]
+    v = np.array([(outer_x, 0.0, 0.0), (outer_x, 1.0, 0.0)] + seam)
+    k = len(ys)
+    if outer_x < seam_x:  # left of the seam: a fan from (outer, 0) through the seam up to (outer, 1)
+        f = [(0, 2 + j, 3 + j) for j in range(k - 1)] + [(0, 1 + k, 1)]
+    else:
+        f = [(0, 3 + j, 2 + j) for j in range(k - 1)] + [(0, 1, 1 + k)]
+    return v, np.array(f)
+
+
+def test_two_slabs_with_different_seam_vertices_are_stitched_edge_to_edge():
+    """Each side of a cut lacks one vertex the other has (as open3d's collapses leave them): each side's seam edge
+    is split where the other has a vertex, the shared ones are welded, and the two pieces make one square with
+    no crack: its only border is the square's, every face still faces +z."""
+    from rgbd_retarget.keyshapes.files.mesh_io import cleanup_report
+    from rgbd_retarget.keyshapes.method.gradients import boundary_edges, face_normals
+    from rgbd_retarget.keyshapes.method.slabs import stitch
+
+    left, right = _strip(0.0, 0.5, [0, 0.5, 0.75, 1]), _strip(1.0, 0.5, [0, 0.25, 0.5, 1])
+    cut = np.array([(0.5, y, 0.0) for y in (0, 0.25, 0.5, 0.75, 1)])
+    v, f = stitch([left, right], [(cut, (0, 1))])
+    assert len(v) == 2 + 2 + 5  # the square's corners and the five seam vertices, each once
+    border, _ = boundary_edges(f)
+    assert np.linalg.norm(v[border[:, 0]] - v[border[:, 1]], axis=1).sum() == pytest.approx(4.0)
+    assert np.isclose(face_normals(v, f)[:, 2], 1).all()
+    report = cleanup_report(v, f)
+    assert report["non_manifold_edges"] == 0 and report["components"] == 1 and report["degenerate_faces"] == 0
+
+
+def test_a_face_decimated_in_slabs_is_one_surface_like_the_whole_ones(ict, monkeypatch):
+    """The ICT skin to a quarter of its faces in four slabs (`SLAB_FACES` lowered for the test) on one core and on
+    two: the same mesh both ways; as many faces as asked; one component, no non-manifold edge, the same openings
+    as open3d's pass over the whole (the seams closed: no new border, the rims as long to 2 %), and its vertices
+    as near the skin as the whole pass's."""
+    from rgbd_retarget.keyshapes.files.mesh_io import cleanup_report
+    from rgbd_retarget.keyshapes.method import slabs
+    from rgbd_retarget.keyshapes.method.gradients import boundary_edges, vertex_components
+
+    skin, _ = ict.restricted(ict.surface_faces())
+    v, f = skin.neutral, skin.faces
+    target = len(f) // 4
+    whole = slabs.quadric(v, f, target)
+    monkeypatch.setattr(slabs, "SLAB_FACES", len(f) // 4 + 1)
+    one, two = slabs.decimated_in_slabs(v, f, target, cores=1), slabs.decimated_in_slabs(v, f, target, cores=2)
+    assert slabs.slab_count(len(f), 1) == slabs.slab_count(len(f), 2) == 4
+    assert np.array_equal(one[0], two[0]) and np.array_equal(one[1], two[1])
+
+    def openings(vertices, faces):
+        border, _ = boundary_edges(faces)
+        labels = vertex_components(np.c_[border, border[:, :1]], int(faces.max()) + 1)  # a rim's edges as faces
+        return len(np.unique(labels[border[:, 0]])), np.linalg.norm(vertices[border[:, 0]] - vertices[border[:, 1]],
+                                                                     axis=1).sum()
+
+    report = cleanup_report(*one)
+    assert report["non_manifold_edges"] == 0 and report["components"] == cleanup_report(v, f)["components"]
+    assert abs(len(one[1]) - target) <= 0.01 * target
+    (n_slabs, rim_slabs), (n_whole, rim_whole) = openings(*one), openings(*whole)
+    assert n_slabs == n_whole == openings(v, f)[0] and abs(rim_slabs / rim_whole - 1) <= 0.02
+    surface = Surface(v, f)
+    off = [np.linalg.norm(surface.closest(m[0])[0] - m[0], axis=1).max() for m in (one, whole)]
+    assert off[0] <= 1.5 * off[1] + 1e-9, off
+
+
 def test_remeshing_leaves_the_answer_where_it_was(ict, source):
     """The cartoon of ICT identity 2 at full resolution and at 1/3 of its faces: at the coarse vertices, the coarse
     answer is as good as the full-resolution one sampled there (measured: 0.2035 both; the plain means over

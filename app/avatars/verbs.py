@@ -87,14 +87,19 @@ def cmd_keyshapes(args) -> int:
     from rgbd_retarget.keyshapes.files.avatar_file import check_output, save_rig
     from rgbd_retarget.keyshapes.files.model_io import load_model
     from rgbd_retarget.keyshapes.landmarks import load_landmarks
-    from rgbd_retarget.keyshapes.method.pipeline import Options, generate
+    from rgbd_retarget.keyshapes.method.cores import Beside
+    from rgbd_retarget.keyshapes.method.pipeline import Options, Source, generate
 
     check_output(args.output, args.avatar)
     parts = dict(_part_kind(text) for text in args.part)
     start = time.perf_counter()
-    avatar = load_model(args.avatar)
+    # The avatar's file is parsed in a forked child while this process makes the source ready (open3d's import,
+    # its surface, its shapes' gradients): the two take about as long (0.8 s at 178.7k vertices), and neither
+    # needs the other until the pipeline starts.
+    with Beside(lambda: load_model(args.avatar)) as loading:
+        source = Source(load_source(args.source)).prepare()
+        avatar = loading.result()
     avatar.landmarks = load_landmarks(args.landmarks, avatar.faces, avatar.n_vertices, avatar.file_vertices)
-    source = load_source(args.source)
     read = time.perf_counter() - start
     bar = Progress()
     rig, report = generate(avatar, source, Options(method=args.method, parts=parts), progress=bar)

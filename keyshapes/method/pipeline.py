@@ -74,10 +74,10 @@ def landmarks_on(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray) ->
 
 def upsample(vertices, faces, options: Options, length_of_eye: float):
     """Midpoint subdivision (original vertices first) until an eye spans `min_edges_per_eye` edges."""
-    import trimesh
-
     levels = 0
     while levels < options.max_upsample and length_of_eye / mean_edge(vertices, faces) < options.min_edges_per_eye:
+        import trimesh  # here, not above: a run that needs no up-sampling need not import it (0.3 s)
+
         vertices, faces = trimesh.remesh.subdivide(vertices, faces)
         levels += 1
     return vertices, faces, levels
@@ -215,7 +215,7 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
         lap("align")
         full = vertices, faces
         say("proxy", 0, 1)
-        vertices, faces = decimated(vertices, faces, options.proxy // 2, aligned_points)
+        vertices, faces = decimated(vertices, faces, options.proxy // 2, aligned_points, options.processes())
         say("proxy", 1, 1)
         marks = landmarks_on(vertices, faces, aligned_points)
         lap("proxy")

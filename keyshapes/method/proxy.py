@@ -22,27 +22,24 @@ from rgbd_retarget.keyshapes.landmarks import dlib
 
 from .closest import Surface, barycentric
 from .gradients import face_areas, vertex_normals
+from .slabs import decimated_in_slabs
 
 NEAR = 0.3  # spans of the outer eye corners: the skin within this of a landmark reaches open3d at full resolution
 
 
-def decimated(vertices: np.ndarray, faces: np.ndarray, n: int, landmarks: np.ndarray | None = None
+def decimated(vertices: np.ndarray, faces: np.ndarray, n: int, landmarks: np.ndarray | None = None, cores: int = 1
               ) -> tuple[np.ndarray, np.ndarray]:
     """A mesh of about `n` vertices `(p,3)`, faces `(q,3)`, approximating `(vertices, faces)` by quadric error
     edge collapses (open3d), which keep the mesh's topology: an opening stays open (vertex clustering would weld
     touching lips). Given the 51 `landmarks` `(51,3)`, the skin farther than `NEAR` outer-eye-corner spans from
     every landmark is first brought to the proxy's density by meshoptimizer (`far_first`), twenty times faster
-    than open3d; the face's features reach open3d whole, and the proxy scores as open3d's alone."""
-    import open3d as o3d
-
+    than open3d; the face's features reach open3d whole, in slabs across x (left to right in the source's frame,
+    so that each has its share of the face) on `cores` cores (`slabs.py`)."""
     if landmarks is not None:
         faces = far_first(vertices, faces, n, landmarks)
         used, faces = np.unique(faces, return_inverse=True)
         vertices, faces = vertices[used], faces.reshape(-1, 3)
-    mesh = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(vertices),
-                                     o3d.utility.Vector3iVector(faces.astype(np.int32)))
-    simple = mesh.simplify_quadric_decimation(max(4, int(len(faces) * n / len(vertices))))
-    v, f = np.asarray(simple.vertices), np.asarray(simple.triangles).astype(np.int64)
+    v, f = decimated_in_slabs(vertices, faces, len(faces) * n / len(vertices), cores)
     area = face_areas(v, f)
     f = f[area > 1e-4 * np.median(area)]  # collapses leave a few slivers, which carry nothing and break solves
     used, f = np.unique(f, return_inverse=True)
