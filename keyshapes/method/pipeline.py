@@ -5,6 +5,7 @@ in the avatar's own frame, units and vertex order."""
 from __future__ import annotations
 
 import time
+from contextlib import ExitStack
 from dataclasses import asdict, dataclass, field
 from functools import cached_property
 
@@ -166,7 +167,12 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
 
     `progress(stage, done, total)` is called as work proceeds.
     """
-    options = options or Options()
+    with ExitStack() as beside:  # work forked beside the run's own, stopped where the run fails
+        return _generate(avatar, source, options or Options(), progress, beside)
+
+
+def _generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options: Options, progress,
+              beside: ExitStack) -> tuple[BlendshapeModel, dict]:
     say = progress or (lambda *a: None)
     timings = {}
     clock = time.perf_counter()
@@ -218,6 +224,9 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
         vertices, faces = decimated(vertices, faces, options.proxy // 2, aligned_points, options.processes())
         say("proxy", 1, 1)
         marks = landmarks_on(vertices, faces, aligned_points)
+        # the carry's closest points need only the proxy: found beside steps 2-4 (0.9 s of them at 714k vertices)
+        carrying = beside.enter_context(Beside(lambda: carry_matrix(vertices, faces, *full),
+                                               fork=options.processes() > 1))
         lap("proxy")
     n_original = len(vertices)
     vertices, faces, levels = upsample(vertices, faces, options, eye / 2)
@@ -252,7 +261,7 @@ def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options:
     if full is None:
         aligned[:, used] = solved[:, :n_original]
     else:
-        carry = carry_matrix(vertices, faces, *full)
+        carry = carrying.result()
 
         def carry_run(run):
             for i in run:  # a shape at a time: no (k, n, 3) array beyond the output
