@@ -400,18 +400,24 @@ def test_two_slabs_with_different_seam_vertices_are_stitched_edge_to_edge():
 
     left, right = _strip(0.0, 0.5, [0, 0.5, 0.75, 1]), _strip(1.0, 0.5, [0, 0.25, 0.5, 1])
     cut = np.array([(0.5, y, 0.0) for y in (0, 0.25, 0.5, 0.75, 1)])
-    v, f = stitch([left, right], [(cut, (0, 1))])
+    corners = np.array([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0)], float)
+    rims = np.stack([corners, np.roll(corners, -1, axis=0)], axis=1)  # the square's own border
+    v, f = stitch([left, right], [(cut, (0, 1))], rims)
     assert len(v) == 2 + 2 + 5  # the square's corners and the five seam vertices, each once
     border, _ = boundary_edges(f)
     assert np.linalg.norm(v[border[:, 0]] - v[border[:, 1]], axis=1).sum() == pytest.approx(4.0)
     assert np.isclose(face_normals(v, f)[:, 2], 1).all()
     report = cleanup_report(v, f)
     assert report["non_manifold_edges"] == 0 and report["components"] == 1 and report["degenerate_faces"] == 0
+    # a side whose seam lies farther off the cut than half its edges is not taken for it: the seam stays open,
+    # and the caller is told so (it decimates the mesh whole)
+    far_off = _strip(1.0, 0.8, [0, 0.25, 0.5, 1])
+    assert stitch([left, far_off], [(cut, (0, 1))], rims) is None
 
 
 def test_a_face_decimated_in_slabs_is_one_surface_like_the_whole_ones(ict, monkeypatch):
     """The ICT skin to a quarter of its faces in four slabs (`SLAB_FACES` lowered for the test) on one core and on
-    two: the same mesh both ways; as many faces as asked; one component, no non-manifold edge, the same openings
+    two: the same mesh both ways, stitched (not the whole pass it falls back to); as many faces as asked; one component, no non-manifold edge, the same openings
     as open3d's pass over the whole (the seams closed: no new border, the rims as long to 2 %), and its vertices
     as near the skin as the whole pass's."""
     from rgbd_retarget.keyshapes.files.mesh_io import cleanup_report
@@ -424,8 +430,9 @@ def test_a_face_decimated_in_slabs_is_one_surface_like_the_whole_ones(ict, monke
     whole = slabs.quadric(v, f, target)
     monkeypatch.setattr(slabs, "SLAB_FACES", len(f) // 4 + 1)
     one, two = slabs.decimated_in_slabs(v, f, target, cores=1), slabs.decimated_in_slabs(v, f, target, cores=2)
-    assert slabs.slab_count(len(f), 1) == slabs.slab_count(len(f), 2) == 4
+    assert slabs.slabs_of(v, f, 1).max() == slabs.slabs_of(v, f, 2).max() == 3  # four slabs, no vertex in three
     assert np.array_equal(one[0], two[0]) and np.array_equal(one[1], two[1])
+    assert len(one[0]) != len(whole[0]) or not np.array_equal(one[0], whole[0])  # stitched, not decimated whole
 
     def openings(vertices, faces):
         border, _ = boundary_edges(faces)

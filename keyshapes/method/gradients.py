@@ -97,9 +97,10 @@ def boundary_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     index `(b,)` of that face."""
     edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
     n = int(edges.max()) + 1 if len(edges) else 1
-    _, first, count = np.unique(edges[:, 0].astype(np.int64) * n + edges[:, 1], return_index=True,
-                                return_counts=True)
-    once = first[count == 1]
+    order = np.argsort(edges[:, 0].astype(np.int64) * n + edges[:, 1], kind="stable")  # a sort, as `unique_edges`
+    key = edges[order, 0].astype(np.int64) * n + edges[order, 1]
+    change = np.flatnonzero(np.r_[True, key[1:] != key[:-1], True])
+    once = order[change[:-1][np.diff(change) == 1]]
     return edges[once], np.tile(np.arange(len(faces)), 3)[once]
 
 

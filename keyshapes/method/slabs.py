@@ -12,8 +12,11 @@ collapses) takes it to the target and thins the seams' denser rows."""
 from __future__ import annotations
 
 import math
+from bisect import bisect_left, bisect_right
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from .cores import spread
@@ -21,7 +24,7 @@ from .gradients import boundary_edges
 
 SLACK = 1.25  # each slab keeps this many times its share of the target's faces, for the last pass to choose from
 SEAM_WEIGHT = 1.0
-SLAB_FACES = 175_000  # faces a slab may have: fewer slabs than cores only where the mesh is smaller
+SLAB_FACES = 175_000  # faces a slab may have: thinner slabs (six or more across the 714k avatar) left seams open
 
 
 def quadric(vertices: np.ndarray, faces: np.ndarray, target: int) -> tuple[np.ndarray, np.ndarray]:
@@ -43,15 +46,33 @@ def slab_count(faces: int, cores: int) -> int:
     return max(1, cores) * per_core
 
 
+def slabs_of(vertices: np.ndarray, faces: np.ndarray, cores: int, axis: int = 0) -> np.ndarray:
+    """Each face's slab `(m,)`: `slab_count` slabs across `axis` of equal face counts (by the faces' centres),
+    fewer where a vertex would have faces in three of them: where a thin slab pinched to a vertex between its
+    neighbours (eight across the 714k avatar's face, whose far skin has faces 2 cm wide), its seams did not close."""
+    centre = vertices[faces][:, :, axis].mean(axis=1)
+    k = slab_count(len(faces), cores)
+    while k > 1:
+        slab = np.searchsorted(np.quantile(centre, np.linspace(0, 1, k + 1)[1:-1]), centre)
+        low, high = np.full(len(vertices), k), np.full(len(vertices), -1)
+        np.minimum.at(low, faces.ravel(), np.repeat(slab, 3))
+        np.maximum.at(high, faces.ravel(), np.repeat(slab, 3))
+        if (high - low).max() <= 1:
+            return slab
+        k -= max(1, cores) if k > max(1, cores) else 1
+    return np.zeros(len(faces), dtype=np.int64)
+
+
 def decimated_in_slabs(vertices: np.ndarray, faces: np.ndarray, target: int, cores: int, axis: int = 0
                        ) -> tuple[np.ndarray, np.ndarray]:
     """`quadric(vertices, faces, target)` by slabs across `axis` of equal face counts, each decimated in a process
-    of its own (`cores.spread`), stitched (`stitch`) and passed over once more. Vertices `(p,3)`, faces `(q,3)`."""
-    k = slab_count(len(faces), cores)
+    of its own (`cores.spread`), stitched (`stitch`) and passed over once more. Vertices `(p,3)`, faces `(q,3)`.
+
+    Where a seam stays open all the same, the mesh is decimated whole."""
+    slab = slabs_of(vertices, faces, cores, axis)
+    k = int(slab.max()) + 1 if len(slab) else 1
     if k == 1:
         return quadric(vertices, faces, target)
-    centre = vertices[faces].mean(axis=1)[:, axis]
-    slab = np.searchsorted(np.quantile(centre, np.linspace(0, 1, k + 1)[1:-1]), centre)
     share = SLACK * target / len(faces)
 
     def decimate(run):
@@ -69,17 +90,23 @@ def decimated_in_slabs(vertices: np.ndarray, faces: np.ndarray, target: int, cor
         for i, out in zip(run, outs):
             pieces[i] = out
     rims, _ = boundary_edges(faces)
-    v, f = stitch(pieces, seams(vertices, faces, slab), vertices[rims])
-    return quadric(v, f, target)
+    stitched = stitch(pieces, seams(vertices, faces, slab), vertices[rims])
+    return quadric(vertices, faces, target) if stitched is None else quadric(*stitched, target)
 
 
 def seams(vertices: np.ndarray, faces: np.ndarray, slab: np.ndarray) -> list[tuple[np.ndarray, tuple[int, int]]]:
     """The cuts between slabs (`slab` `(m,)`, each face's) as polylines: a list of (points `(c,3)`, the two slabs),
     each a chain of the edges whose two faces lie in different slabs, end to end (a closed one repeats its start)."""
-    m = len(faces)
-    edges = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
-    owner = np.tile(np.arange(m), 3)
-    key = edges[:, 0].astype(np.int64) * (int(faces.max()) + 1) + edges[:, 1]
+    # only faces with a corner in two slabs can have a cut edge: the edge sort runs over a few percent of them
+    corner_slab = np.repeat(slab, 3)
+    low, high = np.full(len(vertices), slab.max() + 1), np.full(len(vertices), -1)
+    np.minimum.at(low, faces.ravel(), corner_slab)
+    np.maximum.at(high, faces.ravel(), corner_slab)
+    border = np.flatnonzero((low != high)[faces].any(axis=1))
+    edges = np.sort(np.concatenate([faces[border][:, [0, 1]], faces[border][:, [1, 2]], faces[border][:, [2, 0]]]),
+                    axis=1)
+    owner = np.tile(border, 3)
+    key = edges[:, 0].astype(np.int64) * len(vertices) + edges[:, 1]
     order = np.argsort(key, kind="stable")
     key, edges, owner = key[order], edges[order], owner[order]
     pair = np.flatnonzero((key[1:] == key[:-1]) & (slab[owner[1:]] != slab[owner[:-1]]))
@@ -124,12 +151,13 @@ def _chains(edges: np.ndarray) -> list[np.ndarray]:
 
 
 def stitch(pieces: list[tuple[np.ndarray, np.ndarray]], cuts: list, rims: np.ndarray | None = None
-           ) -> tuple[np.ndarray, np.ndarray]:
+           ) -> tuple[np.ndarray, np.ndarray] | None:
     """Decimated slabs `[(vertices, faces)]` made one mesh along the `cuts` (`seams`). A slab's border vertex is on
     a cut between it and another slab where it is nearer that cut than any of the mesh's own rims (`rims`, its
     border edges' ends `(r,2,3)`) and within half the cut's median edge (open3d moves a few along it); it is
     placed on the cut by its arc length. A seam edge of one side with the other side's seam vertices between its
-    ends is split there into a fan; vertices at one place on both sides are welded."""
+    ends is split there into a fan; vertices at one place on both sides are welded. None where a seam is left
+    open (a border edge with both ends on one cut)."""
     offsets = np.cumsum([0] + [len(v) for v, _ in pieces])
     vertices = np.concatenate([v for v, _ in pieces])
     segments, chain_of, arc, lengths, closed = [], [], [], [], []
@@ -145,37 +173,62 @@ def stitch(pieces: list[tuple[np.ndarray, np.ndarray]], cuts: list, rims: np.nda
     reach, tol = 0.5 * np.median(seg_len), 1e-3 * np.median(seg_len)
     rims = np.zeros((0, 2, 3)) if rims is None else rims
 
-    on_cut: dict[int, tuple[int, float]] = {}  # a border vertex on a cut of its slab's: (chain, arc length)
-    seam_edges = []  # (slab, u, w) in the stitched mesh's vertex numbers
+    on_cut: dict[int, dict[int, float]] = {}  # a border vertex on cuts of its slab's: chain -> arc length
+    seam_edges = []  # (slab, u, w, chain) in the stitched mesh's vertex numbers
     for i, (v, f) in enumerate(pieces):
         mine = np.flatnonzero([i in sides for _, sides in cuts])
         border, _ = boundary_edges(f)
         ids = np.unique(border)
         if not len(mine) or not len(ids):
             continue
-        own = np.isin(chain_of, mine)
-        seg, s, d = _nearest_segment(v[ids], segments[own])
-        seg = np.flatnonzero(own)[seg]
-        d_rim = _nearest_segment(v[ids], rims)[2] if len(rims) else np.full(len(ids), np.inf)
-        hit = (d < reach) & (d <= d_rim + tol)  # a cut ends on a rim: its end is on both
-        for vid, sg, t in zip(ids[hit], seg[hit], (arc[seg] + s * seg_len[seg])[hit]):
-            on_cut[int(vid) + int(offsets[i])] = (int(chain_of[sg]), float(t))
+        own = np.flatnonzero(np.isin(chain_of, mine))
+        seg, s, d = _near_segments(v[ids], segments[own])
+        seg = own[seg]
+        best = d.min(axis=1)
+        d_rim = _near_segments(v[ids], rims)[2].min(axis=1) if len(rims) else np.full(len(ids), np.inf)
+        hit = (best < reach) & (best <= d_rim + tol)  # a cut ends on a rim: its end is on both
+        # on every cut as near as the nearest: where three slabs meet, or a thin slab pinches to a vertex between
+        # its neighbours, the vertex is on two cuts
+        for vid, sg, t, near in zip(ids[hit] + offsets[i], seg[hit], (arc[seg] + s * seg_len[seg])[hit],
+                                    d[hit] <= best[hit, None] + tol):
+            on_cut[int(vid)] = {}
+            for c, at in zip(chain_of[sg[near]].tolist(), t[near].tolist()):
+                on_cut[int(vid)].setdefault(c, at)
         for u, w in (border + offsets[i]).tolist():
-            if u in on_cut and w in on_cut and on_cut[u][0] == on_cut[w][0]:
-                seam_edges.append((i, u, w))
+            if u in on_cut and w in on_cut:
+                seam_edges += [(i, u, w, c) for c in on_cut[u].keys() & on_cut[w].keys()]
 
     slab_of = np.searchsorted(offsets, np.arange(len(vertices)), side="right") - 1
-    along: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # chain -> its vertices' arc lengths, ids, in order
-    for vid, (c, t) in on_cut.items():
-        along.setdefault(c, []).append((t, vid))
-    weld = np.arange(len(vertices))  # a higher slab's vertex onto the lower slab's at the same place
+    along: dict = {}  # chain -> its seam vertices' arc lengths, ids and slabs, in order along it
+    for vid, chains in on_cut.items():
+        for c, t in chains.items():
+            along.setdefault(c, []).append((t, vid))
+    same = []  # pairs of vertices of two slabs at one place on a cut, welded below
     for c, items in along.items():
         items.sort()
         ts, ids = np.array([t for t, _ in items]), np.array([vid for _, vid in items])
-        for j in np.flatnonzero((np.diff(ts) < tol) & (slab_of[ids[1:]] != slab_of[ids[:-1]])):
-            lo, hi = sorted((ids[j], ids[j + 1]), key=lambda x: slab_of[x])
-            weld[hi] = weld[lo]
-        along[c] = ts, ids
+        j = np.flatnonzero((np.diff(ts) < tol) & (slab_of[ids[1:]] != slab_of[ids[:-1]]))
+        same.append(np.stack([ids[j], ids[j + 1]], axis=1))
+        along[c] = ts.tolist(), ids.tolist(), slab_of[ids].tolist()
+    # each place's copies onto its lowest-numbered one (the lowest slab's)
+    pairs = np.concatenate(same) if same else np.zeros((0, 2), int)
+    label = connected_components(sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])),
+                                               shape=(len(vertices),) * 2), directed=False)[1]
+    first = np.full(label.max() + 1, len(vertices))
+    np.minimum.at(first, label, np.arange(len(vertices)))
+    weld = first[label]
+
+    def others_between(c: int, tu: float, tw: float, i: int) -> list[int]:
+        """Seam vertices of slabs other than `i` strictly between arc lengths `tu` and `tw` on cut `c`, in order
+        from `tu` towards `tw` (the short way round a closed cut)."""
+        ts, ids, owner = along[c]
+        lo, hi = min(tu, tw), max(tu, tw)
+        if closed[c] and hi - lo > lengths[c] / 2:  # from `hi` on through the loop's start to `lo`
+            js, forward = [*range(bisect_right(ts, hi + tol), len(ts)), *range(bisect_left(ts, lo - tol))], tu > tw
+        else:
+            js, forward = range(bisect_right(ts, lo + tol), bisect_left(ts, hi - tol)), tu < tw
+        picked = [ids[j] for j in js if owner[j] != i]
+        return picked if forward else picked[::-1]
 
     # the faces with a seam edge, as a list to split in place: a seam edge -> the faces that have had it
     flat = np.concatenate([f + o for (_, f), o in zip(pieces, offsets)])
@@ -186,19 +239,11 @@ def stitch(pieces: list[tuple[np.ndarray, np.ndarray]], cuts: list, rims: np.nda
     edge_face: dict[tuple[int, int], list[int]] = {}
     for j, tri in enumerate(tris):
         _note(edge_face, seamy, tri, j)
-    for i, u, w in seam_edges:
-        c = on_cut[u][0]
-        ts, ids = along[c]
-        tu, tw = on_cut[u][1], on_cut[w][1]
-        if closed[c] and abs(tw - tu) > lengths[c] / 2:  # the edge crosses a loop's start: unroll the loop there
-            ts = np.where(ts < lengths[c] / 2, ts + lengths[c], ts)
-            tu, tw = (t + lengths[c] if t < lengths[c] / 2 else t for t in (tu, tw))
-        lo, hi = min(tu, tw), max(tu, tw)
-        between = (ts > lo + tol) & (ts < hi - tol) & (slab_of[ids] != i)
-        holder = [j for j in edge_face.get((min(u, w), max(u, w)), ()) if {u, w} <= set(tris[j])]
-        if not between.any() or not holder:
+    for i, u, w, c in seam_edges:
+        extra = others_between(c, on_cut[u][c], on_cut[w][c], i)
+        holder = [j for j in edge_face.get((min(u, w), max(u, w)), ()) if {u, w} <= set(tris[j])] if extra else ()
+        if not holder:
             continue
-        extra = ids[between][np.argsort(ts[between] if tu < tw else -ts[between])].tolist()  # from u towards w
         tri = tris[holder[0]]
         while {tri[0], tri[1]} != {u, w}:  # turned so that its edge u-w comes first, either way round
             tri = (tri[1], tri[2], tri[0])
@@ -214,6 +259,12 @@ def stitch(pieces: list[tuple[np.ndarray, np.ndarray]], cuts: list, rims: np.nda
     kept[touched] = False
     out = weld[np.concatenate([flat[kept], np.array(tris, dtype=np.int64).reshape(-1, 3)])]
     out = out[(out[:, 0] != out[:, 1]) & (out[:, 1] != out[:, 2]) & (out[:, 2] != out[:, 0])]
+    # a seam left open shows as a border far from every rim the mesh had (a cut's end on a rim may be one side's
+    # edge alone: that border lies on the rim)
+    border = boundary_edges(out)[0]
+    if len(border) and (not len(rims) or _near_segments(vertices[border].mean(axis=1), rims)[2].min(axis=1).max()
+                        > reach):
+        return None
     used, out = np.unique(out, return_inverse=True)
     return vertices[used], out.reshape(-1, 3)
 
@@ -225,15 +276,13 @@ def _note(edge_face: dict, seamy: np.ndarray, tri: tuple, j: int) -> None:
             edge_face.setdefault((min(p, q), max(p, q)), []).append(j)
 
 
-def _nearest_segment(points: np.ndarray, segments: np.ndarray, k: int = 8) -> tuple[np.ndarray, ...]:
-    """For points `(p,3)`, the nearest of the segments `(s,2,3)` among the `k` whose midpoints are nearest: its
-    index `(p,)`, the parameter along it `(p,)` in [0, 1], and the distance `(p,)`."""
+def _near_segments(points: np.ndarray, segments: np.ndarray, k: int = 8) -> tuple[np.ndarray, ...]:
+    """For points `(p,3)`, the `k` segments of `(s,2,3)` whose midpoints are nearest, nearest first: their indices
+    `(p,k)`, each point's parameter along them `(p,k)` in [0, 1], and its distances to them `(p,k)`."""
     k = min(k, len(segments))
     _, near = cKDTree(segments.mean(axis=1)).query(points, k=k)
     near = near.reshape(len(points), k)
     a, ab = segments[near, 0], segments[near, 1] - segments[near, 0]
     s = np.clip(((points[:, None] - a) * ab).sum(2) / np.maximum((ab * ab).sum(2), 1e-300), 0, 1)
-    d = np.linalg.norm(a + s[..., None] * ab - points[:, None], axis=2)
-    best = d.argmin(axis=1)
-    rows = np.arange(len(points))
-    return near[rows, best], s[rows, best], d[rows, best]
+    return near, s, np.linalg.norm(a + s[..., None] * ab - points[:, None], axis=2)
+
