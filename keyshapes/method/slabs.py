@@ -259,12 +259,13 @@ def stitch(pieces: list[tuple[np.ndarray, np.ndarray]], cuts: list, rims: np.nda
     kept[touched] = False
     out = weld[np.concatenate([flat[kept], np.array(tris, dtype=np.int64).reshape(-1, 3)])]
     out = out[(out[:, 0] != out[:, 1]) & (out[:, 1] != out[:, 2]) & (out[:, 2] != out[:, 0])]
-    # a seam left open shows as a border far from every rim the mesh had (a cut's end on a rim may be one side's
-    # edge alone: that border lies on the rim)
-    border = boundary_edges(out)[0]
-    if len(border) and (not len(rims) or _near_segments(vertices[border].mean(axis=1), rims)[2].min(axis=1).max()
-                        > reach):
-        return None
+    # a seam left open shows as a border edge farther from every rim the mesh had than its own length (a rim
+    # decimated to chords strays less than that; a cut's end on a rim may be one side's edge alone, on the rim)
+    border = vertices[boundary_edges(out)[0]]
+    if len(border):
+        stray = _near_segments(border.mean(axis=1), rims)[2].min(axis=1) if len(rims) else np.full(len(border), np.inf)
+        if (stray > np.maximum(reach, np.linalg.norm(border[:, 1] - border[:, 0], axis=1))).any():
+            return None
     used, out = np.unique(out, return_inverse=True)
     return vertices[used], out.reshape(-1, 3)
 
