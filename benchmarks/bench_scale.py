@@ -93,7 +93,7 @@ from rgbd_retarget.keyshapes.method import slabs
 from rgbd_retarget.keyshapes.method.pipeline import Options, Source, generate
 from rgbd_retarget.keyshapes.source.ict import load_ict
 from rgbd_retarget.app.data import ict_dir
-slabs.slab_count = lambda faces, cores: 1  # one slab: open3d decimates the face whole, as before its slabs
+slabs.slab_count = lambda faces: 1  # one slab: open3d decimates the face whole, as before its slabs
 source = Source(load_ict(ict_dir())).prepare()
 avatar = load_model({str(folder / f"level{level}.obj")!r})
 avatar.landmarks = load_landmarks({str(folder / f"level{level}.json")!r}, avatar.faces, avatar.n_vertices)

@@ -417,9 +417,9 @@ def test_two_slabs_with_different_seam_vertices_are_stitched_edge_to_edge():
 
 def test_a_face_decimated_in_slabs_is_one_surface_like_the_whole_ones(ict, monkeypatch):
     """The ICT skin to a quarter of its faces in four slabs (`SLAB_FACES` lowered for the test) on one core and on
-    two: the same mesh both ways, stitched (not the whole pass it falls back to); as many faces as asked; one component, no non-manifold edge, the same openings
-    as open3d's pass over the whole (the seams closed: no new border, the rims as long to 2 %), and its vertices
-    as near the skin as the whole pass's."""
+    two: the same mesh both ways, stitched (not the whole pass it falls back to); as many faces as asked; one
+    component, no non-manifold edge, the same openings as open3d's pass over the whole (the seams closed: no new
+    border, the rims as long to 2 %), and its vertices as near the skin as the whole pass's."""
     from rgbd_retarget.keyshapes.files.mesh_io import cleanup_report
     from rgbd_retarget.keyshapes.method import slabs
     from rgbd_retarget.keyshapes.method.gradients import boundary_edges, vertex_components
@@ -430,7 +430,7 @@ def test_a_face_decimated_in_slabs_is_one_surface_like_the_whole_ones(ict, monke
     whole = slabs.quadric(v, f, target)
     monkeypatch.setattr(slabs, "SLAB_FACES", len(f) // 4 + 1)
     one, two = slabs.decimated_in_slabs(v, f, target, cores=1), slabs.decimated_in_slabs(v, f, target, cores=2)
-    assert slabs.slabs_of(v, f, 1).max() == slabs.slabs_of(v, f, 2).max() == 3  # four slabs, no vertex in three
+    assert slabs.slabs_of(v, f).max() == 3  # four slabs, none so thin that a vertex is in three
     assert np.array_equal(one[0], two[0]) and np.array_equal(one[1], two[1])
     assert len(one[0]) != len(whole[0]) or not np.array_equal(one[0], whole[0])  # stitched, not decimated whole
 

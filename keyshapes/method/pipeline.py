@@ -256,6 +256,11 @@ def _generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options
     everything = sim.apply(neutral)
     kind = found.kind
     shares = runs(k, options.processes())
+    # back into the avatar's frame: where only the skin moves, on the solved shapes (a proxy's 20k vertices rather
+    # than a scan's 714k: 0.2 s); otherwise after the parts have moved, in the frame they move in
+    early = found.skin.all()
+    if early:
+        solved = np.stack([sim.inverse_vectors(d) for d in solved])
     # float32, as every rig file is: the deltas' rounding (1e-7 of a shape's motion) is far under the method's error
     aligned = zeros((k, len(neutral), 3), shared=full is not None and len(shares) > 1, dtype=np.float32)
     if full is None:
@@ -280,7 +285,7 @@ def _generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options
     kind = kind[weld]
     # every copy of a seam vertex moves as one; back into the avatar's frame a shape at a time, in place
     deltas = aligned if np.array_equal(weld, np.arange(len(weld))) else aligned[:, weld]
-    for d in deltas:
+    for d in deltas if not early else ():
         d[:] = sim.inverse_vectors(d)
     lap("parts")
     if not np.isfinite(deltas).all():

@@ -6,8 +6,12 @@ and 0.74 s a quarter (ad hoc), so slabs pay on one core and two cores halve that
 a little more than its share of the target (`SLACK`); a border costs open3d more to collapse, so each side of a
 cut keeps most of the cut's vertices (80 % at 178.7k vertices, ad hoc) and moves the rest along it. Where one side
 has a seam vertex the other has not, the other's seam edge is split there (a fan from the edge's face); then the
-two sides' seam vertices at one place are welded, and the slabs meet edge to edge, with no crack. A last pass over the stitched mesh (a fifth of the
-collapses) takes it to the target and thins the seams' denser rows."""
+two sides' seam vertices at one place are welded, and the slabs meet edge to edge, with no crack. A last pass
+over the stitched mesh (a fifth of the collapses) takes it to the target and thins the seams' denser rows.
+
+Slabs are few (`SLAB_FACES`) and never so thin that three meet at a vertex (`slabs_of`): six across the 714k
+avatar's face, where the far skin's faces are 2 cm wide, left seams open. A seam left open all the same (a border
+edge far from every rim) makes the whole pass run instead: slower, never wrong."""
 
 from __future__ import annotations
 
@@ -38,38 +42,33 @@ def quadric(vertices: np.ndarray, faces: np.ndarray, target: int) -> tuple[np.nd
     return np.asarray(simple.vertices), np.asarray(simple.triangles).astype(np.int64)
 
 
-def slab_count(faces: int, cores: int) -> int:
-    """Slabs for a mesh of `faces` faces on `cores` cores: a multiple of the cores, each of at most `SLAB_FACES`."""
-    if cores <= 1 and faces <= SLAB_FACES:
-        return 1
-    per_core = math.ceil(faces / (max(1, cores) * SLAB_FACES))
-    return max(1, cores) * per_core
+def slab_count(faces: int) -> int:
+    """Slabs for a mesh of `faces` faces: each of at most `SLAB_FACES`. Not the cores: on one core or two the same
+    slabs are made, and the same proxy (its answer does not depend on the machine)."""
+    return max(1, math.ceil(faces / SLAB_FACES))
 
 
-def slabs_of(vertices: np.ndarray, faces: np.ndarray, cores: int, axis: int = 0) -> np.ndarray:
+def slabs_of(vertices: np.ndarray, faces: np.ndarray, axis: int = 0) -> np.ndarray:
     """Each face's slab `(m,)`: `slab_count` slabs across `axis` of equal face counts (by the faces' centres),
     fewer where a vertex would have faces in three of them: where a thin slab pinched to a vertex between its
     neighbours (eight across the 714k avatar's face, whose far skin has faces 2 cm wide), its seams did not close."""
     centre = vertices[faces][:, :, axis].mean(axis=1)
-    k = slab_count(len(faces), cores)
-    while k > 1:
+    for k in range(slab_count(len(faces)), 1, -1):
         slab = np.searchsorted(np.quantile(centre, np.linspace(0, 1, k + 1)[1:-1]), centre)
         low, high = np.full(len(vertices), k), np.full(len(vertices), -1)
         np.minimum.at(low, faces.ravel(), np.repeat(slab, 3))
         np.maximum.at(high, faces.ravel(), np.repeat(slab, 3))
         if (high - low).max() <= 1:
             return slab
-        k -= max(1, cores) if k > max(1, cores) else 1
     return np.zeros(len(faces), dtype=np.int64)
 
 
 def decimated_in_slabs(vertices: np.ndarray, faces: np.ndarray, target: int, cores: int, axis: int = 0
                        ) -> tuple[np.ndarray, np.ndarray]:
-    """`quadric(vertices, faces, target)` by slabs across `axis` of equal face counts, each decimated in a process
-    of its own (`cores.spread`), stitched (`stitch`) and passed over once more. Vertices `(p,3)`, faces `(q,3)`.
-
-    Where a seam stays open all the same, the mesh is decimated whole."""
-    slab = slabs_of(vertices, faces, cores, axis)
+    """`quadric(vertices, faces, target)` by slabs across `axis` (`slabs_of`), shared over `cores` processes
+    (`cores.spread`), stitched (`stitch`) and passed over once more: vertices `(p,3)`, faces `(q,3)`. Where a
+    seam stays open all the same, the mesh is decimated whole."""
+    slab = slabs_of(vertices, faces, axis)
     k = int(slab.max()) + 1 if len(slab) else 1
     if k == 1:
         return quadric(vertices, faces, target)
