@@ -305,16 +305,23 @@ def cleanup_report(vertices: np.ndarray, faces: np.ndarray) -> dict:
 
     v, f = np.asarray(vertices), np.asarray(faces)
     n = len(v)
-    area2 = np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    # the edges summed in place and the index arrays scipy keeps (int32) made once: a 714k scan's report is
+    # mostly memory first touched (0.35 -> 0.27 s, ad hoc)
+    e1 = v[f[:, 1]]
+    e1 -= v[f[:, 0]]
+    e2 = v[f[:, 2]]
+    e2 -= v[f[:, 0]]
+    normal = np.cross(e1, e2)
+    del e1, e2
     scale = np.ptp(v, axis=0).max() if n else 1.0
     repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 0] == f[:, 2])
-    degenerate = repeated | (area2 <= (1e-12 * scale) ** 2)
+    degenerate = repeated | (np.einsum("ij,ij->i", normal, normal) <= (1e-12 * scale) ** 4)
     referenced = np.zeros(n, dtype=bool)
     referenced[f.ravel()] = True
-    a, b = f.ravel(), f[:, [1, 2, 0]].ravel()
-    edges = np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1)
+    index = np.int32 if n < 2**31 else np.int64
+    a, b = f.astype(index).ravel(), f[:, [1, 2, 0]].astype(index).ravel()
     # one sparse matrix of the edges is both the count of faces at each edge (duplicates summed) and the graph
-    adjacency = sp.csr_matrix((np.ones(len(edges), np.int32), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    adjacency = sp.csr_matrix((np.ones(len(a), np.int32), (np.minimum(a, b), np.maximum(a, b))), shape=(n, n))
     counts = adjacency.data
     _, labels = connected_components(adjacency, directed=False)
     used_components = len(np.unique(labels[referenced])) if referenced.any() else 0

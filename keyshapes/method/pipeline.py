@@ -224,14 +224,15 @@ def _generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options
         vertices, faces = decimated(vertices, faces, options.proxy // 2, aligned_points, options.processes())
         say("proxy", 1, 1)
         marks = landmarks_on(vertices, faces, aligned_points)
-        # the carry's closest points need only the proxy: found beside steps 2-4 (0.9 s of them at 714k vertices)
-        carrying = beside.enter_context(Beside(lambda: carry_matrix(vertices, faces, *full),
-                                               fork=options.processes() > 1))
         lap("proxy")
     n_original = len(vertices)
     vertices, faces, levels = upsample(vertices, faces, options, eye / 2)
     if levels:
         marks = landmarks_on(vertices, faces, aligned_points)
+    if full is not None:
+        # the carry's closest points need only the proxy: found beside steps 2-4 (0.9 s of them at 714k vertices)
+        carrying = beside.enter_context(Beside(lambda proxy=(vertices, faces): carry_matrix(*proxy, *full),
+                                               fork=options.processes() > 1))
     lmat = marks.matrix(faces, len(vertices))
     lap("align")
 
