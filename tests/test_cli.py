@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from rgbd_retarget.app.cli import main
-from rgbd_retarget.keyshapes import BlendshapeModel
+from rgbd_retarget.keyshapes import BlendshapeModel, InputError
 from rgbd_retarget.keyshapes.files.model_io import save_model
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -59,7 +59,7 @@ def test_console_script_exits_2_without_traceback(tmp_path):
     assert len(proc.stderr.strip().splitlines()) == 1
 
 
-def test_keyshapes_verb_writes_a_rig_and_a_report(tmp_path, capsys, skin):
+def test_keyshapes_verb_writes_a_rig_and_a_report(tmp_path, capsys, skin, monkeypatch):
     """A scan as MeshLab writes it (a PLY in centimetres with texture coordinates per face corner, so the loader
     splits its vertices at the charts' seams) with its own landmark file by the file's vertex indices: `info`
     counts the file's vertices, `landmarks auto` writes points that name the face's places in the file's
@@ -109,3 +109,13 @@ def test_keyshapes_verb_writes_a_rig_and_a_report(tmp_path, capsys, skin):
     code, _, err = run(capsys, "keyshapes", mesh, "--landmarks", marks, "-o", tmp_path / "rig.fbx")
     assert code == 2 and ".glb, .vrm or .npz" in err
     assert not (tmp_path / "rig.fbx").exists()
+
+    # the file is written by a child while the report is made: where the report fails, no file is left, nor a
+    # temporary one
+    def broken(*_):
+        raise InputError("the report failed")
+
+    monkeypatch.setattr("rgbd_retarget.keyshapes.method.pipeline.shape_report", broken)
+    code, _, err = run(capsys, "keyshapes", mesh, "--landmarks", marks, "-o", tmp_path / "again.npz")
+    assert code == 2 and "the report failed" in err
+    assert not [p.name for p in tmp_path.iterdir() if "again" in p.name]

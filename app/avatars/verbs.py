@@ -102,15 +102,26 @@ def cmd_keyshapes(args) -> int:
     avatar.landmarks = load_landmarks(args.landmarks, avatar.faces, avatar.n_vertices, avatar.file_vertices)
     read = time.perf_counter() - start
     bar = Progress()
-    rig, report = generate(avatar, source, Options(method=args.method, parts=parts), progress=bar)
-    bar.done()
-    if args.names == "arkit":
-        from rgbd_retarget.keyshapes.arkit import arkit_rig
+    made: dict = {}  # the rig as written (ARKit's names where asked), and the renaming's notes
 
-        rig, notes = arkit_rig(rig)
-        report["names"] = {"arkit": notes}
-    start = time.perf_counter()
-    report["output"] = save_rig(args.output, rig, args.avatar)
+    def write(rig):  # the rig's file is written by a forked child while the report on its shapes is made
+        if args.names == "arkit":
+            from rgbd_retarget.keyshapes.arkit import arkit_rig
+
+            rig, made["notes"] = arkit_rig(rig)
+        made["rig"], made["writer"] = rig, Beside(lambda: save_rig(staged, rig, args.avatar))
+
+    with atomic_path(args.output) as staged:  # in place only once the report is made too
+        try:
+            _, report = generate(avatar, source, Options(method=args.method, parts=parts), progress=bar, made=write)
+        finally:
+            start = time.perf_counter()
+            written = made["writer"].result() if "writer" in made else None  # even on an error: no file left open
+    bar.done()
+    rig = made["rig"]
+    if args.names == "arkit":
+        report["names"] = {"arkit": made["notes"]}
+    report["output"] = written
     report["files_s"] = {"read": round(read, 4), "write": round(time.perf_counter() - start, 4)}
     if args.report:
         with atomic_path(args.report) as tmp:
@@ -118,7 +129,7 @@ def cmd_keyshapes(args) -> int:
     t = report["timings_s"]
     print(f"{args.output}: {rig.n_shapes} key shapes on {rig.n_file_vertices} vertices ({args.method}) in "
           f"{sum(t.values()):.1f} s; " + ", ".join(f"{k} {v:.2f} s" for k, v in t.items())
-          + f"; files read in {read:.2f} s, written in {report['files_s']['write']:.2f} s")
+          + f"; files read in {read:.2f} s, written in {report['files_s']['write']:.2f} s more")
     written = report["output"]
     if "meshes_with_targets" in written:
         vrm = written["vrm_expressions"]

@@ -162,16 +162,17 @@ def _part_report(avatar: BlendshapeModel, kind: np.ndarray) -> dict:
 
 
 def generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options: Options | None = None,
-             progress=None) -> tuple[BlendshapeModel, dict]:
+             progress=None, made=None) -> tuple[BlendshapeModel, dict]:
     """The avatar's key shapes (one per source shape, same names) and a report of timings and quality.
 
-    `progress(stage, done, total)` is called as work proceeds.
+    `progress(stage, done, total)` is called as work proceeds; `made(rig)` once the shapes are made, before the
+    report on them (`retarget keyshapes` starts writing the file there).
     """
     with ExitStack() as beside:  # work forked beside the run's own, stopped where the run fails
-        return _generate(avatar, source, options or Options(), progress, beside)
+        return _generate(avatar, source, options or Options(), progress, made, beside)
 
 
-def _generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options: Options, progress,
+def _generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options: Options, progress, made,
               beside: ExitStack) -> tuple[BlendshapeModel, dict]:
     say = progress or (lambda *a: None)
     timings = {}
@@ -293,6 +294,8 @@ def _generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options
         raise InputError("the transfer produced non-finite vertices; check the avatar mesh (retarget info)")
 
     rig = avatar.with_shapes(deltas, source.model.names)
+    if made is not None:
+        made(rig)
     say("report", 0, 1)
     report = {
         "method": options.method,

@@ -33,8 +33,8 @@ def decimated(vertices: np.ndarray, faces: np.ndarray, n: int, landmarks: np.nda
     edge collapses (open3d), which keep the mesh's topology: an opening stays open (vertex clustering would weld
     touching lips). Given the 51 `landmarks` `(51,3)`, the skin farther than `NEAR` outer-eye-corner spans from
     every landmark is first brought to the proxy's density by meshoptimizer (`far_first`), twenty times faster
-    than open3d; the face's features reach open3d whole, in slabs across x (left to right in the source's frame,
-    so that each has its share of the face) on `cores` cores (`slabs.py`)."""
+    than open3d; the face's features reach open3d at full resolution, in slabs across x (left to right in the
+    source's frame, so that each has its share of the face) shared over `cores` processes (`slabs.py`)."""
     if landmarks is not None:
         faces = far_first(vertices, faces, n, landmarks)
         used, faces = np.unique(faces, return_inverse=True)
