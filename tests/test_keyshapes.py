@@ -391,18 +391,19 @@ def _strip(outer_x: float, seam_x: float, ys: list[float]) -> tuple[np.ndarray, 
 
 
 def test_two_slabs_with_different_seam_vertices_are_stitched_edge_to_edge():
-    """Each side of a cut lacks one vertex the other has (as open3d's collapses leave them): each side's seam edge
-    is split where the other has a vertex, the shared ones are welded, and the two pieces make one square with
-    no crack: its only border is the square's, every face still faces +z."""
+    """Each side of a cut lacks one vertex the other has (as open3d's collapses leave them): the vertices both
+    kept are welded, the strips between are zipped, and the two pieces make one square with no crack: its only
+    border is the square's, every face still faces +z."""
     from rgbd_retarget.keyshapes.files.mesh_io import cleanup_report
     from rgbd_retarget.keyshapes.method.gradients import boundary_edges, face_normals
     from rgbd_retarget.keyshapes.method.slabs import stitch
 
     left, right = _strip(0.0, 0.5, [0, 0.5, 0.75, 1]), _strip(1.0, 0.5, [0, 0.25, 0.5, 1])
-    cut = np.array([(0.5, y, 0.0) for y in (0, 0.25, 0.5, 0.75, 1)])
+    points = np.array([(0.5, y, 0.0) for y in (0, 0.25, 0.5, 0.75, 1)])
+    cut = {(0, 1): np.stack([points[:-1], points[1:]], axis=1)}  # the full-resolution cut's edges
     corners = np.array([(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0)], float)
     rims = np.stack([corners, np.roll(corners, -1, axis=0)], axis=1)  # the square's own border
-    v, f = stitch([left, right], [(cut, (0, 1))], rims)
+    v, f = stitch([left, right], cut, rims)
     assert len(v) == 2 + 2 + 5  # the square's corners and the five seam vertices, each once
     border, _ = boundary_edges(f)
     assert np.linalg.norm(v[border[:, 0]] - v[border[:, 1]], axis=1).sum() == pytest.approx(4.0)
@@ -412,7 +413,7 @@ def test_two_slabs_with_different_seam_vertices_are_stitched_edge_to_edge():
     # a side whose seam lies farther off the cut than half its edges is not taken for it: the seam stays open,
     # and the caller is told so (it decimates the mesh whole)
     far_off = _strip(1.0, 0.8, [0, 0.25, 0.5, 1])
-    assert stitch([left, far_off], [(cut, (0, 1))], rims) is None
+    assert stitch([left, far_off], cut, rims) is None
 
 
 def test_a_face_decimated_in_slabs_is_one_surface_like_the_whole_ones(ict, monkeypatch):

@@ -16,11 +16,8 @@ edge far from every rim) makes the whole pass run instead: slower, never wrong."
 from __future__ import annotations
 
 import math
-from bisect import bisect_left, bisect_right
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from .cores import spread
@@ -55,12 +52,18 @@ def slabs_of(vertices: np.ndarray, faces: np.ndarray, axis: int = 0) -> np.ndarr
     centre = vertices[faces][:, :, axis].mean(axis=1)
     for k in range(slab_count(len(faces)), 1, -1):
         slab = np.searchsorted(np.quantile(centre, np.linspace(0, 1, k + 1)[1:-1]), centre)
-        low, high = np.full(len(vertices), k), np.full(len(vertices), -1)
-        np.minimum.at(low, faces.ravel(), np.repeat(slab, 3))
-        np.maximum.at(high, faces.ravel(), np.repeat(slab, 3))
+        low, high = _corner_slabs(faces, slab, len(vertices))
         if (high - low).max() <= 1:
             return slab
     return np.zeros(len(faces), dtype=np.int64)
+
+
+def _corner_slabs(faces: np.ndarray, slab: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The lowest and highest slab `(n,)` of each vertex's faces."""
+    low, high = np.full(n, int(slab.max()) + 1), np.full(n, -1)
+    np.minimum.at(low, faces.ravel(), np.repeat(slab, 3))
+    np.maximum.at(high, faces.ravel(), np.repeat(slab, 3))
+    return low, high
 
 
 def decimated_in_slabs(vertices: np.ndarray, faces: np.ndarray, target: int, cores: int, axis: int = 0
@@ -93,14 +96,11 @@ def decimated_in_slabs(vertices: np.ndarray, faces: np.ndarray, target: int, cor
     return quadric(vertices, faces, target) if stitched is None else quadric(*stitched, target)
 
 
-def seams(vertices: np.ndarray, faces: np.ndarray, slab: np.ndarray) -> list[tuple[np.ndarray, tuple[int, int]]]:
-    """The cuts between slabs (`slab` `(m,)`, each face's) as polylines: a list of (points `(c,3)`, the two slabs),
-    each a chain of the edges whose two faces lie in different slabs, end to end (a closed one repeats its start)."""
+def seams(vertices: np.ndarray, faces: np.ndarray, slab: np.ndarray) -> dict[tuple[int, int], np.ndarray]:
+    """The cuts between slabs (`slab` `(m,)`, each face's): for each pair of slabs that meet, the edges `(c,2,3)`
+    whose two faces lie one in each."""
     # only faces with a corner in two slabs can have a cut edge: the edge sort runs over a few percent of them
-    corner_slab = np.repeat(slab, 3)
-    low, high = np.full(len(vertices), slab.max() + 1), np.full(len(vertices), -1)
-    np.minimum.at(low, faces.ravel(), corner_slab)
-    np.maximum.at(high, faces.ravel(), corner_slab)
+    low, high = _corner_slabs(faces, slab, len(vertices))
     border = np.flatnonzero((low != high)[faces].any(axis=1))
     edges = np.sort(np.concatenate([faces[border][:, [0, 1]], faces[border][:, [1, 2]], faces[border][:, [2, 0]]]),
                     axis=1)
@@ -109,171 +109,162 @@ def seams(vertices: np.ndarray, faces: np.ndarray, slab: np.ndarray) -> list[tup
     order = np.argsort(key, kind="stable")
     key, edges, owner = key[order], edges[order], owner[order]
     pair = np.flatnonzero((key[1:] == key[:-1]) & (slab[owner[1:]] != slab[owner[:-1]]))
-    cut = edges[pair]
     sides = np.sort(np.stack([slab[owner[pair]], slab[owner[pair + 1]]], axis=1), axis=1)
-    out = []
-    for a, b in np.unique(sides, axis=0):
-        mine = cut[(sides[:, 0] == a) & (sides[:, 1] == b)]
-        for chain in _chains(mine):
-            out.append((vertices[chain], (int(a), int(b))))
-    return out
+    return {(int(a), int(b)): vertices[edges[pair][(sides[:, 0] == a) & (sides[:, 1] == b)]]
+            for a, b in np.unique(sides, axis=0)}
 
 
-def _chains(edges: np.ndarray) -> list[np.ndarray]:
-    """The edges `(e,2)` of a graph cut into paths that end where a vertex has other than two edges, and loops."""
-    neighbours: dict[int, list[int]] = {}
-    for u, v in edges.tolist():
-        neighbours.setdefault(u, []).append(v)
-        neighbours.setdefault(v, []).append(u)
-    seen: set[tuple[int, int]] = set()
-    chains = []
-
-    def walk(start, nxt):
-        path = [start]
-        prev, here = start, nxt
-        while True:
-            seen.add((min(prev, here), max(prev, here)))
-            path.append(here)
-            if len(neighbours[here]) != 2 or here == start:
-                return np.array(path)
-            step = [w for w in neighbours[here] if (min(here, w), max(here, w)) not in seen]
-            if not step:
-                return np.array(path)
-            prev, here = here, step[0]
-
-    ends = [u for u, n in neighbours.items() if len(n) != 2]
-    for u in ends + list(neighbours):
-        for v in neighbours[u]:
-            if (min(u, v), max(u, v)) not in seen:
-                chains.append(walk(u, v))
-    return chains
-
-
-def stitch(pieces: list[tuple[np.ndarray, np.ndarray]], cuts: list, rims: np.ndarray | None = None
+def stitch(pieces: list[tuple[np.ndarray, np.ndarray]], cuts: dict, rims: np.ndarray | None = None
            ) -> tuple[np.ndarray, np.ndarray] | None:
-    """Decimated slabs `[(vertices, faces)]` made one mesh along the `cuts` (`seams`). A slab's border vertex is on
-    a cut between it and another slab where it is nearer that cut than any of the mesh's own rims (`rims`, its
-    border edges' ends `(r,2,3)`) and within half the cut's median edge (open3d moves a few along it); it is
-    placed on the cut by its arc length. A seam edge of one side with the other side's seam vertices between its
-    ends is split there into a fan; vertices at one place on both sides are welded. None where a seam is left
-    open (a border edge with both ends on one cut)."""
+    """Decimated slabs `[(vertices, faces)]` made one mesh along the `cuts` (`seams`).
+
+    A slab's border vertex is on a cut with another slab where it is nearer the cut than any of the mesh's own rims
+    (`rims`, its border edges' ends `(r,2,3)`) and within half the nearest cut edge's length. The vertices both
+    sides kept where they were (open3d copies them, so to the bit) are welded; between two of them, or from one
+    to where the cut meets a rim, each side's border runs along the cut, and the two runs are made one row of
+    vertices (`_merged`, by the fraction of each run's own arc length: a cut that zigzags over fine edges has
+    no arc length of its own that both sides agree on). None where a seam is left open all the same (a border
+    edge farther from every rim than its own length)."""
     offsets = np.cumsum([0] + [len(v) for v, _ in pieces])
     vertices = np.concatenate([v for v, _ in pieces])
-    segments, chain_of, arc, lengths, closed = [], [], [], [], []
-    for c, (points, _) in enumerate(cuts):
-        step = np.linalg.norm(np.diff(points, axis=0), axis=1)
-        segments.append(np.stack([points[:-1], points[1:]], axis=1))
-        chain_of.append(np.full(len(step), c))
-        arc.append(np.r_[0.0, np.cumsum(step)[:-1]])
-        lengths.append(step.sum())
-        closed.append(bool(np.array_equal(points[0], points[-1])))
-    segments, chain_of, arc = np.concatenate(segments), np.concatenate(chain_of), np.concatenate(arc)
-    seg_len = np.linalg.norm(segments[:, 1] - segments[:, 0], axis=1)
-    reach, tol = 0.5 * np.median(seg_len), 1e-3 * np.median(seg_len)
+    weld = np.arange(len(vertices))
     rims = np.zeros((0, 2, 3)) if rims is None else rims
-
-    on_cut: dict[int, dict[int, float]] = {}  # a border vertex on cuts of its slab's: chain -> arc length
-    seam_edges = []  # (slab, u, w, chain) in the stitched mesh's vertex numbers
-    for i, (v, f) in enumerate(pieces):
-        mine = np.flatnonzero([i in sides for _, sides in cuts])
-        border, _ = boundary_edges(f)
-        ids = np.unique(border)
-        if not len(mine) or not len(ids):
-            continue
-        own = np.flatnonzero(np.isin(chain_of, mine))
-        seg, s, d = _near_segments(v[ids], segments[own])
-        seg = own[seg]
-        best = d.min(axis=1)
-        d_rim = _near_segments(v[ids], rims)[2].min(axis=1) if len(rims) else np.full(len(ids), np.inf)
-        hit = (best < reach) & (best <= d_rim + tol)  # a cut ends on a rim: its end is on both
-        # on every cut as near as the nearest: where three slabs meet, or a thin slab pinches to a vertex between
-        # its neighbours, the vertex is on two cuts
-        for vid, sg, t, near in zip(ids[hit] + offsets[i], seg[hit], (arc[seg] + s * seg_len[seg])[hit],
-                                    d[hit] <= best[hit, None] + tol):
-            on_cut[int(vid)] = {}
-            for c, at in zip(chain_of[sg[near]].tolist(), t[near].tolist()):
-                on_cut[int(vid)].setdefault(c, at)
-        for u, w in (border + offsets[i]).tolist():
-            if u in on_cut and w in on_cut:
-                seam_edges += [(i, u, w, c) for c in on_cut[u].keys() & on_cut[w].keys()]
-
-    slab_of = np.searchsorted(offsets, np.arange(len(vertices)), side="right") - 1
-    along: dict = {}  # chain -> its seam vertices' arc lengths, ids and slabs, in order along it
-    for vid, chains in on_cut.items():
-        for c, t in chains.items():
-            along.setdefault(c, []).append((t, vid))
-    same = []  # pairs of vertices of two slabs at one place on a cut, welded below
-    for c, items in along.items():
-        items.sort()
-        ts, ids = np.array([t for t, _ in items]), np.array([vid for _, vid in items])
-        j = np.flatnonzero((np.diff(ts) < tol) & (slab_of[ids[1:]] != slab_of[ids[:-1]]))
-        same.append(np.stack([ids[j], ids[j + 1]], axis=1))
-        along[c] = ts.tolist(), ids.tolist(), slab_of[ids].tolist()
-    # each place's copies onto its lowest-numbered one (the lowest slab's)
-    pairs = np.concatenate(same) if same else np.zeros((0, 2), int)
-    label = connected_components(sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])),
-                                               shape=(len(vertices),) * 2), directed=False)[1]
-    first = np.full(label.max() + 1, len(vertices))
-    np.minimum.at(first, label, np.arange(len(vertices)))
-    weld = first[label]
-
-    def others_between(c: int, tu: float, tw: float, i: int) -> list[int]:
-        """Seam vertices of slabs other than `i` strictly between arc lengths `tu` and `tw` on cut `c`, in order
-        from `tu` towards `tw` (the short way round a closed cut)."""
-        ts, ids, owner = along[c]
-        lo, hi = min(tu, tw), max(tu, tw)
-        if closed[c] and hi - lo > lengths[c] / 2:  # from `hi` on through the loop's start to `lo`
-            js, forward = [*range(bisect_right(ts, hi + tol), len(ts)), *range(bisect_left(ts, lo - tol))], tu > tw
-        else:
-            js, forward = range(bisect_right(ts, lo + tol), bisect_left(ts, hi - tol)), tu < tw
-        picked = [ids[j] for j in js if owner[j] != i]
-        return picked if forward else picked[::-1]
-
-    # the faces with a seam edge, as a list to split in place: a seam edge -> the faces that have had it
-    flat = np.concatenate([f + o for (_, f), o in zip(pieces, offsets)])
-    seamy = np.zeros(len(vertices), bool)
-    seamy[list(on_cut)] = True
-    touched = np.flatnonzero(seamy[flat].sum(axis=1) >= 2)
-    tris = [tuple(t) for t in flat[touched].tolist()]
-    edge_face: dict[tuple[int, int], list[int]] = {}
-    for j, tri in enumerate(tris):
-        _note(edge_face, seamy, tri, j)
-    for i, u, w, c in seam_edges:
-        extra = others_between(c, on_cut[u][c], on_cut[w][c], i)
-        holder = [j for j in edge_face.get((min(u, w), max(u, w)), ()) if {u, w} <= set(tris[j])] if extra else ()
-        if not holder:
-            continue
-        tri = tris[holder[0]]
-        while {tri[0], tri[1]} != {u, w}:  # turned so that its edge u-w comes first, either way round
-            tri = (tri[1], tri[2], tri[0])
-        p, q, r = tri
-        row = [p] + (extra if p == u else extra[::-1]) + [q]
-        fan = [(row[n], row[n + 1], r) for n in range(len(row) - 1)]
-        tris[holder[0]] = fan[0]
-        _note(edge_face, seamy, fan[0], holder[0])
-        for tri in fan[1:]:
-            tris.append(tri)
-            _note(edge_face, seamy, tri, len(tris) - 1)
-    kept = np.ones(len(flat), bool)
-    kept[touched] = False
-    out = weld[np.concatenate([flat[kept], np.array(tris, dtype=np.int64).reshape(-1, 3)])]
+    matched = []  # (a's run, b's run), both from one place to another along the cut, as a's faces wind it
+    for (a, b), segments in cuts.items():
+        runs = {i: _runs_along(*pieces[i], segments, rims) for i in (a, b)}
+        # the vertices both sides kept, to the bit, by position
+        keys = {i: {pieces[i][0][x].tobytes(): x for x in set().union(*[r for r in runs[i]])} for i in (a, b)}
+        shared = keys[a].keys() & keys[b].keys()
+        for k in shared:
+            weld[keys[b][k] + offsets[b]] = keys[a][k] + offsets[a]
+        ends = {}
+        for i, sign in ((a, 1), (b, -1)):  # b's border runs the other way along the cut: its runs are reversed
+            mine = set(keys[i][k] for k in shared)
+            for run in _split(runs[i], mine):
+                path = [int(x) + int(offsets[i]) for x in (run if sign > 0 else run[::-1])]
+                key = tuple(int(weld[p]) if p - int(offsets[i]) in mine else None for p in (path[0], path[-1]))
+                ends.setdefault(key, {})[i] = path
+        matched += [(both[a], both[b]) for (first, last), both in ends.items()
+                    if len(both) == 2 and (first is not None or last is not None)]
+    faces = np.concatenate([f + o for (_, f), o in zip(pieces, offsets)])
+    faces = _merged(vertices, faces, matched, weld)
+    out = weld[faces]
     out = out[(out[:, 0] != out[:, 1]) & (out[:, 1] != out[:, 2]) & (out[:, 2] != out[:, 0])]
-    # a seam left open shows as a border edge farther from every rim the mesh had than its own length (a rim
-    # decimated to chords strays less than that; a cut's end on a rim may be one side's edge alone, on the rim)
     border = vertices[boundary_edges(out)[0]]
     if len(border):
         stray = _near_segments(border.mean(axis=1), rims)[2].min(axis=1) if len(rims) else np.full(len(border), np.inf)
-        if (stray > np.maximum(reach, np.linalg.norm(border[:, 1] - border[:, 0], axis=1))).any():
+        if (stray > np.linalg.norm(border[:, 1] - border[:, 0], axis=1)).any():
             return None
     used, out = np.unique(out, return_inverse=True)
     return vertices[used], out.reshape(-1, 3)
 
 
-def _note(edge_face: dict, seamy: np.ndarray, tri: tuple, j: int) -> None:
-    """Remember that face `j` has the seam edges of `tri` (those with both ends on a cut)."""
-    for p, q in ((tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0])):
-        if seamy[p] and seamy[q]:
-            edge_face.setdefault((min(p, q), max(p, q)), []).append(j)
+def _runs_along(v: np.ndarray, f: np.ndarray, segments: np.ndarray, rims: np.ndarray) -> list[list[int]]:
+    """A slab's border along a cut (`segments` `(c,2,3)`): its border edges with both ends on the cut, walked as
+    its faces wind them, as paths of vertex indices (each vertex on one)."""
+    directed = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    border, _ = boundary_edges(f)
+    if not len(border):
+        return []
+    ids = np.unique(border)
+    seg, _, d = _near_segments(v[ids], segments)
+    best = d.argmin(axis=1)
+    rows = np.arange(len(ids))
+    # within half an edge: the cut's there or the slab's own border's, whichever is longer (open3d's collapses
+    # along a cut that zigzags over the face's fine edges place a vertex off it by up to the zigzag's width)
+    length = np.zeros(len(v))
+    np.maximum.at(length, border.ravel(), np.repeat(np.linalg.norm(v[border[:, 1]] - v[border[:, 0]], axis=1), 2))
+    reach = 0.5 * np.maximum(np.linalg.norm(segments[seg[rows, best], 1] - segments[seg[rows, best], 0], axis=1),
+                             length[ids])
+    d_rim = _near_segments(v[ids], rims)[2].min(axis=1) if len(rims) else np.full(len(ids), np.inf)
+    on = set(ids[(d[rows, best] < reach) & (d[rows, best] <= d_rim + 1e-3 * reach)].tolist())
+    # the border's edges as the faces wind them (an edge used once, in one direction)
+    once = {(min(p, q), max(p, q)) for p, q in border.tolist()}
+    step = {p: q for p, q in directed.tolist() if (min(p, q), max(p, q)) in once and p in on and q in on}
+    starts = set(step) - set(step.values())
+    seen, paths = set(), []
+    for s in list(starts) + list(step):
+        if s in seen or s not in step:
+            continue
+        path = [s]
+        seen.add(s)
+        while path[-1] in step and step[path[-1]] not in seen:
+            path.append(step[path[-1]])
+            seen.add(path[-1])
+        if path[-1] in step:  # a loop: closed at its start
+            path.append(step[path[-1]])
+        paths.append(path)
+    return paths
+
+
+def _split(paths: list[list[int]], at: set) -> list[list[int]]:
+    """Each path cut at the vertices in `at` (a cut vertex ends one piece and starts the next)."""
+    out = []
+    for path in paths:
+        piece = [path[0]]
+        for p in path[1:]:
+            piece.append(p)
+            if p in at:
+                out.append(piece)
+                piece = [p]
+        if len(piece) > 1:
+            out.append(piece)
+    return out
+
+
+def _merged(vertices: np.ndarray, faces: np.ndarray, matched: list, weld: np.ndarray) -> np.ndarray:
+    """`faces` with each matched pair of runs made one row of vertices: by the fraction of its own arc length
+    along its run, a vertex of one side is put into the other's edge that spans it (its face split into a fan
+    from the opposite corner, wound as it was); a vertex of each at one fraction are welded (`weld`, in place)."""
+    on_run = np.zeros(len(vertices), bool)
+    on_run[[p for pair in matched for run in pair for p in run]] = True
+    touched = np.flatnonzero(on_run[faces].sum(axis=1) >= 2)
+    tris = [tuple(t) for t in faces[touched].tolist()]
+    holder = {}  # an edge along a run, as its face winds it -> that face's place in `tris`
+
+    def note(j):
+        t = tris[j]
+        for p, q in ((t[0], t[1]), (t[1], t[2]), (t[2], t[0])):
+            if on_run[p] and on_run[q]:
+                holder[p, q] = j
+
+    for j in range(len(tris)):
+        note(j)
+
+    def split(p, q, inner):
+        """The face wound p -> q made a fan through `inner`, in order from p to q."""
+        j = holder.get((p, q))
+        if j is None or not inner:
+            return
+        t = tris[j]
+        while (t[0], t[1]) != (p, q):
+            t = (t[1], t[2], t[0])
+        row = [p, *inner, q]
+        tris[j] = (row[0], row[1], t[2])
+        note(j)
+        for n in range(1, len(row) - 1):
+            tris.append((row[n], row[n + 1], t[2]))
+            note(len(tris) - 1)
+
+    def fraction(run):
+        steps = np.linalg.norm(np.diff(vertices[run], axis=0), axis=1)
+        return np.r_[0.0, np.cumsum(steps)] / max(steps.sum(), 1e-300)
+
+    for ra, rb in matched:  # in their own slabs' numbers (the welds apply after)
+        fa, fb = fraction(ra), fraction(rb)
+        same = {j: i for j in range(1, len(rb) - 1) for i in range(1, len(ra) - 1) if abs(fa[i] - fb[j]) < 1e-9}
+        for j, i in same.items():
+            weld[rb[j]] = ra[i]
+        for k in range(len(ra) - 1):  # a's edges, wound a[k] -> a[k+1], take b's vertices between
+            split(ra[k], ra[k + 1], [rb[j] for j in range(1, len(rb) - 1)
+                                     if fa[k] < fb[j] < fa[k + 1] and j not in same])
+        taken = set(same.values())
+        for k in range(len(rb) - 1):  # b's, wound b[k+1] -> b[k], take a's between, from b[k+1] back
+            split(rb[k + 1], rb[k], [ra[i] for i in range(len(ra) - 2, 0, -1)
+                                    if fb[k] < fa[i] < fb[k + 1] and i not in taken])
+    kept = np.ones(len(faces), bool)
+    kept[touched] = False
+    return np.concatenate([faces[kept], np.array(tris, dtype=np.int64).reshape(-1, 3)])
 
 
 def _near_segments(points: np.ndarray, segments: np.ndarray, k: int = 8) -> tuple[np.ndarray, ...]:
