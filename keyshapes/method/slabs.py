@@ -3,15 +3,15 @@ stitched back (issue 48).
 
 Open3D's pass costs more than in proportion to its size: the 714k avatar's face, 697k triangles, takes 5.2 s whole
 and 0.74 s a quarter (ad hoc), so slabs pay on one core and two cores halve that again. Each slab is decimated to
-a little more than its share of the target (`SLACK`); a border costs open3d more to collapse, so each side of a
-cut keeps most of the cut's vertices (80 % at 178.7k vertices, ad hoc) and moves the rest along it. Where one side
-has a seam vertex the other has not, the other's seam edge is split there (a fan from the edge's face); then the
-two sides' seam vertices at one place are welded, and the slabs meet edge to edge, with no crack. A last pass
-over the stitched mesh (a fifth of the collapses) takes it to the target and thins the seams' denser rows.
+a little more than its share of the target (`SLACK`). A border costs open3d more to collapse, so the two sides of a
+cut keep most of its vertices, to the bit (80 % at 178.7k vertices, ad hoc), and collapse or move the rest along
+it, each its own way. `stitch` welds what both kept and, between two such vertices, makes the two sides' runs along
+the cut one row of vertices (a vertex of one side put into the other's edge that spans it, by the fraction of each
+run's own length): the slabs meet edge to edge, with no crack. A last pass over the stitched mesh (a fifth of the
+collapses) takes it to the target and thins the seams' denser rows.
 
-Slabs are few (`SLAB_FACES`) and never so thin that three meet at a vertex (`slabs_of`): six across the 714k
-avatar's face, where the far skin's faces are 2 cm wide, left seams open. A seam left open all the same (a border
-edge far from every rim) makes the whole pass run instead: slower, never wrong."""
+Slabs are few (`SLAB_FACES`) and never so thin that three meet at a vertex (`slabs_of`). A seam left open all the
+same (a border edge far from every rim) makes the whole pass run instead: slower, never wrong."""
 
 from __future__ import annotations
 
@@ -24,7 +24,6 @@ from .cores import spread
 from .gradients import boundary_edges
 
 SLACK = 1.25  # each slab keeps this many times its share of the target's faces, for the last pass to choose from
-SEAM_WEIGHT = 1.0
 SLAB_FACES = 175_000  # faces a slab may have: thinner slabs (six or more across the 714k avatar) left seams open
 
 
