@@ -97,7 +97,8 @@ def cmd_keyshapes(args) -> int:
     # its surface, its shapes' gradients): the two take about as long (0.8 s at 178.7k vertices), and neither
     # needs the other until the pipeline starts.
     with Beside(lambda: load_model(args.avatar)) as loading:
-        source = Source(load_source(args.source)).prepare()
+        source = Source(load_source(args.source))
+        source.gradients  # noqa: B018 (a cached property: what every run needs of the source, made now)
         avatar = loading.result()
     avatar.landmarks = load_landmarks(args.landmarks, avatar.faces, avatar.n_vertices, avatar.file_vertices)
     read = time.perf_counter() - start
