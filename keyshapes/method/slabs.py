@@ -117,13 +117,14 @@ def stitch(pieces: list[tuple[np.ndarray, np.ndarray]], cuts: dict, rims: np.nda
            ) -> tuple[np.ndarray, np.ndarray] | None:
     """Decimated slabs `[(vertices, faces)]` made one mesh along the `cuts` (`seams`).
 
-    A slab's border vertex is on a cut with another slab where it is nearer the cut than any of the mesh's own rims
-    (`rims`, its border edges' ends `(r,2,3)`) and within half the nearest cut edge's length. The vertices both
-    sides kept where they were (open3d copies them, so to the bit) are welded; between two of them, or from one
-    to where the cut meets a rim, each side's border runs along the cut, and the two runs are made one row of
-    vertices (`_merged`, by the fraction of each run's own arc length: a cut that zigzags over fine edges has
-    no arc length of its own that both sides agree on). None where a seam is left open all the same (a border
-    edge farther from every rim than its own length)."""
+    A slab's border vertex is on a cut with another slab where it is nearer the cut than any of the mesh's own
+    rims (`rims`, its border edges' ends `(r,2,3)`) and within half an edge of it (the cut's or its own border's,
+    the longer: open3d moves a few off a cut that zigzags over fine edges by up to the zigzag's width). The
+    vertices both sides kept where they were (open3d copies them, so to the bit) are welded; between two of them,
+    or from one to where the cut meets a rim, each side's border runs along the cut, and the two runs are made one
+    row of vertices (`_merged`, by the fraction of each run's own arc length: a cut that zigzags over fine edges
+    has no arc length of its own that both sides agree on). None where a seam is left open all the same (a
+    border edge farther from every rim than its own length)."""
     offsets = np.cumsum([0] + [len(v) for v, _ in pieces])
     vertices = np.concatenate([v for v, _ in pieces])
     weld = np.arange(len(vertices))
