@@ -65,9 +65,10 @@ def welded(vertices: np.ndarray, faces: np.ndarray, part: np.ndarray | None = No
 
     n = len(vertices)
     size = float(np.linalg.norm(np.ptp(vertices, axis=0))) if n else 0.0
-    # an unbalanced tree builds faster (a third, at 714k) and finds the same pairs
-    tree = cKDTree(vertices, balanced_tree=False, compact_nodes=False) if n else None
-    pairs = tree.query_pairs(WELD * size, output_type="ndarray") if n else np.zeros((0, 2), int)
+    pairs = np.zeros((0, 2), int)
+    if n:  # an unbalanced tree builds faster (a third, at 714k, ad hoc) and finds the same pairs
+        pairs = cKDTree(vertices, balanced_tree=False, compact_nodes=False).query_pairs(WELD * size,
+                                                                                        output_type="ndarray")
     if part is not None:
         pairs = pairs[part[pairs[:, 0]] == part[pairs[:, 1]]]
     label = connected_components(sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)),

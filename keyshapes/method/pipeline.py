@@ -287,8 +287,9 @@ def _generate(avatar: BlendshapeModel, source: Source | BlendshapeModel, options
     kind = kind[weld]
     # every copy of a seam vertex moves as one; back into the avatar's frame a shape at a time, in place
     deltas = aligned if np.array_equal(weld, np.arange(len(weld))) else aligned[:, weld]
-    for d in deltas if not early else ():
-        d[:] = sim.inverse_vectors(d)
+    if not early:
+        for d in deltas:
+            d[:] = sim.inverse_vectors(d)
     lap("parts")
     if not np.isfinite(deltas).all():
         raise InputError("the transfer produced non-finite vertices; check the avatar mesh (retarget info)")

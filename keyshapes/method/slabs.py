@@ -133,7 +133,7 @@ def stitch(pieces: list[tuple[np.ndarray, np.ndarray]], cuts: dict, rims: np.nda
     for (a, b), segments in cuts.items():
         runs = {i: _runs_along(*pieces[i], segments, rims) for i in (a, b)}
         # the vertices both sides kept, to the bit, by position
-        keys = {i: {pieces[i][0][x].tobytes(): x for x in set().union(*[r for r in runs[i]])} for i in (a, b)}
+        keys = {i: {pieces[i][0][x].tobytes(): x for x in set().union(*runs[i])} for i in (a, b)}
         shared = keys[a].keys() & keys[b].keys()
         for k in shared:
             weld[keys[b][k] + offsets[b]] = keys[a][k] + offsets[a]
@@ -162,8 +162,7 @@ def stitch(pieces: list[tuple[np.ndarray, np.ndarray]], cuts: dict, rims: np.nda
 def _runs_along(v: np.ndarray, f: np.ndarray, segments: np.ndarray, rims: np.ndarray) -> list[list[int]]:
     """A slab's border along a cut (`segments` `(c,2,3)`): its border edges with both ends on the cut, walked as
     its faces wind them, as paths of vertex indices (each vertex on one)."""
-    directed = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
-    border, _ = boundary_edges(f)
+    border, owner = boundary_edges(f)
     if not len(border):
         return []
     ids = np.unique(border)
@@ -178,9 +177,10 @@ def _runs_along(v: np.ndarray, f: np.ndarray, segments: np.ndarray, rims: np.nda
                              length[ids])
     d_rim = _near_segments(v[ids], rims)[2].min(axis=1) if len(rims) else np.full(len(ids), np.inf)
     on = set(ids[(d[rows, best] < reach) & (d[rows, best] <= d_rim + 1e-3 * reach)].tolist())
-    # the border's edges as the faces wind them (an edge used once, in one direction)
-    once = {(min(p, q), max(p, q)) for p, q in border.tolist()}
-    step = {p: q for p, q in directed.tolist() if (min(p, q), max(p, q)) in once and p in on and q in on}
+    # the border's edges as their faces wind them: reversed where the face has them the other way round
+    wound = ((f[owner] == border[:, :1]) & (np.roll(f[owner], -1, axis=1) == border[:, 1:])).any(axis=1)
+    border = np.where(wound[:, None], border, border[:, ::-1])
+    step = {p: q for p, q in border.tolist() if p in on and q in on}
     starts = set(step) - set(step.values())
     seen, paths = set(), []
     for s in list(starts) + list(step):
