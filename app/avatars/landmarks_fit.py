@@ -8,7 +8,8 @@ registered onto the source surface with the given points pinned (the method's st
 given points as its only landmark constraints), and each landmark not given goes to the closest registered point
 that faces its way. Where both faces have openings (eyes with eyeballs of their own, a mouth) whose rims the
 registration left apart, the rims are pinned onto each other and registered again, and the lids set beside
-their rim as the source's stand to theirs; the nose bridge goes down the snout's ridge (a shortest path on the
+their rim as the source's stand to theirs; a closed mouth's inner lips are carried from a little way out on
+each lip, not from the source's opening; the nose bridge goes down the snout's ridge (a shortest path on the
 surface from between the eyes to the tip).
 """
 
@@ -32,6 +33,9 @@ from rgbd_retarget.keyshapes.model import BlendshapeModel
 
 FIVE = tuple(dlib(i) for i in (36, 45, 30, 48, 54))  # outer eye corners, nose tip, mouth corners
 RIM_MISMATCH = 0.1  # an opening's widths between the avatar's registered rim and the source's that call for pins
+INNER_LIPS = [dlib(i) for i in (61, 62, 63, 65, 66, 67)]  # the inner lips but their corners...
+OUTER_LIPS = [dlib(i) for i in (50, 51, 52, 56, 57, 58)]  # ...and the outer lip's point over or under each
+LIP_SHARE = 0.2  # how far out toward its outer lip a closed mouth's inner lip is carried from (`closed_lips`)
 MAX_VERTICES = 40_000  # a bigger face is registered on a decimated stand-in (the pipeline's proxy size)
 
 
@@ -106,6 +110,8 @@ def fit_landmarks(avatar: BlendshapeModel, source: BlendshapeModel, given: Landm
                          source_surface.mean_edge)
         carried, near = _carried(v, f, moved, target, target_normals)
         carried = lids_beside_rims(carried, v, f, skin, target, points, pairs)
+    if rims(v, f, carried, True)[2] is None:
+        carried[INNER_LIPS] = closed_lips(v, f, moved, source_surface, target)
     span = np.linalg.norm(target[dlib(36)] - target[dlib(45)])
     confidence = 0.8 * np.exp(-np.linalg.norm(near - target, axis=1) / (0.1 * span))
     carried[mask] = points[mask]
@@ -143,6 +149,18 @@ def rim_pins(v, f, moved, carried, skin, target, points) -> list:
             pairs.append((mine, rim_targets(v[mine], skin.neutral[theirs], points[dlib(start)], target[dlib(start)],
                                             _up(points), _up(target)), theirs, start))
     return pairs
+
+
+def closed_lips(v, f, moved, source_surface: Surface, target: np.ndarray) -> np.ndarray:
+    """The inner lips `INNER_LIPS` `(6,3)` of a mouth with no opening (a statue's, a goat's), in the avatar's
+    frame `v` (registered: `moved`), carried from `LIP_SHARE` of the way out from the source's inner lips
+    (`target (51,3)`) toward its outer lips. The source's inner lips lie on its mouth opening's rim, where the
+    lips turn inward, and on a closed mouth their closest points fall in the crease where the lips meet, the two
+    lips' points on one spot (Nefertiti: dlib 62 and 66 0.01 of the mouth's width apart): a jawOpen then pulls one
+    place two ways and opened her mouth 0.09 of its size against 0.21 from the hand-placed points. From a fifth
+    of the way out they land on each lip's own face of the crease: 0.20 (Demosthenes 0.28 -> 0.32 against 0.33)."""
+    out, face = source_surface.closest(target[INNER_LIPS] + LIP_SHARE * (target[OUTER_LIPS] - target[INNER_LIPS]))
+    return _carried(v, f, moved, out, source_surface.normals[face])[0]
 
 
 def _carried(vertices: np.ndarray, faces: np.ndarray, moved: np.ndarray, target: np.ndarray,
