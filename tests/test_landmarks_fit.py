@@ -3,11 +3,13 @@ points given in a landmark file of the usual scheme (null for the other 46), the
 shapes made from them."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from rgbd_retarget.app.cli import main
+from rgbd_retarget.app.data import avatar_path
 from rgbd_retarget.keyshapes import load_landmarks
 from rgbd_retarget.keyshapes.files.model_io import load_model
 from rgbd_retarget.keyshapes.landmarks import NAMES, dlib
@@ -69,6 +71,31 @@ def test_five_points_place_the_rest_and_make_key_shapes(snouted, tmp_path, capsy
         assert blink_ratio(made, f"eyeBlink_{side}", side) <= 0.2
         assert blink_ratio(made, f"eyeBlink_{side}", other) >= 0.9
     assert abs(jaw_ratio(made) / jaw_ratio(hand) - 1) < 0.1
+
+
+def test_a_closed_mouth_opens_as_from_the_hand_placed(tmp_path, capsys):
+    """A statue's lips meet with no opening between them: the fitted inner lips lie on the two lips' own faces
+    of the crease (upper above lower), and the jaw made from them opens as far as from the hand-placed points."""
+    path = avatar_path("demosthenes")
+    hand = Path(__file__).parent / "landmarks" / "demosthenes.json"
+    doc = json.loads(hand.read_text())
+    doc["points"] = [p if i in FIVE else None for i, p in enumerate(doc["points"])]
+    given, out = tmp_path / "five.json", tmp_path / "landmarks.json"
+    given.write_text(json.dumps(doc))
+    assert run(capsys, "landmarks", "fit", path, "--given", given, "-o", out)[0] == 0
+    rigs = []
+    for marks in (out, hand):
+        rig = tmp_path / f"{marks.stem}.npz"
+        assert run(capsys, "keyshapes", path, "--landmarks", marks, "-o", rig)[0] == 0
+        rigs.append(load_model(rig))
+        rigs[-1].landmarks = load_landmarks(hand, rigs[-1].faces, rigs[-1].n_vertices)
+    avatar = load_model(path)
+    got = load_landmarks(out, avatar.faces, avatar.n_vertices).positions(avatar.neutral, avatar.faces)
+    up = got[[dlib(36), dlib(45)]].mean(axis=0) - got[[dlib(48), dlib(54)]].mean(axis=0)
+    for upper, lower in ((61, 67), (62, 66), (63, 65)):
+        assert (got[dlib(upper)] - got[dlib(lower)]) @ up > 0, (upper, lower)
+    made, by_hand = (jaw_ratio(rig) for rig in rigs)
+    assert abs(made / by_hand - 1) < 0.1, (made, by_hand)  # before: 0.28 against 0.33, both lips on one spot
 
 
 def _swap(points, a, b):
