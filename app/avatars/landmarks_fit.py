@@ -7,8 +7,8 @@ stretched against the source's has its brows and cheeks where the source's stret
 registered onto the source surface with the given points pinned (the method's step 2, paper eqs. 10-13, the
 given points as its only landmark constraints), and each landmark not given goes to the closest registered point
 that faces its way. Where both faces have openings (eyes with eyeballs of their own, a mouth) whose rims the
-registration left apart, the rims are pinned onto each other and registered again, and the lids set beside
-their rim as the source's stand to theirs; a closed mouth's inner lips are carried from a little way out on
+registration left apart, the rims are pinned onto each other and registered again, and the lid points set
+beside their rim as the source's stand to theirs; a closed mouth's inner lips are carried from a little way out on
 each lip, not from the source's opening; the nose bridge goes down the snout's ridge (a shortest path on the
 surface from between the eyes to the tip).
 """
@@ -217,8 +217,12 @@ def closest_on_loop(points: np.ndarray, loop: np.ndarray) -> np.ndarray:
 
 
 def lids_beside_rims(carried, v, f, skin, target, points, pairs) -> np.ndarray:
-    """`carried (51,3)` with each pinned eye's six points standing to its rim as the source's stand to theirs
-    (`beside_rim`)."""
+    """`carried (51,3)` with each pinned eye's four lid points standing to its rim as the source's stand to
+    theirs (`beside_rim`). Not its corners: the outer one is given, and the source's inner corner lies off its
+    rim (ICT's at the caruncle, 0.06 eye spans from the rim's far end) beside the rim's sharpest turn, where the
+    rim's frame swings from one rim point to the next; the registration, the rims pinned, holds the surface
+    around it better (the side-eyed muzzle's inner corners 0.034 / 0.040 -> 0.023 / 0.030 eye spans off, its key
+    shapes' error over its own landmarks' +5.5 % -> +4.7 %; the cartoon's +3.7 % -> +4.2 %)."""
     from rgbd_retarget.keyshapes.method.gradients import vertex_normals
 
     out = carried.copy()
@@ -226,7 +230,7 @@ def lids_beside_rims(carried, v, f, skin, target, points, pairs) -> np.ndarray:
     for mine, _, theirs, start in pairs:
         if start == 48:  # the inner lips placed so by the mouth's rim: the muzzle's key shapes lost 6 %
             continue
-        idx = [dlib(i) for i in (range(36, 42) if start == 36 else range(42, 48))]
+        idx = [dlib(i) for i in ((37, 38, 40, 41) if start == 36 else (43, 44, 46, 47))]
         rims_walked = []
         for loop, normals, corner, up in ((v[mine], my_normals[mine], points[dlib(start)], _up(points)),
                                           (skin.neutral[theirs], their_normals[theirs], target[dlib(start)],
