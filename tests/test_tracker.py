@@ -226,6 +226,23 @@ def test_duplicated_and_out_of_order_frames(ict, sequence):
     assert tracker.track(sequence[8][0])["status"] == "tracked"
 
 
+@pytest.mark.parametrize("nod_deg", (0, 10))
+def test_a_jaw_that_opens_as_the_head_nods_is_read_in_one_fit(ict, nod_deg):
+    """From colour alone, one frame's fit from the last pose and a closed mouth: a jaw opening to 0.7 moves the
+    lower landmarks as a nod would. Weights and pose solved in turn, the pose took half of it (jawOpen 0.32-0.35,
+    the head 2.5-5.5° off); together, 0.66-0.68 and 0.3-0.5°."""
+    from scipy.spatial.transform import Rotation
+
+    from rgbd_retarget.render.camera import MODEL_TO_CAMERA, Intrinsics
+
+    k = Intrinsics.from_fov(640, 480, 60.0)
+    w = ict.weight_vector({"jawOpen": 0.7})
+    r, t = Rotation.from_euler("x", nod_deg, degrees=True).as_matrix() @ MODEL_TO_CAMERA, np.array([0, 0, 0.5])
+    uv = k.project(ict.landmark_positions(ict.evaluate(w)) @ r.T + t)
+    fit = Fitter(ict, gaze=False).fit(uv, None, k, MODEL_TO_CAMERA, t, np.zeros(ict.n_shapes))
+    assert abs(fit.weights[ict.index("jawOpen")] - 0.7) < 0.06 and rotation_error_deg(fit.rotation, r) < 1.0
+
+
 def test_box_qp_matches_an_active_set_solver():
     from scipy.optimize import lsq_linear
 
@@ -236,6 +253,11 @@ def test_box_qp_matches_an_active_set_solver():
     assert 0 < ((ref > 1e-9) & (ref < 1 - 1e-9)).sum() < 20  # some weights at a bound, some free
     for start in (np.zeros(20), np.ones(20), rng.uniform(0, 1, 20), ref):
         np.testing.assert_allclose(box_qp(a.T @ a, a.T @ b, start), ref, atol=1e-8)
+    # the first five unbounded (the fitter's pose increment beside the weights)
+    lo, hi = np.r_[np.full(5, -np.inf), np.zeros(15)], np.r_[np.full(5, np.inf), np.ones(15)]
+    ref = lsq_linear(a, b, bounds=(lo, hi), method="bvls").x
+    assert (ref[:5] < 0).any()  # where a weight could not go
+    np.testing.assert_allclose(box_qp(a.T @ a, a.T @ b, np.zeros(20), lo=lo, hi=hi), ref, atol=1e-8)
 
 
 def test_track_verb_writes_one_record_per_frame(tmp_path, capsys):

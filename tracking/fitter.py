@@ -3,8 +3,14 @@
 Terms: 2D landmark reprojection; 3D landmarks lifted from depth where it is valid; point-to-plane residuals
 between sampled front-facing face vertices and the depth map (projective association); the pupils, where an eye
 is open enough to show its pupil (`eyes.py`: the eyeLook shapes turn the eyeballs); a temporal prior and a small
-sparsity prior on the weights. Pose and weights alternate: Gauss-Newton on the pose, then a bounded
-linear least-squares problem over the precomputed deltas of the sampled points only (no full-mesh work).
+sparsity prior on the weights. Each round takes a Gauss-Newton step on the pose, then one bounded linear
+least-squares problem over the weights and the pose's increment together, from the precomputed deltas of the
+landmarks and sampled points only (no full-mesh work). With the weights alone there, the pose held, a jaw that
+opens and a head that nods (which move the lower landmarks alike) split each step's motion between them, and
+jawOpen crept toward its value over the rounds: colour only, MediaPipe's points (`benchmarks/bench_webcam.py`'s
+eight performances, their detections replayed, ad hoc) r(jawOpen) 0.79 at two rounds, 0.83 at four, 0.85 at
+eight; solved together 0.86 at two and at four. With depth (`benchmarks/bench_tracker.py`, dlib's points,
+four performances) 0.95 -> 0.98.
 
 Colour only (no depth in the frame: a webcam, a video) the landmarks are all the evidence, and how their noise
 is modelled decides what the weights can see. dlib's eye points err mostly together: on webcam-like frames an
@@ -165,16 +171,16 @@ def point_rows(p: np.ndarray) -> np.ndarray:
     return rows.reshape(-1, 6)
 
 
-def box_qp(h: np.ndarray, g: np.ndarray, x0: np.ndarray, max_steps: int = 50) -> np.ndarray:
-    """min ½xᵀHx − gᵀx over 0 ≤ x ≤ 1 (H symmetric positive definite) by projected Newton (Bertsekas 1982),
-    warm-started at `x0`.
+def box_qp(h: np.ndarray, g: np.ndarray, x0: np.ndarray, max_steps: int = 50, lo=0.0, hi=1.0) -> np.ndarray:
+    """min ½xᵀHx − gᵀx over lo ≤ x ≤ hi (H symmetric positive definite; each bound one number or one a
+    variable, ±inf for none) by projected Newton (Bertsekas 1982), warm-started at `x0`.
 
     Each step holds the weights that sit on a bound and are pushed against it, takes the Newton step of the
     others (one small dense solve: 57 unknowns at most) and projects it back into the box, halving it until the
     cost falls. Once the right weights are held the step is exact, so it ends in a handful of steps where a
     projected-gradient method needs hundreds at this conditioning.
     """
-    x = np.clip(np.asarray(x0, dtype=np.float64), 0.0, 1.0)
+    x = np.clip(np.asarray(x0, dtype=np.float64), lo, hi)
 
     def cost(v):
         return 0.5 * v @ h @ v - g @ v
@@ -183,7 +189,7 @@ def box_qp(h: np.ndarray, g: np.ndarray, x0: np.ndarray, max_steps: int = 50) ->
     tolerance = 1e-10 * (1.0 + np.abs(g).max())
     for _ in range(max_steps):
         grad = h @ x - g
-        held = ((x <= 0.0) & (grad > 0)) | ((x >= 1.0) & (grad < 0))
+        held = ((x <= lo) & (grad > 0)) | ((x >= hi) & (grad < 0))
         free = ~held
         f_idx = np.flatnonzero(free)
         if np.abs(grad[f_idx]).max(initial=0.0) <= tolerance:
@@ -192,7 +198,7 @@ def box_qp(h: np.ndarray, g: np.ndarray, x0: np.ndarray, max_steps: int = 50) ->
         d[f_idx] = -np.linalg.solve(h[f_idx[:, None], f_idx], grad[f_idx])
         step = 1.0
         while True:
-            x_new = np.clip(x + step * d, 0.0, 1.0)
+            x_new = np.clip(x + step * d, lo, hi)
             f_new = cost(x_new)
             if f_new <= f + 1e-4 * grad @ (x_new - x) or step < 1e-6:
                 break
@@ -391,7 +397,7 @@ class Fitter:
         return cv2.Rodrigues(rvec)[0], tvec.ravel()
 
     def fit(self, uv: np.ndarray, depth: np.ndarray | None, k: Intrinsics, rotation=None, translation=None,
-            previous=None, outer: int = 2, pose_steps: int = 2, spread: np.ndarray | None = None,
+            previous=None, outer: int = 2, pose_steps: int = 1, spread: np.ndarray | None = None,
             pupils: tuple | None = None, held=None, scores: np.ndarray | None = None) -> Fit:
         """Fit pose and weights to 51 landmarks `uv (51,2)` (dlib 17-67) and a depth map (or None). `previous`
         and the result's weights are the model's `(n_shapes,)`; the unobserved shapes come back 0. `spread`
@@ -466,27 +472,33 @@ class Fitter:
                 delta = np.linalg.solve(jac.T @ jac + 1e-6 * np.eye(6), -jac.T @ res)
                 r = cv2.Rodrigues(delta[:3])[0] @ r
                 t = t + delta[3:]
-            # -- weights: linear least squares over the bases, bounded to [0, 1]
+            # -- the weights, bounded to [0, 1], and the pose's increment with them (the module's docstring)
             x = lm @ r.T + t
             uvp, jp = self._project(x, k)
+            p = x - t
             rb = r @ self.lb  # (51,3,k) camera-space landmark deltas
             proj = jp @ rb  # (51,2,k) image motion of each landmark per weight
+            turn = np.stack([pose_rows(p, jp[:, 0]), pose_rows(p, jp[:, 1])], axis=1)  # (51,2,6) per pose step
             a2 = whiten(proj.reshape(-1, self.k) / px[:, None])
-            blocks_a = [a2]
+            blocks_a, blocks_p = [a2], [whiten(turn.reshape(-1, 6) / px[:, None])]
             blocks_b = [whiten((uv - uvp).ravel() / px) + a2 @ w]
             use3d = self._near(x, lifted, lifted_ok)
             if use3d.any():
                 blocks_a.append(rb[use3d].reshape(-1, self.k) / cfg.landmark_m)
+                blocks_p.append(point_rows(p[use3d]) / cfg.landmark_m)
                 blocks_b.append((lifted[use3d] - (self.l0[use3d] @ r.T + t)).ravel() / cfg.landmark_m)
             if len(idx):
                 blocks_a.append(((n @ r)[:, None, :] @ self.vb[idx])[:, 0] / cfg.plane_m)  # nᵀ R VB
+                blocks_p.append(pose_rows(pts[idx] @ r.T, n) / cfg.plane_m)
                 blocks_b.append(((q - (self.v0[idx] @ r.T + t)) * n).sum(axis=1) / cfg.plane_m)
             if sealed.any():  # a shut eye's upper and lower lid points meet
                 scale = np.repeat(sealed[LID_EYE] / cfg.shut_px, 2)[:, None]
                 a_lid = scale * (proj[LIDS[:, 0]] - proj[LIDS[:, 1]]).reshape(-1, self.k)
                 blocks_a.append(a_lid)
+                blocks_p.append(scale * (turn[LIDS[:, 0]] - turn[LIDS[:, 1]]).reshape(-1, 6))
                 blocks_b.append(-scale[:, 0] * (uvp[LIDS[:, 0]] - uvp[LIDS[:, 1]]).ravel() + a_lid @ w)
             a = np.concatenate(blocks_a)
+            a_pose = np.concatenate(blocks_p)
             b = np.concatenate(blocks_b)
             rest = np.ones(self.k, bool)
             if self.eyes is not None:
@@ -499,11 +511,15 @@ class Fitter:
                                       cfg.corners if depth is not None else cfg.corners_colour)
                 b = b - a[:, ~rest] @ w[~rest]
                 a = a[:, rest]
-            h = a.T @ a + np.diag(temporal[rest])
+            a = np.concatenate([a_pose, a], axis=1)  # the pose's six columns first, unbounded
+            h = a.T @ a + np.diag(np.r_[np.full(6, 1e-6), temporal[rest]])
             if cfg.symmetry:
-                h = h + self._symmetry(w, cfg)[np.ix_(rest, rest)]
-            g = a.T @ b + pull[rest] - 0.5 * self.sparsity[rest]
-            w[rest] = box_qp(h, g, w[rest])
+                h[6:, 6:] += self._symmetry(w, cfg)[np.ix_(rest, rest)]
+            g = a.T @ b + np.r_[np.zeros(6), pull[rest] - 0.5 * self.sparsity[rest]]
+            step = box_qp(h, g, np.r_[np.zeros(6), w[rest]], lo=np.r_[np.full(6, -np.inf), np.zeros(rest.sum())])
+            w[rest] = step[6:]
+            r = cv2.Rodrigues(step[:3])[0] @ r
+            t = t + step[3:6]
         x = self.landmarks3d(w) @ r.T + t
         uvp, _ = self._project(x, k)
         weights = np.zeros(self.model.n_shapes)
