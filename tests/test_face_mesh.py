@@ -110,3 +110,20 @@ def test_mediapipe_sees_the_brows_dlib_does_not(ict, brows_up):
     for brow in ("browInnerUp_L", "browOuterUp_L"):
         assert mp[brow] >= 0.75 and mp[brow] >= dl[brow] + 0.4, corr
     assert min(mp["eyeBlink_L"], mp["eyeBlink_R"]) >= 0.85 and mp["jawOpen"] >= 0.7, corr
+
+
+def test_a_look_down_is_not_read_as_a_blink(ict):
+    """Performance 5 looks down for a second with its pupils in full view, which MediaPipe's blink scores read
+    as a blink of 0.3-0.45: an eye whose pupil shows is as open as it shows (r(eyeBlink) 0.57 / 0.63 when the
+    scores were heard as they came, ad hoc)."""
+    from rgbd_retarget.app.data import face_landmarker_model
+    from rgbd_retarget.tracking.calibration import CalibrationOptions
+    from rgbd_retarget.tracking.capture.synthetic import Synthetic, WebcamLook
+    from rgbd_retarget.tracking.evaluation import evaluate
+    from rgbd_retarget.tracking.tracker import Tracker
+
+    face = np.arange(0, 9409)
+    frames = list(Synthetic(ict, frames=240, seed=5, webcam=WebcamLook()))
+    tracker = Tracker(ict, face_region=face, calibration=CalibrationOptions(), detector=face_landmarker_model())
+    r = evaluate(tracker, ict, frames, face, skip=31, correlate=("eyeBlink_L", "eyeBlink_R"))
+    assert not r["lost"] and min(r["corr"].values()) >= 0.8, r["corr"]

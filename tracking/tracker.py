@@ -182,11 +182,17 @@ class Detection:
         mesh, raw = seen
         points = np.vstack([np.full((17, 2), np.nan), self.mesh.map51 @ mesh])
         scores = self.levels(np.array([raw.get(n, np.nan) for n in ARKIT_52]))
-        shut = np.nan_to_num(scores[list(BLINKS)])
         eyes = None
         if self.pupils is not None:
             t = time.perf_counter()
-            eyes = (*self.pupils.find(gray, points), shut)
+            pupils, shown = self.pupils.find(gray, points)
+            # MediaPipe's blinks rise as the eyes look down too (eyeBlink 0.3-0.45 on the synthetic performer's
+            # look down, its pupils in full view): an eye whose pupil shows is as open as it shows. Over
+            # bench_webcam's eight (detections replayed, ad hoc) r(eyeBlink) 0.79 / 0.82 -> 0.89 / 0.90, the
+            # look-down performance's 0.57 / 0.63 -> 0.87 / 0.86; taken off the shut-eye cue alone 0.87 / 0.88,
+            # off the scores alone 0.87 / 0.89
+            scores[list(BLINKS)] *= 1.0 - np.clip(shown, 0.0, 1.0)
+            eyes = (pupils, shown, np.nan_to_num(scores[list(BLINKS)]))
             timings["pupils"] = 1000 * (time.perf_counter() - t)
         return points, np.zeros(51), eyes, scores
 
