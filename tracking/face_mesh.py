@@ -34,12 +34,16 @@ BLINKS = (ARKIT_52.index("eyeBlinkLeft"), ARKIT_52.index("eyeBlinkRight"))
 TOPS = {"eyeBlinkLeft": 0.65, "eyeBlinkRight": 0.65}
 SCORE_TOPS = np.array([TOPS.get(n, 1.0) for n in ARKIT_52])
 # The smallest span a score's own range may have (below, a face that has not made the shape yet would read its
-# noise as the shape); the brows' alone is learnt: MediaPipe reads lp_d3's raised brows 0.18 against 0.04 at rest,
-# 0.06 against the top, 0.59 against her own range (ad hoc, one run each: a floor of 0.15 0.63, of 0.25 0.49; on
-# the synthetic performer, whose brows never pass 0.56, r(browOuterUp) 0.77-0.89 against 0.83-0.93 unlearnt, the
-# MAE 0.051-0.058 against 0.042-0.051). Learnt for every score (spans of at least 0.3-0.4) the blinks of the clip
-# with most shut frames peaked lower (WolfgangLanger 0.94 -> 0.75; ad hoc, bench_real's clips)
-FLOORS = {"browInnerUp": 0.2, "browOuterUpLeft": 0.2, "browOuterUpRight": 0.2}
+# noise as the shape); the brows' and the blinks' are learnt. MediaPipe reads lp_d3's raised brows 0.18 against
+# 0.04 at rest, 0.06 against the top, 0.59 against her own range (ad hoc, one run each: a floor of 0.15 0.63, of
+# 0.25 0.49; on the synthetic performer, whose brows never pass 0.56, r(browOuterUp) 0.77-0.89 against 0.83-0.93
+# unlearnt, the MAE 0.051-0.058 against 0.042-0.051). Her winks peak at 0.51 and 0.38 raw: against her own range
+# (at least 0.4) they read 0.74 / 0.58 where against the fixed top they read 0.64 / 0.50, single_face's shut eyes
+# 0.92 against 0.85; at a floor of 0.3 lp_d10's made-up open eyes, looking aside, read over 0.5 in 9 % of their
+# frames (bench_real, ad hoc; learnt so before the blink scores were taken only where the pupil is hidden,
+# `Detection`, the blinks of the clip with most shut frames peaked lower: WolfgangLanger 0.94 -> 0.75)
+FLOORS = {"browInnerUp": 0.2, "browOuterUpLeft": 0.2, "browOuterUpRight": 0.2, "eyeBlinkLeft": 0.4,
+          "eyeBlinkRight": 0.4}
 SCORE_FLOORS = np.array([FLOORS.get(n, np.inf) for n in ARKIT_52])
 
 
