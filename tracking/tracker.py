@@ -118,6 +118,11 @@ class FaceBox:
         return tuple(np.r_[lo, hi] + self.offset * np.tile(hi - lo, 2))
 
 
+# A blink score (against the person's range) this high is taken whether or not a pupil is found; one this low or
+# lower, only as far as the pupil is hidden; between, in proportion
+SURE_BLINK, DOUBTED_BLINK = 0.9, 0.6
+
+
 class Detection:
     """The camera's half of tracking: the face box, the 68 points and their spread, the pupils. The tracker
     runs one in its own process; `tracking.process` runs it in a process of its own beside the fit."""
@@ -186,13 +191,16 @@ class Detection:
         if self.pupils is not None:
             t = time.perf_counter()
             pupils, shown = self.pupils.find(gray, points)
-            # MediaPipe's blinks rise as the eyes look down too (eyeBlink 0.3-0.45 on the synthetic performer's
-            # look down, its pupils in full view): an eye whose pupil shows is as open as it shows. Over
-            # bench_webcam's eight (detections replayed, ad hoc) r(eyeBlink) 0.79 / 0.82 -> 0.89 / 0.90, the
-            # look-down performance's 0.57 / 0.63 -> 0.87 / 0.86; taken off the shut-eye cue alone 0.87 / 0.88,
-            # off the scores alone 0.87 / 0.89
-            scores[list(BLINKS)] *= 1.0 - np.clip(shown, 0.0, 1.0)
-            eyes = (pupils, shown, np.nan_to_num(scores[list(BLINKS)]))
+            blinks = np.nan_to_num(scores[list(BLINKS)])
+            # MediaPipe's blinks rise as the eyes look down too (read 0.4-0.7 through the synthetic performer's
+            # look down, its pupils in full view): an eye whose pupil shows is as open as it shows, unless the
+            # score is sure (the pupil finder finds a dark disc between the shut lids of one frame in a few,
+            # where the score reads 0.9 and more). Over bench_webcam's eight (detections replayed, ad hoc)
+            # r(eyeBlink) 0.79 / 0.82 -> 0.92 / 0.92, the look-down performance's 0.57 / 0.63 -> 0.88 / 0.88;
+            # the pupil's word taken at every score, 0.89 / 0.90 (performance 9's left eye 0.88 -> 0.80)
+            unsure = np.clip((SURE_BLINK - blinks) / (SURE_BLINK - DOUBTED_BLINK), 0.0, 1.0)
+            scores[list(BLINKS)] = blinks * (1.0 - np.clip(shown, 0.0, 1.0) * unsure)
+            eyes = (pupils, shown, scores[list(BLINKS)])
             timings["pupils"] = 1000 * (time.perf_counter() - t)
         return points, np.zeros(51), eyes, scores
 
