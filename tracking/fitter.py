@@ -379,6 +379,19 @@ class Fitter:
 
         return whiten
 
+    def _pose_blocks(self, p, jp, px, whiten, use3d, turned, normals):
+        """The pose increment's Jacobian `(·,6)`, block by block in the order the fit stacks its residuals: the
+        2D landmarks (`p` = X − t `(51,3)`, `jp` their projections' Jacobians, `px` their noise, whitened), the
+        lifted 3D landmarks `use3d`, the depth samples `turned` (R x `(s,3)`) along their `normals`; and the 2D
+        block as it was before its noise `(51,2,6)` (the lids' rows are its differences)."""
+        turn = np.stack([pose_rows(p, jp[:, 0]), pose_rows(p, jp[:, 1])], axis=1)
+        blocks = [whiten(turn.reshape(-1, 6) / px[:, None])]
+        if use3d.any():
+            blocks.append(point_rows(p[use3d]) / self.w.landmark_m)
+        if len(turned):
+            blocks.append(pose_rows(turned, normals) / self.w.plane_m)
+        return blocks, turn
+
     def initial_pose(self, uv: np.ndarray, k: Intrinsics, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pose from the 2D landmarks alone (PnP on the current shape), with the model's face toward the camera."""
         from rgbd_retarget.render.camera import MODEL_TO_CAMERA
@@ -444,7 +457,7 @@ class Fitter:
             # the shape is fixed until this round's weight step: its points, and one projective association,
             # serve all the pose steps
             lm, pts = self.landmarks3d(w), self.points(w)
-            idx = np.zeros(0, dtype=int)
+            idx, q, n = np.zeros(0, dtype=int), np.zeros((0, 3)), np.zeros((0, 3))
             if depth is not None:
                 xs = pts @ r.T + t
                 idx, q, n = self._depth_pairs(xs, self.n0 @ r.T, depth, k)
@@ -455,18 +468,14 @@ class Fitter:
             for _ in range(pose_steps):
                 x = lm @ r.T + t
                 uvp, jp = self._project(x, k)
-                p = x - t
-                rows_j = [whiten(np.stack([pose_rows(p, jp[:, 0]), pose_rows(p, jp[:, 1])], axis=1).reshape(-1, 6)
-                                 / px[:, None])]
-                rows_r = [whiten((uvp - uv).ravel() / px)]
                 use3d = self._near(x, lifted, lifted_ok)
+                turned = pts[idx] @ r.T
+                rows_j, _ = self._pose_blocks(x - t, jp, px, whiten, use3d, turned, n)
+                rows_r = [whiten((uvp - uv).ravel() / px)]
                 if use3d.any():
-                    rows_j.append(point_rows(p[use3d]) / cfg.landmark_m)
                     rows_r.append((x[use3d] - lifted[use3d]).ravel() / cfg.landmark_m)
                 if len(idx):
-                    xs = pts[idx] @ r.T + t
-                    rows_j.append(pose_rows(xs - t, n) / cfg.plane_m)
-                    rows_r.append(((xs - q) * n).sum(axis=1) / cfg.plane_m)
+                    rows_r.append(((turned + t - q) * n).sum(axis=1) / cfg.plane_m)
                 jac = np.concatenate(rows_j)
                 res = np.concatenate(rows_r)
                 delta = np.linalg.solve(jac.T @ jac + 1e-6 * np.eye(6), -jac.T @ res)
@@ -475,21 +484,18 @@ class Fitter:
             # -- the weights, bounded to [0, 1], and the pose's increment with them (the module's docstring)
             x = lm @ r.T + t
             uvp, jp = self._project(x, k)
-            p = x - t
             rb = r @ self.lb  # (51,3,k) camera-space landmark deltas
             proj = jp @ rb  # (51,2,k) image motion of each landmark per weight
-            turn = np.stack([pose_rows(p, jp[:, 0]), pose_rows(p, jp[:, 1])], axis=1)  # (51,2,6) per pose step
-            a2 = whiten(proj.reshape(-1, self.k) / px[:, None])
-            blocks_a, blocks_p = [a2], [whiten(turn.reshape(-1, 6) / px[:, None])]
-            blocks_b = [whiten((uv - uvp).ravel() / px) + a2 @ w]
             use3d = self._near(x, lifted, lifted_ok)
+            blocks_p, turn = self._pose_blocks(x - t, jp, px, whiten, use3d, pts[idx] @ r.T, n)
+            a2 = whiten(proj.reshape(-1, self.k) / px[:, None])
+            blocks_a = [a2]
+            blocks_b = [whiten((uv - uvp).ravel() / px) + a2 @ w]
             if use3d.any():
                 blocks_a.append(rb[use3d].reshape(-1, self.k) / cfg.landmark_m)
-                blocks_p.append(point_rows(p[use3d]) / cfg.landmark_m)
                 blocks_b.append((lifted[use3d] - (self.l0[use3d] @ r.T + t)).ravel() / cfg.landmark_m)
             if len(idx):
                 blocks_a.append(((n @ r)[:, None, :] @ self.vb[idx])[:, 0] / cfg.plane_m)  # nᵀ R VB
-                blocks_p.append(pose_rows(pts[idx] @ r.T, n) / cfg.plane_m)
                 blocks_b.append(((q - (self.v0[idx] @ r.T + t)) * n).sum(axis=1) / cfg.plane_m)
             if sealed.any():  # a shut eye's upper and lower lid points meet
                 scale = np.repeat(sealed[LID_EYE] / cfg.shut_px, 2)[:, None]
