@@ -54,6 +54,11 @@ def test_real_faces_read_as_labelled(ict, clip, landmarks):
     if "brows_raised" in labels and landmarks == "mediapipe":  # against her own range (`face_mesh.ScoreLevels`)
         brows = ("browInnerUp_L", "browInnerUp_R", "browOuterUp_L", "browOuterUp_R")
         assert np.nanmedian(read("brows_raised", *brows)) >= 0.5 and np.nanmedian(read("brows_rest", *brows)) <= 0.15
+    for side, shut, other in (("left", "eyeBlink_L", "eyeBlink_R"), ("right", "eyeBlink_R", "eyeBlink_L")):
+        if f"wink_{side}" in labels and landmarks == "mediapipe":  # one eye shut (at its fullest), the other open
+            winking = read(f"wink_{side}", shut)
+            assert np.nanmax(winking) >= 0.85 and np.nanmedian(winking) >= 0.5, (side, winking)
+            assert np.nanmedian(read(f"wink_{side}", other)) <= 0.2, side
 
 
 def test_a_near_face_stays_tracked(ict):

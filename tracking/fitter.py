@@ -120,6 +120,11 @@ class FitWeights:
     # this noise (pixels, at full certainty), well under `eye_px`: dlib's lids stay apart on a shut eye (None:
     # the image's word is not taken)
     shut_px: float | None = 0.3
+    # ... and where the cue is MediaPipe's blink score (from `tracker.DOUBTED_BLINK` up), this, drawn tighter: its
+    # lid points stay apart on a shut eye, and at 0.3 px a real wink the score puts at 1.0 read 0.74 (lp_d3's
+    # left); at 0.1 px 0.90, the open eye beside it as before (0.16), real shut eyes 0.92-0.97 -> 0.96-1.00, the
+    # open eyes' p95 0.42 -> 0.14 on the clip that looks down most (lp_d10); the synthetic blinks as they were
+    shut_score_px: float | None = 0.1
     # a face mostly moves its two sides together, and a shape the detector's noise hides on one side (a smile's
     # far corner on a turned head, one eye's missed blink) shows on the other. Each left shape is pulled toward
     # its right twin with `symmetry` (units of one residual), weakened as they already differ by `asymmetry` or

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -119,7 +119,9 @@ class FaceBox:
 
 
 # A blink score (against the person's range) this high is taken whether or not a pupil is found; one this low or
-# lower, only as far as the pupil is hidden; between, in proportion
+# lower, only as far as the pupil is hidden; between, in proportion. As the shut-eye cue (the lid points drawn
+# together, `FitWeights.shut_score_px`) a score counts only above the doubted level, from nothing there to full
+# at 1: the open eye beside a wink reads 0.1-0.3 and must not be drawn shut
 SURE_BLINK, DOUBTED_BLINK = 0.9, 0.6
 
 
@@ -200,7 +202,8 @@ class Detection:
             # the pupil's word taken at every score, 0.89 / 0.90 (performance 9's left eye 0.88 -> 0.80)
             unsure = np.clip((SURE_BLINK - blinks) / (SURE_BLINK - DOUBTED_BLINK), 0.0, 1.0)
             scores[list(BLINKS)] = blinks * (1.0 - np.clip(shown, 0.0, 1.0) * unsure)
-            eyes = (pupils, shown, scores[list(BLINKS)])
+            shut = np.clip((scores[list(BLINKS)] - DOUBTED_BLINK) / (1.0 - DOUBTED_BLINK), 0.0, 1.0)
+            eyes = (pupils, shown, shut)
             timings["pupils"] = 1000 * (time.perf_counter() - t)
         return points, np.zeros(51), eyes, scores
 
@@ -222,6 +225,8 @@ class Tracker:
         self._look_eye = look_sides(model.names)
         self.detection = Detection(detector, pupils, options)
         self.gaze = self.detection.gaze
+        if self.detection.mesh_path is not None:  # the shut-eye cue is MediaPipe's score, not the image's
+            fit_weights = replace(fit_weights, shut_px=fit_weights.shut_score_px)
         self.fit_weights, self.face_region = fit_weights, face_region
         self._use(model)
         self.calibration, self.background = calibration, background
