@@ -11,6 +11,12 @@ Three ways a clip, in one run: ours with MediaPipe's points and scores (`--landm
 drive avatars with.
 
     python benchmarks/bench_real.py [CLIP ...]   (default: the labelled clips)
+    python benchmarks/bench_real.py --figure docs/real-lp_d3.png
+
+`--figure` draws the README's picture of one clip (`FIGURE`) tracked as `retarget replay clip` tracks it, a row
+for each of a few labelled frames: its points (MediaPipe's, the pupils found) | the fitted source model | the
+demo's cartoon driven by the weights. The camera's pixels are left out, on black: the clips are not the
+project's to copy (the data folder's rule); `retarget replay CLIP --frames DIR` shows them on a user's machine.
 """
 
 import json
@@ -103,5 +109,49 @@ def main():
               flush=True)
 
 
+FIGURE = ("lp_d3.mp4", (("at rest", 0), ("left wink", 11), ("right wink", 44), ("brows raised", 319),
+                       ("mouth open", 341)))
+
+
+def figure(path: Path):
+    import cv2
+
+    from rgbd_retarget.app.sessions.demo import demo_rig
+    from rgbd_retarget.app.sessions.session import Views
+    from rgbd_retarget.render.context import headless_context
+    from rgbd_retarget.render.images import save_png
+    from rgbd_retarget.tracking.capture.frames import RGBDFrame
+
+    clip, rows = FIGURE
+    model = load_ict(ict_dir())
+    tracker = Tracker(model, calibration=CalibrationOptions(), detector=face_landmarker_model())
+    source = VideoFile(data_dir() / "real" / clip)
+    views = Views(headless_context(), model, demo_rig(model), source.intrinsics)
+    wanted, pictures = dict((i, name) for name, i in rows), []
+    for frame in source:
+        record = tracker.track(frame)
+        views.follow(tracker.model)  # the user's model once calibrated, as a session draws it
+        if frame.index in wanted:
+            black = RGBDFrame(np.zeros_like(frame.color), frame.depth, frame.intrinsics, frame.timestamp_ns,
+                              frame.index)
+            w = record["weights"]
+            brows = max(w[n] for n in ("browInnerUp_L", "browInnerUp_R", "browOuterUp_L", "browOuterUp_R"))
+            row = views.make(black, record, [])["side_by_side"]
+            row = cv2.resize(row, (row.shape[1] // 2, row.shape[0] // 2), interpolation=cv2.INTER_AREA)
+            for k, text in enumerate((f"{clip} frame {frame.index}: {wanted[frame.index]}",
+                                      f"eyeBlink L {w['eyeBlink_L']:.2f} R {w['eyeBlink_R']:.2f}",
+                                      f"brows {brows:.2f}  jawOpen {w['jawOpen']:.2f}")):
+                cv2.putText(row, text, (6, 16 + 16 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255), 1,
+                            cv2.LINE_AA)
+            pictures.append(row)
+        if frame.index == max(wanted):
+            break
+    save_png(path, np.concatenate(pictures, axis=0))
+    print(f"{path}: {clip}, frames {', '.join(str(i) for _, i in rows)}")
+
+
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:2] == ["--figure"]:
+        figure(Path(sys.argv[2]))
+    else:
+        main()

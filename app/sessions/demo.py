@@ -59,6 +59,19 @@ def _colours(model) -> np.ndarray:
     return colours
 
 
+def demo_rig(source, say=print):
+    """The demo avatar's rig, made once and then taken from the cache."""
+    # "cartoon2": the cartoon with eyeballs, teeth and lashes (a new name, so an older cached rig is not reused)
+    rig_path = cache_dir() / f"demo-rig-cartoon2-{files_key(sorted(data.ict_dir().glob('*.obj')))}.glb"
+    if rig_path.is_file():
+        say(f"rig: {rig_path} (cached)")
+        return load_model(rig_path)
+    rig, report = generate(demo_avatar(source), source)
+    save_model(rig_path, rig)
+    say(f"rig: {rig.n_shapes} key shapes generated in {sum(report['timings_s'].values()):.1f} s -> {rig_path}")
+    return rig
+
+
 def run_demo(output: Path = Path("demo-output"), frames: int = 90, say=print) -> dict:
     from rgbd_retarget.render.context import headless_context
     from rgbd_retarget.render.images import save_png
@@ -77,15 +90,7 @@ def run_demo(output: Path = Path("demo-output"), frames: int = 90, say=print) ->
 
     t = time.perf_counter()
     ict_key = files_key(sorted(data.ict_dir().glob("*.obj")))
-    # "cartoon2": the cartoon with eyeballs, teeth and lashes (a new name, so an older cached rig is not reused)
-    rig_path = cache_dir() / f"demo-rig-cartoon2-{ict_key}.glb"
-    if rig_path.is_file():
-        rig = load_model(rig_path)
-        say(f"rig: {rig_path} (cached)")
-    else:
-        rig, report = generate(demo_avatar(source), source)
-        save_model(rig_path, rig)
-        say(f"rig: {rig.n_shapes} key shapes generated in {sum(report['timings_s'].values()):.1f} s -> {rig_path}")
+    rig = demo_rig(source, say)
     timings["rig"] = time.perf_counter() - t
 
     output.mkdir(parents=True, exist_ok=True)
