@@ -98,6 +98,36 @@ def test_a_closed_mouth_opens_as_from_the_hand_placed(tmp_path, capsys):
     assert abs(made / by_hand - 1) < 0.1, (made, by_hand)  # before: 0.28 against 0.33, both lips on one spot
 
 
+def test_points_carried_off_their_part_are_named_to_check(ict, tmp_path, capsys):
+    """The goat's eyes face the sides and have no opening: the registration carries their inner corners to the
+    back of its head while the other lid points land near the hand-placed ones. Their confidence says so, and
+    the command names them (and only the points that are far off) for the user to drag."""
+    path = avatar_path("goathead")
+    hand = Path(__file__).parent / "landmarks" / "goathead.json"
+    doc = json.loads(hand.read_text())
+    doc["points"] = [p if i in FIVE else None for i, p in enumerate(doc["points"])]
+    given, out = tmp_path / "five.json", tmp_path / "landmarks.json"
+    given.write_text(json.dumps(doc))
+    code, printed, _ = run(capsys, "landmarks", "fit", path, "--given", given, "-o", out)
+    assert code == 0, printed
+    avatar = load_model(path)
+    true, got = (load_landmarks(m, avatar.faces, avatar.n_vertices).positions(avatar.neutral, avatar.faces)
+                 for m in (hand, out))
+    err = np.linalg.norm(got - true, axis=1) / np.linalg.norm(true[dlib(36)] - true[dlib(45)])
+    confidence = np.array([p["confidence"] for p in json.loads(out.read_text())["points"]])
+    far = set(np.flatnonzero(err > 0.5))
+    assert far == {dlib(39), dlib(42)}, sorted(zip(err.round(2), NAMES))[-4:]
+    assert set(np.flatnonzero(confidence < 0.3)) == far, confidence.round(2)
+    assert "2 below 0.3, check: right eye inner corner (dlib 39), left eye inner corner (dlib 42))" in printed
+    # the picker's "place the rest" names the same two
+    from rgbd_retarget.app.avatars.picker import Picker
+    from rgbd_retarget.render.context import headless_context
+
+    five = load_landmarks(given, avatar.faces, avatar.n_vertices, avatar.file_vertices, partial=True)
+    picker = Picker(headless_context(), avatar, ict, tmp_path / "picked.json", five)
+    assert picker.place_rest()["check"] == [NAMES[dlib(39)], NAMES[dlib(42)]]
+
+
 def _swap(points, a, b):
     points[dlib(a)], points[dlib(b)] = points[dlib(b)], points[dlib(a)]
 

@@ -21,7 +21,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from rgbd_retarget.keyshapes.errors import InputError
-from rgbd_retarget.keyshapes.landmarks import NAMES, N_LANDMARKS, Landmarks, dlib
+from rgbd_retarget.keyshapes.landmarks import NAMES, N_LANDMARKS, PARTS, Landmarks, dlib
 from rgbd_retarget.keyshapes.method.align import affine_near
 from rgbd_retarget.keyshapes.method.closest import Surface, barycentric
 from rgbd_retarget.keyshapes.method.gradients import vertex_components
@@ -36,6 +36,10 @@ RIM_MISMATCH = 0.1  # an opening's widths between the avatar's registered rim an
 INNER_LIPS = [dlib(i) for i in (61, 62, 63, 65, 66, 67)]  # the inner lips but their corners...
 OUTER_LIPS = [dlib(i) for i in (50, 51, 52, 56, 57, 58)]  # ...and the outer lip's point over or under each
 LIP_SHARE = 0.2  # how far out toward its outer lip a closed mouth's inner lip is carried from (`closed_lips`)
+# a placed point this far (eye spans) from where the rest of its part puts it is doubted (`out_of_part`): on
+# bench_landmarks' avatars and warps but the goat the placed points stay within 0.13 (the hand-placed within
+# 0.22), where the goat's inner eye corners, carried to the back of its head, stand 0.86 and 0.98 off
+OUT_OF_PART = 0.25
 MAX_VERTICES = 40_000  # a bigger face is registered on a decimated stand-in (the pipeline's proxy size)
 
 
@@ -44,6 +48,11 @@ class FittedLandmarks:
     landmarks: Landmarks
     confidence: np.ndarray   # (51,) in [0, 1]: 1 where given
     given: np.ndarray        # (51,) bool
+
+
+def doubted(fitted: FittedLandmarks, below: float = 0.3) -> np.ndarray:
+    """The placed points whose confidence is under `below` (the CLI and the picker name them to check)."""
+    return np.flatnonzero(~fitted.given & (fitted.confidence < below))
 
 
 def check_given(vertices: np.ndarray, faces: np.ndarray, given: Landmarks, where: str = "given landmarks") -> None:
@@ -116,6 +125,7 @@ def fit_landmarks(avatar: BlendshapeModel, source: BlendshapeModel, given: Landm
     confidence = 0.8 * np.exp(-np.linalg.norm(near - target, axis=1) / (0.1 * span))
     carried[mask] = points[mask]
     carried = along_ridge(work, carried)
+    confidence *= np.exp(-(out_of_part(carried, target) / OUT_OF_PART) ** 2)
     # every point on the user's mesh (the face's pieces); the lids beside a rim (above), never on it: a skin's rim
     # at the eye is the lid's back edge, against the eyeball, where the source's lid points (and a hand) sit on
     # its front edge (moved onto it, as `landmarks auto`'s `lids_on_margins` does, ICT identity 1 squashed lost
@@ -149,6 +159,28 @@ def rim_pins(v, f, moved, carried, skin, target, points) -> list:
             pairs.append((mine, rim_targets(v[mine], skin.neutral[theirs], points[dlib(start)], target[dlib(start)],
                                             _up(points), _up(target)), theirs, start))
     return pairs
+
+
+def out_of_part(points: np.ndarray, source: np.ndarray) -> np.ndarray:
+    """`(51,)`: how far each of `points (51,3)` lies from where the other points of its part (`PARTS`: a
+    brow, an eye, the nose, the mouth) put it, in eye spans: the source's part (`source (51,3)`) mapped onto
+    those others by the affine map nearest their similarity (`affine_near`: a snout's longer nose, a cartoon's
+    bigger eyes are still their part's shape), then the point left out compared with its image. A registration
+    can carry one point far off while the rest land well (the goat's inner eye corners, at the back of its
+    head); its own fit to the source surface does not show that, and its part's shape does."""
+    span = np.linalg.norm(points[dlib(36)] - points[dlib(45)])
+    out = np.zeros(len(points))
+    for idx in PARTS.values():
+        def left_out(i, trusted):
+            others = trusted[trusted != i]
+            fit = affine_near(source[others], points[others], stiffness=0.1)  # 0.01 lets five flat points shear
+            return np.linalg.norm(fit.apply(source[[i]])[0] - points[i]) / span
+
+        out[idx] = [left_out(i, idx) for i in idx]
+        worst = idx[np.argmax(out[idx])]
+        if out[worst] > OUT_OF_PART:  # one point far off spoils its part's map for the others: judged without it
+            out[idx[idx != worst]] = [left_out(i, idx[idx != worst]) for i in idx[idx != worst]]
+    return out
 
 
 def closed_lips(v, f, moved, source_surface: Surface, target: np.ndarray) -> np.ndarray:

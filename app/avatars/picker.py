@@ -29,7 +29,7 @@ from rgbd_retarget.keyshapes.model import BlendshapeModel
 from rgbd_retarget.render.camera import Intrinsics, front_rotation, look_at_model
 from rgbd_retarget.render.renderer import Renderer
 
-from .landmarks_fit import FIVE, fit_landmarks
+from .landmarks_fit import FIVE, doubted, fit_landmarks
 
 MAX_SIDE = 2048
 PAGE = Path(__file__).with_name("picker.html")
@@ -155,7 +155,7 @@ class Picker:
         for i in rest:
             self.points[i] = (int(fitted.landmarks.face[i]), [float(x) for x in fitted.landmarks.bary[i]])
         self.by_fit = set(rest)
-        return {"ok": True, "placed": len(rest)}
+        return {"ok": True, "placed": len(rest), "check": [NAMES[i] for i in doubted(fitted)]}
 
     def undo(self) -> dict:
         if not self.history:

@@ -280,11 +280,11 @@ def cmd_landmarks(args) -> int:
 
 def _fit(args, avatar) -> int:
     from rgbd_retarget.app.sources import load_source
-    from rgbd_retarget.keyshapes.landmarks import load_landmarks, save_landmarks
+    from rgbd_retarget.keyshapes.landmarks import NAMES, load_landmarks, save_landmarks
     from rgbd_retarget.render.context import headless_context
     from rgbd_retarget.render.images import save_png
 
-    from .landmarks_fit import fit_landmarks, preview
+    from .landmarks_fit import doubted, fit_landmarks, preview
 
     if args.given is None:
         raise InputError("name the points you give with --given PARTIAL.json (null for each point not given)")
@@ -294,9 +294,10 @@ def _fit(args, avatar) -> int:
     if args.preview:
         save_png(args.preview, preview(headless_context(), avatar, fitted))
     placed = ~fitted.given
-    low = int((fitted.confidence[placed] < 0.3).sum())
+    low = [NAMES[i] for i in doubted(fitted)]
     print(f"{args.output}: 51 landmarks ({int(fitted.given.sum())} given, {int(placed.sum())} placed, mean "
-          f"confidence {fitted.confidence[placed].mean():.2f}{f', {low} below 0.3: check them' if low else ''})")
+          f"confidence {fitted.confidence[placed].mean():.2f}"
+          f"{f'; {len(low)} below 0.3, check: ' + ', '.join(low) if low else ''})")
     return 0
 
 
