@@ -73,16 +73,22 @@ def test_five_points_place_the_rest_and_make_key_shapes(snouted, tmp_path, capsy
     assert abs(jaw_ratio(made) / jaw_ratio(hand) - 1) < 0.1
 
 
-def test_a_closed_mouth_opens_as_from_the_hand_placed(tmp_path, capsys):
-    """A statue's lips meet with no opening between them: the fitted inner lips lie on the two lips' own faces
-    of the crease (upper above lower), and the jaw made from them opens as far as from the hand-placed points."""
-    path = avatar_path("demosthenes")
-    hand = Path(__file__).parent / "landmarks" / "demosthenes.json"
+def fit_from_hand_five(name: str, tmp_path, capsys):
+    """`retarget landmarks fit` on a sample avatar from the five of its hand-placed landmarks: (its path, the
+    hand-placed file, the five's file, the fitted file, the command's (code, stdout, stderr))."""
+    path, hand = avatar_path(name), Path(__file__).parent / "landmarks" / f"{name}.json"
     doc = json.loads(hand.read_text())
     doc["points"] = [p if i in FIVE else None for i, p in enumerate(doc["points"])]
     given, out = tmp_path / "five.json", tmp_path / "landmarks.json"
     given.write_text(json.dumps(doc))
-    assert run(capsys, "landmarks", "fit", path, "--given", given, "-o", out)[0] == 0
+    return path, hand, given, out, run(capsys, "landmarks", "fit", path, "--given", given, "-o", out)
+
+
+def test_a_closed_mouth_opens_as_from_the_hand_placed(tmp_path, capsys):
+    """A statue's lips meet with no opening between them: the fitted inner lips lie on the two lips' own faces
+    of the crease (upper above lower), and the jaw made from them opens as far as from the hand-placed points."""
+    path, hand, given, out, (code, _, _) = fit_from_hand_five("demosthenes", tmp_path, capsys)
+    assert code == 0
     rigs = []
     for marks in (out, hand):
         rig = tmp_path / f"{marks.stem}.npz"
@@ -102,13 +108,7 @@ def test_points_carried_off_their_part_are_named_to_check(ict, tmp_path, capsys)
     """The goat's eyes face the sides and have no opening: the registration carries their inner corners to the
     back of its head while the other lid points land near the hand-placed ones. Their confidence says so, and
     the command names them (and only the points that are far off) for the user to drag."""
-    path = avatar_path("goathead")
-    hand = Path(__file__).parent / "landmarks" / "goathead.json"
-    doc = json.loads(hand.read_text())
-    doc["points"] = [p if i in FIVE else None for i, p in enumerate(doc["points"])]
-    given, out = tmp_path / "five.json", tmp_path / "landmarks.json"
-    given.write_text(json.dumps(doc))
-    code, printed, _ = run(capsys, "landmarks", "fit", path, "--given", given, "-o", out)
+    path, hand, given, out, (code, printed, _) = fit_from_hand_five("goathead", tmp_path, capsys)
     assert code == 0, printed
     avatar = load_model(path)
     true, got = (load_landmarks(m, avatar.faces, avatar.n_vertices).positions(avatar.neutral, avatar.faces)
