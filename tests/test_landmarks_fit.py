@@ -126,6 +126,12 @@ def test_points_carried_off_their_part_are_named_to_check(ict, tmp_path, capsys)
     five = load_landmarks(given, avatar.faces, avatar.n_vertices, avatar.file_vertices, partial=True)
     picker = Picker(headless_context(), avatar, ict, tmp_path / "picked.json", five)
     assert picker.place_rest()["check"] == [NAMES[dlib(39)], NAMES[dlib(42)]]
+    assert picker.state()["doubted"] == [dlib(39), dlib(42)]  # drawn red until dragged; undone with the fit
+    view = dict(yaw=-60.0, pitch=0.0, zoom=1.0, w=480, h=480)
+    picker.place(dlib(42), **view, u=240.0, v=240.0)
+    assert picker.state()["doubted"] == [dlib(39)]
+    picker.undo()
+    assert picker.state()["doubted"] == [dlib(39), dlib(42)]
 
 
 def _swap(points, a, b):

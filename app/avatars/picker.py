@@ -55,7 +55,8 @@ class Picker:
         if start is not None:  # a partial start (null points) leaves those to place
             self.points = [(int(f), [float(x) for x in b]) if f >= 0 else None for f, b in zip(start.face, start.bary)]
         self.by_fit: set = set()  # the points the last "place the rest" placed (not given: a refit moves them)
-        self.history: list = []  # per step: [(index, its point before)], and `by_fit` before
+        self.doubted: set = set()  # of those, the ones it placed with little confidence: red until dragged
+        self.history: list = []  # per step: [(index, its point before)], and `by_fit` and `doubted` before
         self.renderers = {}
         self.scene = o3d.t.geometry.RaycastingScene()
         self.scene.add_triangles(o3d.core.Tensor(avatar.neutral.astype(np.float32)),
@@ -101,7 +102,8 @@ class Picker:
         image = self.renderer(self.avatar, w, h).read_color().copy()
         for i, p in enumerate(points):
             if p is not None:
-                colour = (255, 200, 40) if i == current else (90, 170, 255) if i in self.by_fit else (60, 230, 90)
+                colour = ((255, 200, 40) if i == current else (235, 60, 60) if i in self.doubted
+                          else (90, 170, 255) if i in self.by_fit else (60, 230, 90))
                 cv2.circle(image, (int(round(p[0])), int(round(p[1]))), 5 if i == current else 3, colour, -1,
                            cv2.LINE_AA)
         return _png(image)
@@ -122,9 +124,10 @@ class Picker:
         face = int(hit["primitive_ids"].numpy()[0])
         p = origin + t_hit * ray[0, 3:]
         bary = barycentric(p[None], self.avatar.neutral[self.avatar.faces[face]][None])[0]
-        self.history.append(([(i, self.points[i])], set(self.by_fit)))
+        self.history.append(([(i, self.points[i])], set(self.by_fit), set(self.doubted)))
         self.points[i] = (face, [float(x) for x in bary])
         self.by_fit.discard(i)  # placed by hand: given from now on
+        self.doubted.discard(i)
         return {"ok": True, "face": face, "bary": self.points[i][1], "next": self.next_free(i)}
 
     def next_free(self, after: int) -> int:
@@ -151,16 +154,16 @@ class Picker:
             fitted = fit_landmarks(self.avatar, self.source, marks, "the points placed")
         except InputError as exc:
             return {"ok": False, "reason": str(exc).removeprefix("the points placed: ")}
-        self.history.append(([(i, self.points[i]) for i in rest], set(self.by_fit)))
+        self.history.append(([(i, self.points[i]) for i in rest], set(self.by_fit), set(self.doubted)))
         for i in rest:
             self.points[i] = (int(fitted.landmarks.face[i]), [float(x) for x in fitted.landmarks.bary[i]])
-        self.by_fit = set(rest)
-        return {"ok": True, "placed": len(rest), "check": [NAMES[i] for i in doubted(fitted)]}
+        self.by_fit, self.doubted = set(rest), set(doubted(fitted).tolist())
+        return {"ok": True, "placed": len(rest), "check": [NAMES[i] for i in sorted(self.doubted)]}
 
     def undo(self) -> dict:
         if not self.history:
             return {"ok": False, "reason": "nothing to undo"}
-        changes, self.by_fit = self.history.pop()
+        changes, self.by_fit, self.doubted = self.history.pop()
         for i, previous in changes:
             self.points[i] = previous
         return {"ok": True, "index": changes[0][0], "count": len(changes)}
@@ -198,7 +201,7 @@ class Picker:
 
     def state(self) -> dict:
         return {"names": list(NAMES), "placed": [p is not None for p in self.points], "five": list(FIVE),
-                "by_fit": sorted(self.by_fit), "next": self.next_free(-1) if None in self.points else 0,
+                "by_fit": sorted(self.by_fit), "doubted": sorted(self.doubted), "next": self.next_free(-1) if None in self.points else 0,
                 "output": str(self.output)}
 
 
