@@ -201,8 +201,8 @@ class Picker:
 
     def state(self) -> dict:
         return {"names": list(NAMES), "placed": [p is not None for p in self.points], "five": list(FIVE),
-                "by_fit": sorted(self.by_fit), "doubted": sorted(self.doubted), "next": self.next_free(-1) if None in self.points else 0,
-                "output": str(self.output)}
+                "by_fit": sorted(self.by_fit), "doubted": sorted(self.doubted),
+                "next": self.next_free(-1) if None in self.points else 0, "output": str(self.output)}
 
 
 def _png(rgb: np.ndarray) -> bytes:

@@ -59,10 +59,15 @@ def _colours(model) -> np.ndarray:
     return colours
 
 
+def _ict_key() -> str:
+    """The cache key of the sample ICT model's files: the demo's rig and performance are made again when they change."""
+    return files_key(sorted(data.ict_dir().glob("*.obj")))
+
+
 def demo_rig(source, say=print):
     """The demo avatar's rig, made once and then taken from the cache."""
     # "cartoon2": the cartoon with eyeballs, teeth and lashes (a new name, so an older cached rig is not reused)
-    rig_path = cache_dir() / f"demo-rig-cartoon2-{files_key(sorted(data.ict_dir().glob('*.obj')))}.glb"
+    rig_path = cache_dir() / f"demo-rig-cartoon2-{_ict_key()}.glb"
     if rig_path.is_file():
         say(f"rig: {rig_path} (cached)")
         return load_model(rig_path)
@@ -89,7 +94,7 @@ def run_demo(output: Path = Path("demo-output"), frames: int = 90, say=print) ->
     timings["load source"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    ict_key = files_key(sorted(data.ict_dir().glob("*.obj")))
+    ict_key = _ict_key()
     rig = demo_rig(source, say)
     timings["rig"] = time.perf_counter() - t
 
