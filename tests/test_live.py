@@ -69,7 +69,8 @@ def mouth_change(page) -> int:
     return int((np.abs(held - shut).sum(axis=2) > 30).sum())
 
 
-HOLD_WHEN = """(windows) => {  // the page holds the first frame it draws whose jawOpen is in one of the windows
+# the page keeps, draws and holds the first frame it gets whose jawOpen is in one of the windows
+HOLD_WHEN = """(windows) => {
   window.viewer.live.holdIf = (frame) => {
     const found = windows.find(([label, low, high]) => frame.weights.jawOpen >= low && frame.weights.jawOpen <= high);
     return found ? found[0] : null;
@@ -97,8 +98,9 @@ def test_a_replayed_performance_drives_a_vrm_in_the_page(ict, augmented, browser
             page.wait_for_function("window.viewer.live.hold", timeout=60_000)
             label = page.evaluate("window.viewer.live.hold")
             held.add(page.evaluate("window.viewer.live.last.frame"))
+            # the kinds still to see from now on: a frame of one that comes during the look is kept for the next
+            page.evaluate(HOLD_WHEN, [w for w in windows if w[0] not in changes and w[0] != label])
             changes[label] = mouth_change(page)
-            page.evaluate(HOLD_WHEN, [w for w in windows if w[0] not in changes])
             page.evaluate("window.viewer.live.hold = false")
         page.evaluate("window.viewer.live.holdIf = null")
         thread.join(timeout=60)

@@ -331,7 +331,9 @@ def test_a_tracker_process_that_dies_is_restarted(ict, sequence):
 def test_a_tracker_process_with_two_frames_in_flight(ict, sequence):
     """One frame's landmarks are found while the one before is fitted: the records come back in order, each its
     own frame's, as accurate as one frame at a time (whose box follows the fit one frame sooner), and a
-    landmark process killed with two frames in flight is started again with both."""
+    landmark process killed with two frames in flight is started again with both and with what it had learnt
+    of the face (its box's place: started without it, mid-performance, the weights erred 0.021-0.023 against
+    0.011 here, the CI run's failure)."""
     import os
     import signal
 
@@ -367,4 +369,4 @@ def test_a_tracker_process_with_two_frames_in_flight(ict, sequence):
         in_flight = score(records)
     finally:
         remote.close()
-    assert in_flight[0] <= one_at_a_time[0] + 0.01 and in_flight[1] <= one_at_a_time[1] + 0.3, (in_flight, one_at_a_time)
+    assert in_flight[0] <= one_at_a_time[0] + 0.006 and in_flight[1] <= one_at_a_time[1] + 0.3, (in_flight, one_at_a_time)

@@ -28,6 +28,9 @@ from rgbd_retarget.keyshapes.model import BlendshapeModel
 from rgbd_retarget.tracking.capture.frames import RGBDFrame
 
 DETECTION_KWARGS = ("detector", "pupils", "options")  # what of a Tracker's arguments its Detection takes
+# how often (frames) the landmark process sends what it has learnt of the person, which a restarted one takes up;
+# and whenever its face box has learnt where a detection sits (every `TrackerOptions.confirm_every` frames)
+LEARNT_EVERY = 30
 
 
 def _slot(slots: dict, name: str, shape: tuple) -> "FrameSlot":
@@ -39,19 +42,22 @@ def _slot(slots: dict, name: str, shape: tuple) -> "FrameSlot":
     return slots[name]
 
 
-def _detect(conn, fit_conn, kwargs) -> None:
-    """The landmark process: frames from the parent, what it finds in each to the fit process; from the fit, the
-    face's place in each fitted frame, which the next frames' boxes follow."""
+def _detect(conn, fit_conn, kwargs, learnt=None) -> None:
+    """The landmark process: frames from the parent, what it finds in each to the fit process (and every
+    `LEARNT_EVERY` frames or so what it has learnt, which the fit passes on to the parent); from the fit, the face's
+    place in each fitted frame, which the next frames' boxes follow."""
     from .tracker import Detection
 
     try:
         detection = Detection(**kwargs)
         detection.prepare()
+        if learnt is not None:
+            detection.relearn(learnt)
     except Exception as exc:  # the parent raises it
         conn.send(("error", f"{type(exc).__name__}: {exc}"))
         return
     conn.send(("ready", None))
-    slots = {}
+    slots, frames, sent_box = {}, 0, None
     while True:
         try:
             message = conn.recv()
@@ -67,7 +73,11 @@ def _detect(conn, fit_conn, kwargs) -> None:
             timings, found = {}, None
             if landmarks is None:
                 found = detection(_slot(slots, name, shape).gray, timings, timestamp_ns)
-            fit_conn.send(("frame", (message, found, timings)))
+            frames += 1
+            learnt = None
+            if frames % LEARNT_EVERY == 0 or detection.box.detections != sent_box:
+                learnt, sent_box = detection.learnt(), detection.box.detections
+            fit_conn.send(("frame", (message, found, timings, learnt)))
         except Exception as exc:  # the fit process passes it on with the frame's place in the order
             fit_conn.send(("error", f"{type(exc).__name__}: {exc}"))
 
@@ -98,7 +108,7 @@ def _fit(conn, detect_conn, model, kwargs, calibrated=None) -> None:
         if kind == "error":
             conn.send(("error", payload))
             continue
-        (name, shape, intrinsics, timestamp_ns, index, landmarks), found, timings = payload
+        (name, shape, intrinsics, timestamp_ns, index, landmarks), found, timings, learnt = payload
         try:
             slot = _slot(slots, name, shape)
             gray, depth = slot.gray, slot.depth  # the parent writes this slot again only after this record
@@ -118,6 +128,8 @@ def _fit(conn, detect_conn, model, kwargs, calibrated=None) -> None:
             if tracker.model is not model:  # calibrated: the parent draws the user's model from now on,
                 model = tracker.model        # and keeps the calibration for restarted children
                 conn.send(("model", tracker.calibrated))
+            if learnt is not None:  # with this frame's record: a restart then resends only frames after it
+                conn.send(("learnt", learnt))
             conn.send(("record", record))
         except Exception as exc:
             conn.send(("error", f"{type(exc).__name__}: {exc}"))
@@ -159,13 +171,15 @@ class TrackerProcess:
     detections' confirmations anyway.
 
     A child that dies (killed, crashed, out of memory) is noticed at the next record (its pipe closes): both are
-    started again with the calibration made, if any, and given the frames in flight again; `restarts` counts
+    started again with the calibration made, if any, and what the landmarks had learnt of the person up to a
+    second before (`Detection.learnt`), and given the frames in flight again; `restarts` counts
     them and `recoveries_s` times them. A child that dies on the same frame twice is an error of the frame's."""
 
     DEPTH = 2  # frames in flight
 
     def __init__(self, model: BlendshapeModel, **kwargs):
         self.model, self._template, self._kwargs, self._calibrated = model, model, kwargs, None
+        self._learnt = None  # what the landmark process had learnt of the person, for a restarted one
         self.restarts, self.recoveries_s = 0, []
         self._slots = [None] * self.DEPTH
         self._pending = collections.deque()  # (slot, message) of each frame in flight, oldest first
@@ -181,7 +195,7 @@ class TrackerProcess:
         detection = {k: v for k, v in self._kwargs.items() if k in DETECTION_KWARGS}
         self._process = context.Process(target=_fit, args=(fit_end, far, self._template, kwargs, self._calibrated),
                                         name="tracker fit", daemon=True)
-        self._detector = context.Process(target=_detect, args=(detect_end, near, detection),
+        self._detector = context.Process(target=_detect, args=(detect_end, near, detection, self._learnt),
                                          name="tracker landmarks", daemon=True)
         unset = "OPENBLAS_NUM_THREADS" not in os.environ  # a user's setting wins
         if unset:
@@ -205,10 +219,13 @@ class TrackerProcess:
                 raise ChildDied(self._process.exitcode) from None
             if kind == "error":
                 raise RuntimeError(f"in the tracker process: {payload}")
-            if kind != "model":
+            if kind == "learnt":
+                self._learnt = payload
+            elif kind == "model":
+                self._calibrated = payload
+                self.model = payload[0]
+            else:
                 return payload
-            self._calibrated = payload
-            self.model = payload[0]
 
     def submit(self, frame: RGBDFrame, landmarks=None) -> None:
         """Hand a frame over; at most `DEPTH` may be in flight (a `receive` makes room)."""

@@ -79,9 +79,11 @@ class FaceBox:
     def find(self, detector, gray: np.ndarray):
         """The box `(left, top, right, bottom)` to run the predictor on, or None where there is no face."""
         if self.face2d is None:
+            # a face found again keeps the place its box learnt: one detection's place alone, on a face not at
+            # rest, put the points elsewhere (a tracker started again mid-performance erred 0.031 against 0.015)
             found = detector.find(gray)
             self.new_box = None if found is None else found[0]
-            self.since_detect = self.detections = 0
+            self.since_detect = 0
             return self.new_box
         box = self._around(self.face2d)
         self.since_detect += 1
@@ -141,6 +143,22 @@ class Detection:
             self.detector = None
         self.shut = ShutCue()  # each eye's open level, the session's
         self.box = FaceBox(options)
+
+    def learnt(self) -> dict:
+        """What this detection has learnt of the person over the session (each eye's open level, the scores'
+        range, where the detector's box sits on the face): a restarted process takes it up with `relearn`
+        rather than learning it again from the frames after the restart, whose first `settle` read nothing."""
+        state = {"shut": list(self.shut.seen), "box": (self.box.offset.copy(), self.box.detections)}
+        if self.mesh is not None:
+            state["levels"] = (self.levels.seen.copy(), self.levels.count)
+        return state
+
+    def relearn(self, state: dict) -> None:
+        self.prepare()
+        self.shut.seen.extend(state["shut"])
+        self.box.offset, self.box.detections = state["box"]
+        if "levels" in state and self.mesh is not None:
+            self.levels.seen, self.levels.count = state["levels"]
 
     @property
     def gaze(self) -> bool:
