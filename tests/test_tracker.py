@@ -370,3 +370,27 @@ def test_a_tracker_process_with_two_frames_in_flight(ict, sequence):
     finally:
         remote.close()
     assert in_flight[0] <= one_at_a_time[0] + 0.006 and in_flight[1] <= one_at_a_time[1] + 0.3, (in_flight, one_at_a_time)
+
+
+def test_a_long_recording_is_tracked_in_two_processes(tmp_path, capsys, monkeypatch):
+    """`retarget track` on a recording long enough (`PROCESSES_FROM`) finds one frame's landmarks while the one
+    before is fitted: the same records as in one process, in order, the calibration made and said."""
+    import json
+
+    from rgbd_retarget.app.cli import main
+    from rgbd_retarget.app.sessions import verbs
+
+    assert main(["synth", "-o", str(tmp_path / "s"), "--frames", "8", "--identity", "0"]) == 0
+    track = ["track", str(tmp_path / "s"), "--calibrate-seconds", "0.1", "-o"]
+    assert main(track + [str(tmp_path / "one.jsonl")]) == 0
+    assert "two cores" not in capsys.readouterr().out
+    monkeypatch.setattr(verbs, "PROCESSES_FROM", 8)
+    assert main(track + [str(tmp_path / "two.jsonl")]) == 0
+    out = capsys.readouterr().out
+    assert "8 of 8 frames tracked" in out and "two cores" in out and "calibrated to the face" in out, out
+    one, two = ([json.loads(l) for l in (tmp_path / name).read_text().splitlines()] for name in ("one.jsonl", "two.jsonl"))
+    assert [r["frame"] for r in two] == list(range(8))
+    assert [r["calibration"] for r in two] == [r["calibration"] for r in one]
+    for a, b in zip(one, two):
+        assert a["weights"] == pytest.approx(b["weights"], abs=1e-9)
+        np.testing.assert_allclose(a["pose"]["t"], b["pose"]["t"], atol=1e-12)

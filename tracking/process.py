@@ -19,11 +19,13 @@ import multiprocessing
 import os
 import threading
 import time
+from collections.abc import Iterator
 from multiprocessing import shared_memory
 
 import cv2
 import numpy as np
 
+from rgbd_retarget.keyshapes.errors import InputError
 from rgbd_retarget.keyshapes.model import BlendshapeModel
 from rgbd_retarget.tracking.capture.frames import RGBDFrame
 
@@ -31,6 +33,11 @@ DETECTION_KWARGS = ("detector", "pupils", "options")  # what of a Tracker's argu
 # how often (frames) the landmark process sends what it has learnt of the person, which a restarted one takes up;
 # and whenever its face box has learnt where a detection sits (every `TrackerOptions.confirm_every` frames)
 LEARNT_EVERY = 30
+
+
+def _said(exc: Exception):
+    """An error for the parent to raise: bad input as itself (the CLI says it in one line), any other as text."""
+    return exc if isinstance(exc, InputError) else f"{type(exc).__name__}: {exc}"
 
 
 def _slot(slots: dict, name: str, shape: tuple) -> "FrameSlot":
@@ -54,7 +61,7 @@ def _detect(conn, fit_conn, kwargs, learnt=None) -> None:
         if learnt is not None:
             detection.relearn(learnt)
     except Exception as exc:  # the parent raises it
-        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        conn.send(("error", _said(exc)))
         return
     conn.send(("ready", None))
     slots, frames, sent_box = {}, 0, None
@@ -79,7 +86,7 @@ def _detect(conn, fit_conn, kwargs, learnt=None) -> None:
                 learnt, sent_box = detection.learnt(), detection.box.detections
             fit_conn.send(("frame", (message, found, timings, learnt)))
         except Exception as exc:  # the fit process passes it on with the frame's place in the order
-            fit_conn.send(("error", f"{type(exc).__name__}: {exc}"))
+            fit_conn.send(("error", _said(exc)))
 
 
 def _fit(conn, detect_conn, model, kwargs, calibrated=None) -> None:
@@ -92,7 +99,7 @@ def _fit(conn, detect_conn, model, kwargs, calibrated=None) -> None:
         if calibrated is not None:
             tracker.resume(calibrated)
     except Exception as exc:  # the parent raises it
-        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        conn.send(("error", _said(exc)))
         return
     conn.send(("ready", None))
     model = tracker.model
@@ -118,7 +125,7 @@ def _fit(conn, detect_conn, model, kwargs, calibrated=None) -> None:
             record = tracker.track(frame, landmarks, gray=gray, detected=None if landmarks is not None
                                    else (found, timings))
         except Exception as exc:
-            conn.send(("error", f"{type(exc).__name__}: {exc}"))
+            conn.send(("error", _said(exc)))
             continue
         try:
             detect_conn.send(tracker.face2d)
@@ -127,7 +134,7 @@ def _fit(conn, detect_conn, model, kwargs, calibrated=None) -> None:
         try:
             if tracker.model is not model:  # calibrated: the parent draws the user's model from now on,
                 model = tracker.model        # and keeps the calibration for restarted children
-                conn.send(("model", tracker.calibrated))
+                conn.send(("model", (tracker.calibrated, tracker.calibration_s)))
             if learnt is not None:  # with this frame's record: a restart then resends only frames after it
                 conn.send(("learnt", learnt))
             conn.send(("record", record))
@@ -181,6 +188,7 @@ class TrackerProcess:
         self.model, self._template, self._kwargs, self._calibrated = model, model, kwargs, None
         self._learnt = None  # what the landmark process had learnt of the person, for a restarted one
         self.restarts, self.recoveries_s = 0, []
+        self.calibration_s = None  # how long the user's model took to make, once made (None: colour only, or not yet)
         self._slots = [None] * self.DEPTH
         self._pending = collections.deque()  # (slot, message) of each frame in flight, oldest first
         self._lock = threading.Lock()  # `submit` and `receive` may run on two threads
@@ -218,12 +226,14 @@ class TrackerProcess:
             except (EOFError, OSError):
                 raise ChildDied(self._process.exitcode) from None
             if kind == "error":
+                if isinstance(payload, InputError):
+                    raise InputError(str(payload))
                 raise RuntimeError(f"in the tracker process: {payload}")
             if kind == "learnt":
                 self._learnt = payload
             elif kind == "model":
-                self._calibrated = payload
-                self.model = payload[0]
+                self._calibrated, self.calibration_s = payload
+                self.model = self._calibrated[0]
             else:
                 return payload
 
@@ -262,7 +272,7 @@ class TrackerProcess:
                             from None
                     self._restart()
                 continue
-            except RuntimeError:
+            except (RuntimeError, InputError):
                 with self._lock:
                     self._pending.popleft()  # that frame's answer was the error
                 raise
@@ -282,6 +292,19 @@ class TrackerProcess:
     def track(self, frame: RGBDFrame, landmarks=None) -> dict:
         self.submit(frame, landmarks)
         return self.receive()
+
+    def track_all(self, frames) -> Iterator[dict]:
+        """Each frame's record, in order, `DEPTH` frames in flight: a recording tracked as fast as the slower of
+        the two halves, the next frame read (decoded) meanwhile."""
+        in_flight = 0
+        for frame in frames:
+            if in_flight == self.DEPTH:
+                yield self.receive()
+                in_flight -= 1
+            self.submit(frame)
+            in_flight += 1
+        for _ in range(in_flight):
+            yield self.receive()
 
     def _stop_children(self, ask: bool = False) -> None:
         if ask:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -383,6 +384,11 @@ class Tracker:
         timings["filter"] = 1000 * (time.perf_counter() - t)
         return self._record(frame, "tracked", rotation, translation, weights, points, timings, start, stale,
                             None if pupils is None or collecting else pupils[0])
+
+    def track_all(self, frames) -> Iterator[dict]:
+        """Each frame's record, in order (as `TrackerProcess.track_all`, which works on two at once)."""
+        for frame in frames:
+            yield self.track(frame)
 
     @property
     def face2d(self) -> np.ndarray | None:

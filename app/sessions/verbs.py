@@ -29,29 +29,50 @@ def _tracker_options(args) -> dict:
             "ipd_m": None if args.ipd is None else checked_ipd(args.ipd / 1000)}
 
 
+# a recording this long or longer is tracked in two processes (`TrackerProcess`): a frame's landmarks found while
+# the one before is fitted. They take about a second longer to start than one process, which the frames win
+# back from about this many on (`benchmarks/bench_track.py`)
+PROCESSES_FROM = 300
+
+
 def cmd_track(args) -> int:
+    import os
+    import time
+
     from rgbd_retarget.app.progress import Progress
     from rgbd_retarget.app.sources import load_source
     from rgbd_retarget.keyshapes.atomic import atomic_path
     from rgbd_retarget.tracking.capture.sources import open_recording
+    from rgbd_retarget.tracking.process import TrackerProcess
     from rgbd_retarget.tracking.tracker import Tracker
 
     recording = open_recording(args.recording, strict=args.strict, fov=args.fov)
-    tracker = Tracker(load_source(args.source), **_tracker_options(args))
+    started = time.perf_counter()
+    two = len(recording) >= PROCESSES_FROM and (os.cpu_count() or 1) >= 2
+    tracker = (TrackerProcess if two else Tracker)(load_source(args.source), **_tracker_options(args))
+    if not two:
+        tracker.prepare()  # the landmark model loaded now, counted in the start (a TrackerProcess has loaded it)
+    ready = time.perf_counter()
     bar = Progress()
     tracked = seen = 0
     frame_ms = []
-    with atomic_path(args.output) as tmp, open(tmp, "w") as out:
-        for frame in recording:
-            record = tracker.track(frame)
-            tracked += record["status"] == "tracked"
-            seen += 1
-            frame_ms.append(record["timings_ms"].get("total", 0.0))
-            out.write(json.dumps(record) + "\n")
-            bar("track", frame.index + 1, max(len(recording), frame.index + 1))
+    try:
+        with atomic_path(args.output) as tmp, open(tmp, "w") as out:
+            for record in tracker.track_all(recording):
+                tracked += record["status"] == "tracked"
+                seen += 1
+                frame_ms.append(record["timings_ms"].get("total", 0.0))
+                out.write(json.dumps(record) + "\n")
+                bar("track", record["frame"] + 1, max(len(recording), record["frame"] + 1))
+    finally:
+        if two:
+            tracker.close()
+    seconds = time.perf_counter() - ready
     bar.done()
     recording.close()
-    print(f"{args.output}: {tracked} of {seen} frames tracked, median {np.median(frame_ms):.1f} ms a frame")
+    print(f"{args.output}: {tracked} of {seen} frames tracked, {1000 * seconds / max(seen, 1):.1f} ms a frame "
+          f"({ready - started:.1f} s to start, {seconds:.1f} s tracking; the tracker's work a frame: median "
+          f"{np.median(frame_ms or [0.0]):.1f} ms{', landmarks and fit on two cores' if two else ''})")
     _say_damaged(getattr(recording, "damaged", {}))
     if tracker.calibration_s is not None:
         print(f"calibrated to the face in the first {args.calibrate_seconds:g} s ({tracker.calibration_s:.1f} s)")
