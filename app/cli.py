@@ -139,6 +139,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", type=Path, required=True, help="track.jsonl")
     p.add_argument("--source", type=Path, help="source model (default: the sample ICT-FaceKit)")
     p.add_argument("--strict", action="store_true", help="refuse a recording with damaged frames (default: skip them)")
+    p.add_argument("--processes", choices=("auto", "1", "2"), default="auto",
+                   help="2: a frame's landmarks found while the one before is fitted, on two cores; auto (default): "
+                        "2 for a recording long enough to win back their slower start, on a machine with two cores")
     _tracker_flags(p)
     p.set_defaults(run=sessions.cmd_track)
 

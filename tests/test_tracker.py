@@ -374,7 +374,8 @@ def test_a_tracker_process_with_two_frames_in_flight(ict, sequence):
 
 def test_a_long_recording_is_tracked_in_two_processes(tmp_path, capsys, monkeypatch):
     """`retarget track` on a recording long enough (`PROCESSES_FROM`) finds one frame's landmarks while the one
-    before is fitted: the same records as in one process, in order, the calibration made and said."""
+    before is fitted: the same records as in one process (`--processes 1`), in order, the calibration made and
+    said."""
     import json
 
     from rgbd_retarget.app.cli import main
@@ -382,9 +383,9 @@ def test_a_long_recording_is_tracked_in_two_processes(tmp_path, capsys, monkeypa
 
     assert main(["synth", "-o", str(tmp_path / "s"), "--frames", "8", "--identity", "0"]) == 0
     track = ["track", str(tmp_path / "s"), "--calibrate-seconds", "0.1", "-o"]
-    assert main(track + [str(tmp_path / "one.jsonl")]) == 0
+    monkeypatch.setattr(verbs, "PROCESSES_FROM", 8)  # as long as the recording
+    assert main(track + [str(tmp_path / "one.jsonl"), "--processes", "1"]) == 0
     assert "two cores" not in capsys.readouterr().out
-    monkeypatch.setattr(verbs, "PROCESSES_FROM", 8)
     assert main(track + [str(tmp_path / "two.jsonl")]) == 0
     out = capsys.readouterr().out
     assert "8 of 8 frames tracked" in out and "two cores" in out and "calibrated to the face" in out, out

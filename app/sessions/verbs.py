@@ -30,9 +30,10 @@ def _tracker_options(args) -> dict:
 
 
 # a recording this long or longer is tracked in two processes (`TrackerProcess`): a frame's landmarks found while
-# the one before is fitted. They take about a second longer to start than one process, which the frames win
-# back from about this many on (`benchmarks/bench_track.py`)
-PROCESSES_FROM = 300
+# the one before is fitted. They start up to a second later than one process and take the first frames slower,
+# which the frames win back from about 130 on (`benchmarks/bench_track.py`, the commands' wall times: a 75-frame
+# clip 4.0 s in one process against 4.8 s in two, a 354-frame one 12.9 s against 9.9 s)
+PROCESSES_FROM = 150
 
 
 def cmd_track(args) -> int:
@@ -48,7 +49,8 @@ def cmd_track(args) -> int:
 
     recording = open_recording(args.recording, strict=args.strict, fov=args.fov)
     started = time.perf_counter()
-    two = len(recording) >= PROCESSES_FROM and (os.cpu_count() or 1) >= 2
+    two = (args.processes == "2" or args.processes == "auto" and len(recording) >= PROCESSES_FROM
+           and (os.cpu_count() or 1) >= 2)
     tracker = (TrackerProcess if two else Tracker)(load_source(args.source), **_tracker_options(args))
     if not two:
         tracker.prepare()  # the landmark model loaded now, counted in the start (a TrackerProcess has loaded it)
