@@ -120,10 +120,15 @@ def test_a_look_down_is_not_read_as_a_blink(ict):
     from rgbd_retarget.tracking.calibration import CalibrationOptions
     from rgbd_retarget.tracking.capture.synthetic import Synthetic, WebcamLook
     from rgbd_retarget.tracking.evaluation import evaluate
+    from rgbd_retarget.tracking.fitter import FitWeights
     from rgbd_retarget.tracking.tracker import Tracker
 
     face = np.arange(0, 9409)
     frames = list(Synthetic(ict, frames=240, seed=5, webcam=WebcamLook()))
     tracker = Tracker(ict, face_region=face, calibration=CalibrationOptions(), detector=face_landmarker_model())
+    # the score's cue draws the lids tighter than the image's; no cue asked (`shut_px` None) is none from either
+    assert tracker.fit_weights.shut_px == FitWeights().shut_score_px < FitWeights().shut_px
+    unheard = Tracker(ict, detector=face_landmarker_model(), fit_weights=FitWeights(shut_px=None))
+    assert unheard.fit_weights.shut_px is None
     r = evaluate(tracker, ict, frames, face, skip=31, correlate=("eyeBlink_L", "eyeBlink_R"))
     assert not r["lost"] and min(r["corr"].values()) >= 0.8, r["corr"]

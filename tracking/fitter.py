@@ -118,7 +118,7 @@ class FitWeights:
     corners_colour: float = 1.0
     # colour only: where the image says an eye is shut (`pupils.shut`), its lid points are drawn together with
     # this noise (pixels, at full certainty), well under `eye_px`: dlib's lids stay apart on a shut eye (None:
-    # the image's word is not taken)
+    # the image's word is not taken, nor MediaPipe's score's)
     shut_px: float | None = 0.3
     # ... and where the cue is MediaPipe's blink score (from `tracker.DOUBTED_BLINK` up), this, drawn tighter: its
     # lid points stay apart on a shut eye, and at 0.3 px a real wink the score puts at 1.0 read 0.74 (lp_d3's

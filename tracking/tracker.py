@@ -244,7 +244,8 @@ class Tracker:
         self._look_eye = look_sides(model.names)
         self.detection = Detection(detector, pupils, options)
         self.gaze = self.detection.gaze
-        if self.detection.mesh_path is not None:  # the shut-eye cue is MediaPipe's score, not the image's
+        if self.detection.mesh_path is not None and fit_weights.shut_px is not None:
+            # the shut-eye cue is MediaPipe's score, not the image's (`shut_px` None: no cue from either)
             fit_weights = replace(fit_weights, shut_px=fit_weights.shut_score_px)
         self.fit_weights, self.face_region = fit_weights, face_region
         self._use(model)
