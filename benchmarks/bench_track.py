@@ -53,9 +53,10 @@ def main():
             med = {way: {k: float(np.median([r[k] for r in rs])) for k in ("ms", "start", "wall")}
                    for way, rs in runs.items()}
             for way, m in med.items():
+                best = min(r["ms"] for r in runs[way])
                 print(f"{name} ({ways[way]}): {runs[way][0]['tracked']} of {runs[way][0]['frames']} frames tracked; "
-                      f"start {m['start']:.2f} s, {m['ms']:.1f} ms a frame, the command {m['wall']:.1f} s "
-                      f"(medians of {args.runs})", flush=True)
+                      f"start {m['start']:.1f} s, {m['ms']:.1f} ms a frame (best {best:.1f}), the command "
+                      f"{m['wall']:.1f} s (medians of {args.runs})", flush=True)
             saved = med["1"]["ms"] - med["2"]["ms"]
             extra = med["2"]["start"] - med["1"]["start"]
             from_frames = f"{max(extra, 0.0) / saved * 1000:.0f} frames on" if saved > 0 else "never"
