@@ -93,17 +93,32 @@ def test_the_users_ipd_sets_the_heads_distance_from_colour_alone(ict):
     assert told["mae"] == pytest.approx(prior["mae"], abs=0.005)  # the weights do not depend on the scale
 
 
-def test_colour_only_calibration_learns_the_mouths_habit_alone(ict, facing):
+def test_colour_only_calibration_learns_the_mouths_habit_alone(ict, facing, monkeypatch):
     """No depth to bend the neutral by: the calibration second learns where the detector puts the mouth's points
     on this face (a closed mouth it reads a little open), and nothing of the eyes and brows, whose offsets would
     learn that second's pose error."""
+    from rgbd_retarget.tracking.evaluation import true_landmarks
+    from rgbd_retarget.tracking.fitter import Fitter
+
     frames = facing
     plain = score(ict, ict, frames, skip=31)
+    built, build = [], Fitter.__init__
+    monkeypatch.setattr(Fitter, "__init__", lambda self, *a, **k: (built.append(a[0]), build(self, *a, **k))[1])
     calibrated = score(ict, ict, frames, skip=31, calibration=CalibrationOptions())
-    model, offsets, _ = calibrated["tracker"].calibrated
-    assert model is calibrated["tracker"].template  # the neutral stays the template's
+    tracker = calibrated["tracker"]
+    model, offsets, pupils = tracker.calibrated
+    assert model is tracker.template  # the neutral stays the template's
     assert not offsets[:31].any() and np.abs(offsets[31:]).max() > 5e-4
     assert calibrated["mae"] <= plain["mae"] - 0.002, (calibrated["mae"], plain["mae"])
+    # the template's fitter kept, its offsets changed (`with_offsets`), not built again: it fits as one built so
+    assert len(built) == 1
+    frame, truth = frames[50]
+    uv = true_landmarks(ict, frame, truth)
+    again = object.__new__(Fitter)
+    build(again, ict, face_region=FACE, landmark_offsets=offsets, pupil_offsets=pupils)  # the constructor unpatched
+    a, b = (f.fit(uv, None, frame.intrinsics, truth["pose"]["R"], truth["pose"]["t"]) for f in (tracker.fitter, again))
+    np.testing.assert_allclose(a.weights, b.weights, atol=1e-12)
+    np.testing.assert_allclose(a.translation, b.translation, atol=1e-12)
 
 
 def test_the_calibration_learns_where_the_finder_puts_a_pupil_looking_ahead(ict, facing):

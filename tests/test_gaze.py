@@ -98,7 +98,7 @@ def test_the_tracker_follows_the_gaze(ict):
     errors = {}
     for pupils in ("disc", None):
         tracker = Tracker(ict, face_region=FACE, calibration=CalibrationOptions(), pupils=pupils)
-        r = evaluate(tracker, ict, frames, FACE, skip=31)
+        r = evaluate(tracker, ict, frames, FACE, skip=31, correlate=())  # no blink in these frames to correlate
         assert not r["lost"]
         errors[pupils] = r["gaze_deg"]
     # followed: 2.7° median, 6.7° p95 over these 59 frames; with the eyes held ahead: 15.8°, 21.4°. (On other short

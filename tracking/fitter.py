@@ -37,6 +37,7 @@ blinks. A held one-sided smile of 0.7 (true landmarks, the template, colour only
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import cv2
@@ -247,8 +248,7 @@ class Fitter:
                                  dtype=int).reshape(-1, 2)
         if self.eyes is not None:
             self.pb = np.moveaxis(self.eyes.pupil_deltas[self.active], 0, 2)  # (2,3,k)
-            self.p0 = self.eyes.pupils + (0.0 if pupil_offsets is None else pupil_offsets)
-        self.l0 = model.landmark_positions() + (0.0 if landmark_offsets is None else landmark_offsets)
+        self._offset(landmark_offsets, pupil_offsets)
         self.lb = np.moveaxis(model.landmark_deltas()[self.active], 0, 2)  # (51,3,k)
         region = np.flatnonzero(model.surface) if face_region is None else face_region
         normals = vertex_normals(model.neutral, model.faces)
@@ -266,6 +266,20 @@ class Fitter:
         self.v0 = model.neutral[self.samples]
         self.vb = np.moveaxis(model.deltas[self.active][:, self.samples], 0, 2)  # (m,3,k)
         self.n0 = normals[self.samples]
+
+    def with_offsets(self, landmark_offsets: np.ndarray | None = None,
+                     pupil_offsets: np.ndarray | None = None) -> "Fitter":
+        """This fitter with other landmark and pupil offsets (as `__init__` takes them), all else shared: a
+        colour-only calibration changes only these, and building the fitter again (the depth samples' occlusion
+        test) took 140-150 ms, a stall of a live session's frames where its calibration ends."""
+        other = copy.copy(self)
+        other._offset(landmark_offsets, pupil_offsets)
+        return other
+
+    def _offset(self, landmark_offsets, pupil_offsets) -> None:
+        self.l0 = self.model.landmark_positions() + (0.0 if landmark_offsets is None else landmark_offsets)
+        if self.eyes is not None:
+            self.p0 = self.eyes.pupils + (0.0 if pupil_offsets is None else pupil_offsets)
 
     # --- geometry of the current estimate --------------------------------------------------------------
 

@@ -248,6 +248,7 @@ class Tracker:
             # the shut-eye cue is MediaPipe's score, not the image's (`shut_px` None: no cue from either)
             fit_weights = replace(fit_weights, shut_px=fit_weights.shut_score_px)
         self.fit_weights, self.face_region = fit_weights, face_region
+        self.fitter = None
         self._use(model)
         self.calibration, self.background = calibration, background
         self.observations = None
@@ -273,8 +274,11 @@ class Tracker:
              pupil_offsets: np.ndarray | None = None) -> None:
         self.model = model
         self._scored = arkit_columns(model.names)  # each shape's MediaPipe score, where it has one
-        self.fitter = Fitter(model, self.fit_weights, face_region=self.face_region, landmark_offsets=landmark_offsets,
-                             gaze=self.gaze, pupil_offsets=pupil_offsets)
+        if self.fitter is not None and self.fitter.model is model:  # a colour-only calibration: the offsets alone
+            self.fitter = self.fitter.with_offsets(landmark_offsets, pupil_offsets)
+        else:
+            self.fitter = Fitter(model, self.fit_weights, face_region=self.face_region,
+                                 landmark_offsets=landmark_offsets, gaze=self.gaze, pupil_offsets=pupil_offsets)
         self.eyes = self.fitter.eyes or Eyes.of(model)  # gaze is reported even where it is not fitted
 
     def _calibrate(self, frame: RGBDFrame, fit, uv: np.ndarray, pupils=None) -> None:
