@@ -132,3 +132,27 @@ def test_a_look_down_is_not_read_as_a_blink(ict):
     assert unheard.fit_weights.shut_px is None
     r = evaluate(tracker, ict, frames, face, skip=31, correlate=("eyeBlink_L", "eyeBlink_R"))
     assert not r["lost"] and min(r["corr"].values()) >= 0.8, r["corr"]
+
+
+@pytest.mark.parametrize("frames", [5, 1000])
+def test_what_a_detection_learnt_is_taken_up_by_another(frames):
+    """A restarted landmark process takes up what the last one learnt (`Detection.learnt` / `relearn`): the next
+    frame reads the same against the person's ranges, early in a session (fewer frames than the scores'
+    `settle`) and once their window has filled."""
+    from rgbd_retarget.app.data import face_landmarker_model
+    from rgbd_retarget.tracking.tracker import Detection
+
+    rng = np.random.default_rng(frames)
+    first = Detection(face_landmarker_model())
+    first.prepare()
+    for _ in range(frames):
+        first.levels(rng.uniform(0, 1, 52))
+        first.shut.seen.append(rng.uniform(0, 1, 2))
+    first.box.offset, first.box.detections = rng.uniform(-0.2, 0.2, 4), 7
+    again = Detection(face_landmarker_model())
+    again.relearn(first.learnt())
+    raw = rng.uniform(0, 1, 52)
+    np.testing.assert_array_equal(again.levels(raw), first.levels(raw))
+    np.testing.assert_array_equal(again.shut.levels(), first.shut.levels())
+    np.testing.assert_array_equal(again.box.offset, first.box.offset)
+    assert again.box.detections == 7 and again.levels.count == first.levels.count

@@ -64,7 +64,7 @@ def _detect(conn, fit_conn, kwargs, learnt=None) -> None:
         conn.send(("error", _said(exc)))
         return
     conn.send(("ready", None))
-    slots, frames, sent_box = {}, 0, None
+    slots, frames, sent_box = {}, 0, detection.box.detections
     while True:
         try:
             message = conn.recv()
