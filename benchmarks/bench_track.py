@@ -2,7 +2,8 @@
 one before is fitted), on real clips, each run a fresh command as a user runs it, the two ways alternated in one
 run. Per clip and way, the medians over the runs of: the start the command reports (the source model and the
 landmark model loaded, the processes started), its milliseconds a frame while tracking, and the command's whole
-wall time (Python's start and imports included); then the ratio of the frame times and the clip length from
+wall time (Python's start and imports included), and the time of the frame where the calibration second ends
+(the user's model made and taken up); then the ratio of the frame times and the clip length from
 which two processes finish first (their extra start over what each frame saves), which `PROCESSES_FROM` in
 `app/sessions/verbs.py` is set from.
 
@@ -10,6 +11,7 @@ which two processes finish first (their extra start over what each frame saves),
 """
 
 import argparse
+import json
 import re
 import subprocess
 import sys
@@ -34,7 +36,10 @@ def track(clip: Path, processes: str, out: Path) -> dict:
     wall = time.perf_counter() - t
     m = SAID.search(done.stdout)
     assert done.returncode == 0 and m and ("two cores" in done.stdout) == (processes == "2"), done.stdout + done.stderr
-    return {"frames": int(m[2]), "tracked": int(m[1]), "ms": float(m[3]), "start": float(m[4]), "wall": wall}
+    # the frame where the calibration second ends (the user's model made and taken up): its own time
+    calibrated = max(json.loads(line)["timings_ms"].get("calibrate", 0.0) for line in out.read_text().splitlines())
+    return {"frames": int(m[2]), "tracked": int(m[1]), "ms": float(m[3]), "start": float(m[4]), "wall": wall,
+            "calibrated": calibrated}
 
 
 def main():
@@ -50,13 +55,14 @@ def main():
             for _ in range(args.runs):
                 for way in ways:
                     runs[way].append(track(clip, way, Path(tmp) / "t.jsonl"))
-            med = {way: {k: float(np.median([r[k] for r in rs])) for k in ("ms", "start", "wall")}
+            med = {way: {k: float(np.median([r[k] for r in rs])) for k in ("ms", "start", "wall", "calibrated")}
                    for way, rs in runs.items()}
             for way, m in med.items():
                 best = min(r["ms"] for r in runs[way])
                 print(f"{name} ({ways[way]}): {runs[way][0]['tracked']} of {runs[way][0]['frames']} frames tracked; "
                       f"start {m['start']:.1f} s, {m['ms']:.1f} ms a frame (best {best:.1f}), the command "
-                      f"{m['wall']:.1f} s (medians of {args.runs})", flush=True)
+                      f"{m['wall']:.1f} s, the calibration's last frame {m['calibrated']:.1f} ms (medians of "
+                      f"{args.runs})", flush=True)
             saved = med["1"]["ms"] - med["2"]["ms"]
             extra = med["2"]["start"] - med["1"]["start"]
             from_frames = f"{max(extra, 0.0) / saved * 1000:.0f} frames on" if saved > 0 else "never"

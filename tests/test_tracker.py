@@ -369,7 +369,8 @@ def test_a_tracker_process_with_two_frames_in_flight(ict, sequence):
         in_flight = score(records)
     finally:
         remote.close()
-    assert in_flight[0] <= one_at_a_time[0] + 0.006 and in_flight[1] <= one_at_a_time[1] + 0.3, (in_flight, one_at_a_time)
+    assert in_flight[0] <= one_at_a_time[0] + 0.006 and in_flight[1] <= one_at_a_time[1] + 0.3, \
+        (in_flight, one_at_a_time)
 
 
 def test_a_long_recording_is_tracked_in_two_processes(tmp_path, capsys, monkeypatch):
@@ -389,9 +390,23 @@ def test_a_long_recording_is_tracked_in_two_processes(tmp_path, capsys, monkeypa
     assert main(track + [str(tmp_path / "two.jsonl")]) == 0
     out = capsys.readouterr().out
     assert "8 of 8 frames tracked" in out and "two cores" in out and "calibrated to the face" in out, out
-    one, two = ([json.loads(l) for l in (tmp_path / name).read_text().splitlines()] for name in ("one.jsonl", "two.jsonl"))
+    def records(name):
+        return [json.loads(line) for line in (tmp_path / name).read_text().splitlines()]
+
+    one, two = records("one.jsonl"), records("two.jsonl")
     assert [r["frame"] for r in two] == list(range(8))
     assert [r["calibration"] for r in two] == [r["calibration"] for r in one]
     for a, b in zip(one, two):
         assert a["weights"] == pytest.approx(b["weights"], abs=1e-9)
         np.testing.assert_allclose(a["pose"]["t"], b["pose"]["t"], atol=1e-12)
+    # and as a user brings one: a real clip, colour only, MediaPipe's points
+    from rgbd_retarget.app.data import data_dir
+
+    clip = str(data_dir() / "real" / "bbaf2n.mpg")
+    for way in ("1", "2"):
+        assert main(["track", clip, "-o", str(tmp_path / f"clip{way}.jsonl"), "--processes", way]) == 0
+    assert "75 of 75 frames tracked" in capsys.readouterr().out
+    one, two = records("clip1.jsonl"), records("clip2.jsonl")
+    assert [r["frame"] for r in two] == list(range(75))
+    for a, b in zip(one, two):
+        assert a["weights"] == pytest.approx(b["weights"], abs=1e-9)

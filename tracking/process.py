@@ -139,7 +139,7 @@ def _fit(conn, detect_conn, model, kwargs, calibrated=None) -> None:
                 conn.send(("learnt", learnt))
             conn.send(("record", record))
         except Exception as exc:
-            conn.send(("error", f"{type(exc).__name__}: {exc}"))
+            conn.send(("error", _said(exc)))
     conn.close()
 
 

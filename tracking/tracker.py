@@ -149,7 +149,8 @@ class Detection:
         """What this detection has learnt of the person over the session (each eye's open level, the scores'
         range, where the detector's box sits on the face): a restarted process takes it up with `relearn`
         rather than learning it again from the frames after the restart, whose first `settle` read nothing."""
-        state = {"shut": np.array(self.shut.seen).reshape(-1, 2), "box": (self.box.offset.copy(), self.box.detections)}
+        state = {"shut": np.array(self.shut.seen).reshape(-1, 2),
+                 "box": (self.box.offset.copy(), self.box.detections)}
         if self.mesh is not None:  # the rows seen so far (a few kB early in a session, 370 kB once the window fills)
             levels = self.levels
             state["levels"] = (levels.seen[: max(min(levels.count, len(levels.seen)), levels.settle)].copy(),
