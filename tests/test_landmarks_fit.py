@@ -104,10 +104,11 @@ def test_a_closed_mouth_opens_as_from_the_hand_placed(tmp_path, capsys):
     assert abs(made / by_hand - 1) < 0.1, (made, by_hand)  # before: 0.28 against 0.33, both lips on one spot
 
 
-def test_points_carried_off_their_part_are_named_to_check(ict, tmp_path, capsys):
+def test_points_carried_off_their_part_are_put_by_it_and_named_to_check(ict, tmp_path, capsys):
     """The goat's eyes face the sides and have no opening: the registration carries their inner corners to the
-    back of its head while the other lid points land near the hand-placed ones. Their confidence says so, and
-    the command names them (and only the points that are far off) for the user to drag."""
+    back of its head (0.81 and 0.99 eye spans from the hand-placed) while the other lid points land near the
+    hand-placed ones. They are put where the rest of their eye puts them, their confidence says they were, and
+    the command names them (and only them) for the user to check."""
     path, hand, given, out, (code, printed, _) = fit_from_hand_five("goathead", tmp_path, capsys)
     assert code == 0, printed
     avatar = load_model(path)
@@ -115,8 +116,8 @@ def test_points_carried_off_their_part_are_named_to_check(ict, tmp_path, capsys)
                  for m in (hand, out))
     err = np.linalg.norm(got - true, axis=1) / np.linalg.norm(true[dlib(36)] - true[dlib(45)])
     confidence = np.array([p["confidence"] for p in json.loads(out.read_text())["points"]])
-    far = set(np.flatnonzero(err > 0.5))
-    assert far == {dlib(39), dlib(42)}, sorted(zip(err.round(2), NAMES))[-4:]
+    far = {dlib(39), dlib(42)}
+    assert err[list(far)].max() < 0.2 and err.max() < 0.5, sorted(zip(err.round(2), NAMES))[-4:]
     assert set(np.flatnonzero(confidence < 0.3)) == far, confidence.round(2)
     assert "2 below 0.3, check: right eye inner corner (dlib 39), left eye inner corner (dlib 42))" in printed
     # the picker's "place the rest" names the same two

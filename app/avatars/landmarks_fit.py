@@ -10,7 +10,8 @@ that faces its way. Where both faces have openings (eyes with eyeballs of their 
 registration left apart, the rims are pinned onto each other and registered again, and the lid points set
 beside their rim as the source's stand to theirs; a closed mouth's inner lips are carried from a little way out on
 each lip, not from the source's opening; the nose bridge goes down the snout's ridge (a shortest path on the
-surface from between the eyes to the tip).
+surface from between the eyes to the tip); a point far from where the rest of its part (an eye, a brow) puts it
+goes there, and is named to check.
 """
 
 from __future__ import annotations
@@ -36,9 +37,10 @@ RIM_MISMATCH = 0.1  # an opening's widths between the avatar's registered rim an
 INNER_LIPS = [dlib(i) for i in (61, 62, 63, 65, 66, 67)]  # the inner lips but their corners...
 OUTER_LIPS = [dlib(i) for i in (50, 51, 52, 56, 57, 58)]  # ...and the outer lip's point over or under each
 LIP_SHARE = 0.2  # how far out toward its outer lip a closed mouth's inner lip is carried from (`closed_lips`)
-# a placed point this far (eye spans) from where the rest of its part puts it is doubted (`out_of_part`): on
-# bench_landmarks' avatars and warps but the goat the placed points stay within 0.13 (the hand-placed within
-# 0.22), where the goat's inner eye corners, carried to the back of its head, stand 0.86 and 0.98 off
+# a placed point this far (eye spans) from where the rest of its part puts it is doubted and put there
+# (`part_places`): on bench_landmarks' avatars and warps but the goat the placed points stay within 0.13 (the
+# hand-placed within 0.22), where the goat's inner eye corners, carried to the back of its head, stand 0.86 and
+# 0.98 off
 OUT_OF_PART = 0.25
 MAX_VERTICES = 40_000  # a bigger face is registered on a decimated stand-in (the pipeline's proxy size)
 
@@ -125,7 +127,13 @@ def fit_landmarks(avatar: BlendshapeModel, source: BlendshapeModel, given: Landm
     confidence = 0.8 * np.exp(-np.linalg.norm(near - target, axis=1) / (0.1 * span))
     carried[mask] = points[mask]
     carried = along_ridge(work, carried)
-    confidence *= np.exp(-(out_of_part(carried, target) / OUT_OF_PART) ** 2)
+    place, out = part_places(carried, target)
+    confidence *= np.exp(-(out / OUT_OF_PART) ** 2)
+    # a point far from where its part puts it goes there, still doubted: the goat's inner eye corners, carried to
+    # the back of its head (0.81 and 0.99 eye spans off), land 0.11-0.12 off beside its eyes, where a user asked
+    # to check them would drag them; the other avatars and warps have no point so far off
+    far = ~mask & (out > OUT_OF_PART)
+    carried[far] = place[far]
     # every point on the user's mesh (the face's pieces); the lids beside a rim (above), never on it: a skin's rim
     # at the eye is the lid's back edge, against the eyeball, where the source's lid points (and a hand) sit on
     # its front edge (moved onto it, as `landmarks auto`'s `lids_on_margins` does, ICT identity 1 squashed lost
@@ -161,26 +169,30 @@ def rim_pins(v, f, moved, carried, skin, target, points) -> list:
     return pairs
 
 
-def out_of_part(points: np.ndarray, source: np.ndarray) -> np.ndarray:
-    """`(51,)`: how far each of `points (51,3)` lies from where the other points of its part (`PARTS`: a
-    brow, an eye, the nose, the mouth) put it, in eye spans: the source's part (`source (51,3)`) mapped onto
-    those others by the affine map nearest their similarity (`affine_near`: a snout's longer nose, a cartoon's
-    bigger eyes are still their part's shape), then the point left out compared with its image. A registration
-    can carry one point far off while the rest land well (the goat's inner eye corners, at the back of its
-    head); its own fit to the source surface does not show that, and its part's shape does."""
+def part_places(points: np.ndarray, source: np.ndarray):
+    """Where the other points of its part (`PARTS`: a brow, an eye, the nose, the mouth) put each of `points
+    (51,3)`, and how far it lies from there in eye spans: `(51,3), (51,)`. The source's part (`source (51,3)`) is
+    mapped onto those others by the affine map nearest their similarity (`affine_near`: a snout's longer nose, a
+    cartoon's bigger eyes are still their part's shape), then the point left out compared with its image. A
+    registration can carry one point far off while the rest land well (the goat's inner eye corners, at the back
+    of its head); its own fit to the source surface does not show that, and its part's shape does."""
     span = np.linalg.norm(points[dlib(36)] - points[dlib(45)])
-    out = np.zeros(len(points))
-    for idx in PARTS.values():
-        def left_out(i, trusted):
-            others = trusted[trusted != i]
-            fit = affine_near(source[others], points[others], stiffness=0.1)  # 0.01 lets five flat points shear
-            return np.linalg.norm(fit.apply(source[[i]])[0] - points[i]) / span
+    place = points.copy()
 
-        out[idx] = [left_out(i, idx) for i in idx]
-        worst = idx[np.argmax(out[idx])]
-        if out[worst] > OUT_OF_PART:  # one point far off spoils its part's map for the others: judged without it
-            out[idx[idx != worst]] = [left_out(i, idx[idx != worst]) for i in idx[idx != worst]]
-    return out
+    def left_out(i, trusted):
+        others = trusted[trusted != i]
+        fit = affine_near(source[others], points[others], stiffness=0.1)  # 0.01 lets five flat points shear
+        place[i] = fit.apply(source[[i]])[0]
+
+    for idx in PARTS.values():
+        for i in idx:
+            left_out(i, idx)
+        out = np.linalg.norm(place[idx] - points[idx], axis=1) / span
+        worst = idx[np.argmax(out)]
+        if out.max() > OUT_OF_PART:  # one point far off spoils its part's map for the others: judged without it
+            for i in idx[idx != worst]:
+                left_out(i, idx[idx != worst])
+    return place, np.linalg.norm(place - points, axis=1) / span
 
 
 def closed_lips(v, f, moved, source_surface: Surface, target: np.ndarray) -> np.ndarray:
