@@ -35,6 +35,20 @@ def test_unoccluded_sees_out_only_where_nothing_is_in_the_way():
     assert surface.unoccluded(points, np.r_[up, slant]).tolist() == [False, False, True]
 
 
+def test_mean_curvature_is_one_over_the_radius_and_its_sign_the_winding():
+    import trimesh
+
+    from rgbd_retarget.keyshapes.method.gradients import mean_curvature
+
+    sphere = trimesh.creation.icosphere(4, radius=2.0)
+    h = mean_curvature(sphere.vertices, sphere.faces)
+    assert np.allclose(h, 0.5, atol=0.08) and abs(np.median(h) - 0.5) < 0.02, (h.min(), h.max())
+    assert np.allclose(mean_curvature(sphere.vertices, sphere.faces[:, ::-1]), -h)
+    flat = trimesh.creation.box().subdivide().subdivide()  # a cube's faces: flat away from its edges
+    inside = np.all(np.abs(flat.vertices) < 0.45, axis=1) | (np.sum(np.abs(flat.vertices) > 0.49, axis=1) == 1)
+    assert np.allclose(mean_curvature(flat.vertices, flat.faces)[inside], 0, atol=1e-9)
+
+
 def test_self_transfer_reproduces_the_source_within_1_percent(skin, source):
     rig, report = generate(BlendshapeModel(skin.neutral, skin.faces, landmarks=skin.landmarks), source)
     errors = relative_errors(rig, skin.deltas, skin.names)

@@ -86,7 +86,9 @@ def fit_from_hand_five(name: str, tmp_path, capsys):
 
 def test_a_closed_mouth_opens_as_from_the_hand_placed(tmp_path, capsys):
     """A statue's lips meet with no opening between them: the fitted inner lips lie on the two lips' own faces
-    of the crease (upper above lower), and the jaw made from them opens as far as from the hand-placed points."""
+    of the crease (upper above lower), and the jaw made from them opens as far as from the hand-placed points.
+    Its carved eyes have no opening either: their lids, opened as the source's, shut on each blink without
+    being pushed far through (from the lids as registered: -0.23 on the left)."""
     path, hand, given, out, (code, _, _) = fit_from_hand_five("demosthenes", tmp_path, capsys)
     assert code == 0
     rigs = []
@@ -102,13 +104,15 @@ def test_a_closed_mouth_opens_as_from_the_hand_placed(tmp_path, capsys):
         assert (got[dlib(upper)] - got[dlib(lower)]) @ up > 0, (upper, lower)
     made, by_hand = (jaw_ratio(rig) for rig in rigs)
     assert abs(made / by_hand - 1) < 0.1, (made, by_hand)  # before: 0.28 against 0.33, both lips on one spot
+    for side in "LR":
+        assert -0.15 <= blink_ratio(rigs[0], f"eyeBlink_{side}", side) <= 0.2, side
 
 
 def test_points_carried_off_their_part_are_put_by_it_and_named_to_check(ict, tmp_path, capsys):
     """The goat's eyes face the sides and have no opening: the registration carries their inner corners to the
     back of its head (0.81 and 0.99 eye spans from the hand-placed) while the other lid points land near the
     hand-placed ones. They are put where the rest of their eye puts them, their confidence says they were, and
-    the command names them (and only them) for the user to check."""
+    the command names them (and only them) for the user to check. Then the key shapes from the points."""
     path, hand, given, out, (code, printed, _) = fit_from_hand_five("goathead", tmp_path, capsys)
     assert code == 0, printed
     avatar = load_model(path)
@@ -118,8 +122,26 @@ def test_points_carried_off_their_part_are_put_by_it_and_named_to_check(ict, tmp
     confidence = np.array([p["confidence"] for p in json.loads(out.read_text())["points"]])
     far = {dlib(39), dlib(42)}
     assert err[list(far)].max() < 0.2 and err.max() < 0.5, sorted(zip(err.round(2), NAMES))[-4:]
+    for (a, b), lids in (((36, 39), ((37, 41), (38, 40))), ((42, 45), ((43, 47), (44, 46)))):
+        # the lids of an eye with no opening are held as far apart as the source's for its width (ICT's 0.31,
+        # the hand-placed 0.29 and 0.54): as registered they closed up to 0.13 and 0.24
+        opening = np.mean([np.linalg.norm(got[dlib(u)] - got[dlib(v)]) for u, v in lids])
+        assert opening > 0.2 * np.linalg.norm(got[dlib(a)] - got[dlib(b)]), (a, opening)
     assert set(np.flatnonzero(confidence < 0.3)) == far, confidence.round(2)
     assert "2 below 0.3, check: right eye inner corner (dlib 39), left eye inner corner (dlib 42))" in printed
+    # its mouth opens under the muzzle, the lower lip facing down behind the upper: placed by the crease where the
+    # lips meet (the registration put the lower inner lips on the upper lip), the jaw made from the fitted points
+    # opens as far as from the hand-placed (from the registered lips: 0.28 against 0.93)
+    rigs = []
+    for marks in (out, hand):
+        rig = tmp_path / f"{marks.stem}.npz"
+        assert run(capsys, "keyshapes", path, "--landmarks", marks, "-o", rig)[0] == 0
+        rigs.append(load_model(rig))
+        rigs[-1].landmarks = load_landmarks(hand, rigs[-1].faces, rigs[-1].n_vertices)
+    made, by_hand = (jaw_ratio(rig) for rig in rigs)
+    assert abs(made / by_hand - 1) < 0.15, (made, by_hand)
+    for side, other in (("L", "R"), ("R", "L")):
+        assert blink_ratio(rigs[0], f"eyeBlink_{side}", other) >= 0.9  # a blink leaves the other eye open
     # the picker's "place the rest" names the same two
     from rgbd_retarget.app.avatars.picker import Picker
     from rgbd_retarget.render.context import headless_context

@@ -10,8 +10,8 @@ that faces its way. Where both faces have openings (eyes with eyeballs of their 
 registration left apart, the rims are pinned onto each other and registered again, and the lid points set
 beside their rim as the source's stand to theirs; a closed mouth's inner lips are carried from a little way out on
 each lip, not from the source's opening; the nose bridge goes down the snout's ridge (a shortest path on the
-surface from between the eyes to the tip); a point far from where the rest of its part (an eye, a brow) puts it
-goes there, and is named to check.
+surface from between the eyes to the tip); an eye with no opening has its lids as far apart as the source's for
+its width; a point far from where the rest of its part (an eye, a brow) puts it goes there, and is named to check.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from rgbd_retarget.keyshapes.errors import InputError
 from rgbd_retarget.keyshapes.landmarks import NAMES, N_LANDMARKS, PARTS, Landmarks, dlib
 from rgbd_retarget.keyshapes.method.align import affine_near
 from rgbd_retarget.keyshapes.method.closest import Surface, barycentric
-from rgbd_retarget.keyshapes.method.gradients import vertex_components
+from rgbd_retarget.keyshapes.method.gradients import mean_curvature, vertex_components
 from rgbd_retarget.keyshapes.method.parts import welded
 from rgbd_retarget.keyshapes.method.proxy import decimated
 from rgbd_retarget.keyshapes.method.registration import register
@@ -121,12 +121,15 @@ def fit_landmarks(avatar: BlendshapeModel, source: BlendshapeModel, given: Landm
                          source_surface.mean_edge)
         carried, near = _carried(v, f, moved, target, target_normals)
         carried = lids_beside_rims(carried, v, f, skin, target, points, pairs)
-    if rims(v, f, carried, True)[2] is None:
+    openings = rims(v, f, carried, True)
+    if openings[2] is None:
         carried[INNER_LIPS] = closed_lips(v, f, moved, source_surface, target)
     span = np.linalg.norm(target[dlib(36)] - target[dlib(45)])
     confidence = 0.8 * np.exp(-np.linalg.norm(near - target, axis=1) / (0.1 * span))
     carried[mask] = points[mask]
     carried = along_ridge(work, carried)
+    if openings[2] is None:
+        carried = lips_by_crease(work, carried, target)
     place, out = part_places(carried, target)
     confidence *= np.exp(-(out / OUT_OF_PART) ** 2)
     # a point far from where its part puts it goes there, still doubted: the goat's inner eye corners, carried to
@@ -134,6 +137,13 @@ def fit_landmarks(avatar: BlendshapeModel, source: BlendshapeModel, given: Landm
     # to check them would drag them; the other avatars and warps have no point so far off
     far = ~mask & (out > OUT_OF_PART)
     carried[far] = place[far]
+    # an eye with no opening (a scan's, a statue's) has no rim to set how far apart its registered lids stand:
+    # the goat's closed up to 0.13 and 0.24 of the eye's width (by hand 0.29 and 0.54, ICT's 0.31), Demosthenes's
+    # stood at 0.33-0.36 (by hand 0.25-0.29). Opened as the source's, the blinks from five left 0.24 / 0.55 ->
+    # 0.13 / 0.36 of the gap (goat), -0.23 / -0.12 -> -0.09 / -0.09 (Demosthenes, pushed through less)
+    for eye, opening in enumerate(openings[:2]):
+        if opening is None:
+            carried = opened_as_source(carried, target, eye, mask)
     # every point on the user's mesh (the face's pieces); the lids beside a rim (above), never on it: a skin's rim
     # at the eye is the lid's back edge, against the eyeball, where the source's lid points (and a hand) sit on
     # its front edge (moved onto it, as `landmarks auto`'s `lids_on_margins` does, ICT identity 1 squashed lost
@@ -193,6 +203,28 @@ def part_places(points: np.ndarray, source: np.ndarray):
             for i in idx[idx != worst]:
                 left_out(i, idx[idx != worst])
     return place, np.linalg.norm(place - points, axis=1) / span
+
+
+EYES = (((36, 39), ((37, 41), (38, 40))), ((42, 45), ((43, 47), (44, 46))))  # corners, lid pairs (upper, lower)
+
+
+def opened_as_source(points: np.ndarray, source: np.ndarray, eye: int, keep: np.ndarray) -> np.ndarray:
+    """`points (51,3)` with eye `eye`'s (0: the subject's right, `EYES`) four lid points moved away from its
+    corners' line, each lid alike, until the eye opens as far for its width as the source's (`source (51,3)`):
+    the mean lid gap over the corner-to-corner width. `keep (51,)` bool: points not to move (the given)."""
+    corners, pairs = EYES[eye]
+
+    def opening(p):
+        return np.mean([np.linalg.norm(p[dlib(u)] - p[dlib(l)]) for u, l in pairs]) / \
+            np.linalg.norm(p[dlib(corners[1])] - p[dlib(corners[0])])
+
+    a, b = points[dlib(corners[0])], points[dlib(corners[1])]
+    axis = (b - a) / np.linalg.norm(b - a)
+    lids = [dlib(i) for pair in pairs for i in pair if not keep[dlib(i)]]
+    foot = a + ((points[lids] - a) @ axis)[:, None] * axis
+    out = points.copy()
+    out[lids] = foot + opening(source) / opening(points) * (points[lids] - foot)
+    return out
 
 
 def closed_lips(v, f, moved, source_surface: Surface, target: np.ndarray) -> np.ndarray:
@@ -372,25 +404,106 @@ def _source_skin(source: BlendshapeModel) -> BlendshapeModel:
     return skin
 
 
+def _shortest_path(graph: sp.csr_matrix, start: int, end: int):
+    """The vertex ids `(k,)` of the shortest path from `start` to `end` over `graph`'s weighted edges, or None
+    where none joins them."""
+    from scipy.sparse.csgraph import dijkstra
+
+    _, before = dijkstra(graph, directed=True, indices=start, return_predecessors=True)
+    path = [end]
+    while path[-1] != start and before[path[-1]] >= 0:
+        path.append(int(before[path[-1]]))
+    return np.array(path[::-1]) if path[-1] == start else None
+
+
+def _at_share(line: np.ndarray, share) -> np.ndarray:
+    """The points `(..., 3)` at `share` of the way along the polyline `line (k,3)` by its length."""
+    arc = np.r_[0, np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))]
+    return np.stack([np.interp(arc[-1] * np.asarray(share), arc, line[:, c]) for c in range(3)], axis=-1)
+
+
 def along_ridge(surface: Surface, points: np.ndarray) -> np.ndarray:
     """`points (51,3)` with the nose bridge's two middle points (dlib 28, 29) at a third and two thirds of the
     shortest path on `surface` from its top (27) to the tip (30): down a long snout's ridge, where a carried
     source nose (short) leaves them bunched at the top."""
-    from scipy.sparse.csgraph import dijkstra
-
     vertices = surface.vertices
     top, tip = (int(np.argmin(np.linalg.norm(vertices - points[dlib(i)], axis=1))) for i in (27, 30))
-    _, before = dijkstra(surface.graph, directed=True, indices=top, return_predecessors=True)
-    path = [tip]
-    while path[-1] != top and before[path[-1]] >= 0:
-        path.append(int(before[path[-1]]))
-    if path[-1] != top:
+    path = _shortest_path(surface.graph, top, tip)
+    if path is None:
         return points
-    line = np.r_[points[dlib(27)][None], vertices[path[::-1][1:-1]], points[dlib(30)][None]]
-    arc = np.r_[0, np.cumsum(np.linalg.norm(np.diff(line, axis=0), axis=1))]
+    line = np.r_[points[dlib(27)][None], vertices[path[1:-1]], points[dlib(30)][None]]
     out = points.copy()
-    for k, i in enumerate((28, 29)):
-        out[dlib(i)] = [np.interp(arc[-1] * (k + 1) / 3, arc, line[:, c]) for c in range(3)]
+    out[[dlib(28), dlib(29)]] = _at_share(line, [1 / 3, 2 / 3])
+    return out
+
+
+CREASE_BEND = 1.0  # how much cheaper a step along a crease is than over a bulge (`crease`): e^(-2x) at the most
+CREASE_POINTS = 41
+
+
+def crease(surface: Surface, a: np.ndarray, b: np.ndarray):
+    """The crease from `a (3,)` to `b (3,)` over `surface` (where closed lips meet, between the mouth's
+    corners), `(CREASE_POINTS, 3)`: the shortest path whose edges cost their length times ``e^(CREASE_BEND
+    (κ_i + κ_j))``, `κ` a vertex's mean curvature times the mean edge (-1 to 1), then smoothed on the surface (a
+    path over vertices zigzags across the crease it follows); None where no path joins them."""
+    v = surface.vertices
+    bend = mean_curvature(v, surface.faces)
+    if np.median(bend) < 0:  # faces wound inward: a head bulges on the whole
+        bend = -bend
+    kappa = np.clip(bend * surface.mean_edge, -1, 1)
+    g = surface.graph.tocoo()
+    graph = sp.csr_matrix((g.data * np.exp(CREASE_BEND * (kappa[g.row] + kappa[g.col])), (g.row, g.col)),
+                          shape=g.shape)
+    ends = [int(np.argmin(np.linalg.norm(v - p, axis=1))) for p in (a, b)]
+    path = _shortest_path(graph, *ends)
+    if path is None:
+        return None
+    line = _at_share(np.r_[a[None], v[path[1:-1]], b[None]], np.linspace(0, 1, CREASE_POINTS))
+    for _ in range(10):
+        line[1:-1] = surface.closest(0.5 * line[1:-1] + 0.25 * (line[:-2] + line[2:]))[0]
+    return line
+
+
+LOWER_LIPS = [dlib(i) for i in (65, 66, 67)]  # the lower inner lips but the corner...
+UNDER_LIPS = [dlib(i) for i in (56, 57, 58)]  # ...and the outer lower lip's point under each
+WRONG_SIDE = 0.03  # mouth widths across the crease that put an inner lip on the other lip's side
+
+
+def lips_by_crease(surface: Surface, points: np.ndarray, source: np.ndarray) -> np.ndarray:
+    """`points (51,3)` of a closed mouth with its lower lip placed by the crease where the lips meet, where the
+    registration carried the source's lower lip onto the avatar's upper one (its lower inner lips, `LOWER_LIPS`,
+    over the crease on the nose's side): a goat's mouth opens under its muzzle, the lower lip facing down behind
+    the upper, and the source's forward-facing lower lip lands on the upper lip (both inner lips on one lip, the
+    jaw made from them opening 0.28 of the mouth against 0.93 from the hand-placed). The outer lower lips
+    (`UNDER_LIPS`) go as far from the crease, away from the nose, as the source's lie from its inner lips, and
+    every inner lip `LIP_SHARE` of the way from the crease to its outer lip. `source (51,3)`: the source's."""
+    line = crease(surface, points[dlib(48)], points[dlib(54)])
+    if line is None:
+        return points
+    width = np.linalg.norm(points[dlib(54)] - points[dlib(48)])
+
+    def across(p):  # the crease's point nearest each of `p (k,3)`, and the unit way across it toward the nose
+        q, j, _ = _on_segments(p, line[:-1], line[1:])
+        way = np.cross(surface.normals[surface.closest(q)[1]], line[j + 1] - line[j])
+        way /= np.linalg.norm(way, axis=1, keepdims=True)
+        return q, way * np.sign(np.einsum("ij,ij->i", points[dlib(30)] - q, way))[:, None]
+
+    q, way = across(points[LOWER_LIPS])
+    if np.einsum("ij,ij->i", points[LOWER_LIPS] - q, way).mean() < WRONG_SIDE * width:
+        return points
+    out = points.copy()
+    q, way = across(points[UNDER_LIPS])
+    height = np.linalg.norm(source[UNDER_LIPS] - source[LOWER_LIPS], axis=1) / \
+        np.linalg.norm(source[dlib(54)] - source[dlib(48)]) * width
+    for k, i in enumerate(UNDER_LIPS):  # walked over the surface in five steps, away from the nose
+        at, step = q[k], -way[k] * height[k] / 5
+        for _ in range(5):
+            ahead = surface.closest((at + step)[None])[0][0]
+            step = (ahead - at) / max(np.linalg.norm(ahead - at), 1e-12) * height[k] / 5
+            at = ahead
+        out[i] = at
+    q, _ = across(out[INNER_LIPS])
+    out[INNER_LIPS] = q + LIP_SHARE * (out[OUTER_LIPS] - q)
     return out
 
 

@@ -190,6 +190,15 @@ def _heat_smoothed(values: np.ndarray, vertices: np.ndarray, faces: np.ndarray, 
     return smoothed[faces].mean(axis=1).reshape(values.shape)
 
 
+def mean_curvature(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Signed mean curvature `(n,)` per vertex (1 / length): ``(L x)·n / 2A``, `L` the cotangent stiffness, `n`
+    the vertex normal (`vertex_normals`), `A` a third of the area of the faces around; positive where the surface
+    bulges toward its normals (a sphere wound outward: 1 / radius), negative in a crease."""
+    area = np.bincount(faces.ravel(), np.repeat(face_areas(vertices, faces) / 3, 3), len(vertices))
+    bend = np.einsum("ij,ij->i", cotangent_laplacian(vertices, faces) @ vertices, vertex_normals(vertices, faces))
+    return np.divide(bend, 2 * area, out=np.zeros(len(vertices)), where=area > 0)
+
+
 def cotangent_laplacian(vertices: np.ndarray, faces: np.ndarray) -> sp.csr_matrix:
     """The linear finite-element stiffness matrix `(n,n)`: ``½ (cot α + cot β)`` per edge, positive
     semi-definite on any mesh (a degenerate face adds nothing)."""
