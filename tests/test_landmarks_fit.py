@@ -84,6 +84,18 @@ def fit_from_hand_five(name: str, tmp_path, capsys):
     return path, hand, given, out, run(capsys, "landmarks", "fit", path, "--given", given, "-o", out)
 
 
+def rigs_from(path, landmark_files, measured_at, tmp_path, capsys) -> list:
+    """`retarget keyshapes` on the avatar at `path` from each landmark file, the rigs loaded with the landmarks
+    of `measured_at` (the hand-placed) to measure them at."""
+    rigs = []
+    for marks in landmark_files:
+        rig = tmp_path / f"{marks.stem}.npz"
+        assert run(capsys, "keyshapes", path, "--landmarks", marks, "-o", rig)[0] == 0
+        rigs.append(load_model(rig))
+        rigs[-1].landmarks = load_landmarks(measured_at, rigs[-1].faces, rigs[-1].n_vertices)
+    return rigs
+
+
 def test_a_closed_mouth_opens_as_from_the_hand_placed(tmp_path, capsys):
     """A statue's lips meet with no opening between them: the fitted inner lips lie on the two lips' own faces
     of the crease (upper above lower), and the jaw made from them opens as far as from the hand-placed points.
@@ -91,12 +103,7 @@ def test_a_closed_mouth_opens_as_from_the_hand_placed(tmp_path, capsys):
     being pushed far through (from the lids as registered: -0.23 on the left)."""
     path, hand, given, out, (code, _, _) = fit_from_hand_five("demosthenes", tmp_path, capsys)
     assert code == 0
-    rigs = []
-    for marks in (out, hand):
-        rig = tmp_path / f"{marks.stem}.npz"
-        assert run(capsys, "keyshapes", path, "--landmarks", marks, "-o", rig)[0] == 0
-        rigs.append(load_model(rig))
-        rigs[-1].landmarks = load_landmarks(hand, rigs[-1].faces, rigs[-1].n_vertices)
+    rigs = rigs_from(path, (out, hand), hand, tmp_path, capsys)
     avatar = load_model(path)
     got = load_landmarks(out, avatar.faces, avatar.n_vertices).positions(avatar.neutral, avatar.faces)
     up = got[[dlib(36), dlib(45)]].mean(axis=0) - got[[dlib(48), dlib(54)]].mean(axis=0)
@@ -132,12 +139,7 @@ def test_points_carried_off_their_part_are_put_by_it_and_named_to_check(ict, tmp
     # its mouth opens under the muzzle, the lower lip facing down behind the upper: placed by the crease where the
     # lips meet (the registration put the lower inner lips on the upper lip), the jaw made from the fitted points
     # opens as far as from the hand-placed (from the registered lips: 0.28 against 0.93)
-    rigs = []
-    for marks in (out, hand):
-        rig = tmp_path / f"{marks.stem}.npz"
-        assert run(capsys, "keyshapes", path, "--landmarks", marks, "-o", rig)[0] == 0
-        rigs.append(load_model(rig))
-        rigs[-1].landmarks = load_landmarks(hand, rigs[-1].faces, rigs[-1].n_vertices)
+    rigs = rigs_from(path, (out, hand), hand, tmp_path, capsys)
     made, by_hand = (jaw_ratio(rig) for rig in rigs)
     assert abs(made / by_hand - 1) < 0.15, (made, by_hand)
     for side, other in (("L", "R"), ("R", "L")):
