@@ -142,8 +142,10 @@ def test_points_carried_off_their_part_are_put_by_it_and_named_to_check(ict, tmp
     rigs = rigs_from(path, (out, hand), hand, tmp_path, capsys)
     made, by_hand = (jaw_ratio(rig) for rig in rigs)
     assert abs(made / by_hand - 1) < 0.15, (made, by_hand)
-    for side, other in (("L", "R"), ("R", "L")):
-        assert blink_ratio(rigs[0], f"eyeBlink_{side}", other) >= 0.9  # a blink leaves the other eye open
+    for side, other in (("L", "R"), ("R", "L")):  # each blink shuts its eye (before: 0.45 of the right one's gap
+        # left, the inner corners at the back of the head) and leaves the other open
+        assert blink_ratio(rigs[0], f"eyeBlink_{side}", side) <= 0.2, side
+        assert blink_ratio(rigs[0], f"eyeBlink_{side}", other) >= 0.9
     # the picker's "place the rest" names the same two
     from rgbd_retarget.app.avatars.picker import Picker
     from rgbd_retarget.render.context import headless_context

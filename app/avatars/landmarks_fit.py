@@ -134,13 +134,15 @@ def fit_landmarks(avatar: BlendshapeModel, source: BlendshapeModel, given: Landm
     confidence *= np.exp(-(out / OUT_OF_PART) ** 2)
     # a point far from where its part puts it goes there, still doubted: the goat's inner eye corners, carried to
     # the back of its head (0.81 and 0.99 eye spans off), land 0.11-0.12 off beside its eyes, where a user asked
-    # to check them would drag them; the other avatars and warps have no point so far off
+    # to check them would drag them; the other avatars and warps have no point so far off. Onto the surface at
+    # once: the eyes' opening below is measured from the corners' line (from the corners in the air, 0.03 and 0.065
+    # eye spans off the goat's face, its blinks left 0.13 / 0.36 of the gap; from them on it, 0.11 / 0.07)
     far = ~mask & (out > OUT_OF_PART)
-    carried[far] = place[far]
+    carried[far] = work.closest(place[far])[0]
     # an eye with no opening (a scan's, a statue's) has no rim to set how far apart its registered lids stand:
     # the goat's closed up to 0.13 and 0.24 of the eye's width (by hand 0.29 and 0.54, ICT's 0.31), Demosthenes's
     # stood at 0.33-0.36 (by hand 0.25-0.29). Opened as the source's, the blinks from five left 0.24 / 0.55 ->
-    # 0.13 / 0.36 of the gap (goat), -0.23 / -0.12 -> -0.09 / -0.09 (Demosthenes, pushed through less)
+    # 0.11 / 0.07 of the gap (goat), -0.23 / -0.12 -> -0.09 / -0.09 (Demosthenes, pushed through less)
     for eye, opening in enumerate(openings[:2]):
         if opening is None:
             carried = opened_as_source(carried, target, eye, mask)
