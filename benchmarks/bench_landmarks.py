@@ -23,6 +23,7 @@ from avatar_files import BIG_EYED, SNOUTED, build, creature_parts, game_characte
 
 from rgbd_retarget.app.avatars.landmarks_auto import find_landmarks  # noqa: E402
 from rgbd_retarget.app.avatars.landmarks_fit import FIVE, fit_landmarks  # noqa: E402
+from rgbd_retarget.app.avatars.verbs import automatic  # noqa: E402
 from rgbd_retarget.app.data import avatar_path, ict_dir  # noqa: E402
 from rgbd_retarget.keyshapes.files.model_io import load_model  # noqa: E402
 from rgbd_retarget.keyshapes.files.vrm import head_focus  # noqa: E402
@@ -63,44 +64,51 @@ def auto():
         person = with_identity(model, ict_dir(), identity)
         keep = [person.part_names.index(p) for p in ("face", "head_and_neck", "eye_socket_left", "eye_socket_right")]
         head, _ = person.restricted(np.flatnonzero(np.isin(person.vertex_part[person.faces], keep).all(axis=1)))
-        found = find_landmarks(ctx, BlendshapeModel(head.neutral, head.faces))
-        got, true = found.landmarks.positions(head.neutral, head.faces), person.landmark_positions()
-        err = np.linalg.norm(got[lids] - true[lids], axis=1) / np.linalg.norm(true[dlib(36)] - true[dlib(39)])
-        print(f"identity {identity}, empty sockets: lid points off the lid by median {np.median(err):.2f}, worst "
-              f"{err.max():.2f} eye widths; {len(found.warnings)} contour warnings")
+        found, marks, _ = automatic(ctx, BlendshapeModel(head.neutral, head.faces))
+        true = person.landmark_positions()
+        for way, m in (("cast", found.landmarks), ("placed from the five", marks)):
+            got = m.positions(head.neutral, head.faces)
+            err = np.linalg.norm(got - true, axis=1)
+            print(f"identity {identity}, empty sockets, {way:20s}: lid points off the lid by median "
+                  f"{np.median(err[lids]) / np.linalg.norm(true[dlib(36)] - true[dlib(39)]):.2f}, worst "
+                  f"{err[lids].max() / np.linalg.norm(true[dlib(36)] - true[dlib(39)]):.2f} eye widths; all 51 "
+                  f"median {np.median(err) / np.linalg.norm(true[dlib(36)] - true[dlib(45)]):.3f} inter-ocular")
 
     # Avatars laid out as artists export them (tests/avatar_files.py), the user's path (`retarget landmarks auto`):
     # error against the landmarks made with them, and how many land on a part that is not the face's.
 
 
+    source = Source(model)
     with tempfile.TemporaryDirectory() as folder:
         vroid, vroid_truth = build(model, Path(folder), "vrm1", vroid_parts(model), "vroid")
         character, points = game_character(model, folder)
         for name, path in (("VRoid-like VRM 1.0", vroid), ("low-poly game character", character)):
             avatar = load_model(path)
             t = time.perf_counter()
-            found = find_landmarks(ctx, avatar, focus=head_focus(path))
+            found, marks, _ = automatic(ctx, avatar, head_focus(path))
             seconds = time.perf_counter() - t
             if path == vroid:
-                true = load_landmarks(vroid_truth, avatar.faces, avatar.n_vertices).positions(avatar.neutral, avatar.faces)
+                truth = load_landmarks(vroid_truth, avatar.faces, avatar.n_vertices)
             else:
-                true = points
-            got = found.landmarks.positions(avatar.neutral, avatar.faces)
-            err = np.linalg.norm(got - true, axis=1) / np.linalg.norm(true[dlib(36)] - true[dlib(45)])
+                truth = landmarks_on(avatar.neutral, avatar.faces, points)
+            true = truth.positions(avatar.neutral, avatar.faces)
             vertices, faces, _, part = welded_model(avatar)
-            kind = face_parts(vertices, faces, found.landmarks, avatar.part_names, part, refuse=False).kind
-            off = int(np.isin(kind[faces[found.landmarks.face, 0]].astype(str), ["eye_left", "eye_right", "jaw"]).sum()
-                      + (kind[faces[found.landmarks.face, 0]] == "still").sum())
-            print(f"{name:24s} error / inter-ocular: median {np.median(err):.3f}, worst {err.max():.3f}; "
-                  f"{off} of 51 on an eyeball, iris, tooth, tongue or off the face; {seconds:.1f} s")
+            kind = face_parts(vertices, faces, marks, avatar.part_names, part, refuse=False).kind
+            for way, m in (("cast", found.landmarks), ("placed from the five", marks)):
+                err = np.linalg.norm(m.positions(avatar.neutral, avatar.faces) - true, axis=1) / \
+                    np.linalg.norm(true[dlib(36)] - true[dlib(45)])
+                off = int(np.isin(kind[faces[m.face, 0]].astype(str), ["eye_left", "eye_right", "jaw"]).sum()
+                          + (kind[faces[m.face, 0]] == "still").sum())
+                b, o, j = rig_figures(avatar, m, truth, source)[:3]
+                print(f"{name:24s} {way:20s} error / inter-ocular: median {np.median(err):.3f}, worst "
+                      f"{err.max():.3f}; {off} of 51 on an eyeball, iris, tooth, tongue or off the face; blinks "
+                      f"{b[0]:.2f}/{b[1]:.2f} ({o[0]:.2f}/{o[1]:.2f}), jaw {j:.2f}", flush=True)
+            print(f"{name:24s} {seconds:.1f} s (detection, casting and placing)")
 
 
 def given_five(truth: Landmarks, more=()) -> Landmarks:
     """The partial landmarks a user gives: the five of `truth` (and the dlib points `more`), the others not given."""
-    out = Landmarks(truth.face.copy(), truth.bary.copy(), truth.vertex.copy())
-    rest = np.setdiff1d(np.arange(51), list(FIVE) + [dlib(i) for i in more])
-    out.face[rest], out.vertex[rest] = -1, -1
-    return out
+    return truth.only(list(FIVE) + [dlib(i) for i in more])
 
 
 def five_avatars(model, folder: Path):

@@ -66,6 +66,13 @@ class Landmarks:
         """`(51,)` bool: the points a partial file gives (a point not given has face -1)."""
         return self.face >= 0
 
+    def only(self, keep) -> "Landmarks":
+        """A partial copy giving only the points `keep` (indices into the 51): the others not given."""
+        out = Landmarks(self.face.copy(), self.bary.copy(), self.vertex.copy())
+        rest = np.setdiff1d(np.arange(len(self.face)), keep)
+        out.face[rest], out.vertex[rest] = -1, -1
+        return out
+
     @staticmethod
     def from_vertices(indices, faces: np.ndarray) -> "Landmarks":
         """Vertex landmarks; each gets one face that contains it, with a one-hot barycentric."""

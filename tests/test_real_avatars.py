@@ -92,18 +92,21 @@ def test_a_vroid_like_head_goes_from_automatic_landmarks_to_a_vrm_with_arkit_sha
 def test_what_rides_on_the_skin_stays_on_it_and_the_eyes_turn_as_one(vroid):
     """Brows, lashes and eyelines keep their distance to the skin under them as it moves (nothing tears); the
     eye white, iris and highlight of an eye turn by one rigid motion in its look shapes and not in a blink."""
-    from rgbd_retarget.keyshapes.method.closest import Surface
+    from rgbd_retarget.keyshapes.method.closest import Surface, barycentric
 
     rig = load_model(vroid[3])
     part = {name: np.flatnonzero(rig.vertex_part == k) for k, name in enumerate(rig.part_names)}
     named = lambda word: np.concatenate([v for n, v in part.items() if word in n])  # noqa: E731
     skin_faces = rig.faces[np.isin(rig.faces, named("SKIN")).all(axis=1)]
     riders = np.concatenate([named("FaceBrow"), named("FaceEyelash"), named("FaceEyeline")])
-    before = np.linalg.norm(Surface(rig.neutral, skin_faces).closest(rig.neutral[riders])[0] - rig.neutral[riders],
-                            axis=1)
+    # measured to the skin point each lies over in the neutral, not to the closest skin in the shape: a shut eye
+    # brings the other lid's skin to within 0.1 mm of the lashes over the upper one (1.1 mm nearer than before)
+    under, face = Surface(rig.neutral, skin_faces).closest(rig.neutral[riders])
+    bary = barycentric(under, rig.neutral[skin_faces[face]])
+    before = np.linalg.norm(under - rig.neutral[riders], axis=1)
     for name in ("eyeBlinkLeft", "browInnerUp", "browOuterUpRight", "eyeWideLeft"):
         shape = rig.shape(name)
-        after = np.linalg.norm(Surface(shape, skin_faces).closest(shape[riders])[0] - shape[riders], axis=1)
+        after = np.linalg.norm(np.einsum("ij,ijk->ik", bary, shape[skin_faces[face]]) - shape[riders], axis=1)
         assert np.median(np.abs(after - before)) < 5e-5 and np.abs(after - before).max() < 1e-3, name
     left_eye = np.concatenate([named(w) for w in ("EyeWhite", "EyeIris", "EyeHighlight")])
     left_eye = left_eye[rig.neutral[left_eye, 0] > 0]  # the subject's left is +x

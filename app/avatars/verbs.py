@@ -257,7 +257,7 @@ def cmd_landmarks(args) -> int:
     from rgbd_retarget.render.context import headless_context
     from rgbd_retarget.render.images import save_png
 
-    from .landmarks_auto import find_landmarks
+    from .landmarks_auto import contour_warnings
 
     avatar = load_model(args.avatar)
     if args.action == "pick":
@@ -266,16 +266,35 @@ def cmd_landmarks(args) -> int:
         raise InputError("name the landmark file to write with -o landmarks.json")
     if args.action == "fit":
         return _fit(args, avatar)
-    found = find_landmarks(headless_context(), avatar, focus=head_focus(args.avatar))
-    save_landmarks(args.output, found.landmarks, avatar.file_vertices, found.confidence)
+    found, marks, confidence = automatic(headless_context(), avatar, head_focus(args.avatar))
+    save_landmarks(args.output, marks, avatar.file_vertices, confidence)
     if args.preview:
         save_png(args.preview, found.image)
-    low = int((found.confidence < 0.3).sum())
+    low = int((confidence < 0.3).sum())
     print(f"{args.output}: 51 landmarks (detector score {found.score:.2f}, mean confidence "
-          f"{found.confidence.mean():.2f}{f', {low} below 0.3: check them' if low else ''})")
-    for line in found.warnings:
+          f"{confidence.mean():.2f}{f', {low} below 0.3: check them' if low else ''})")
+    for line in contour_warnings(marks.positions(avatar.neutral, avatar.faces)):
         print(f"  warning: {line}".replace("AVATAR", str(args.avatar)).replace("FILE", str(args.output)))
     return 0
+
+
+def automatic(ctx, avatar, focus=None):
+    """`landmarks auto`'s points: the detector's, cast onto the mesh (`find_landmarks`), then all but its five
+    (outer eye corners, nose tip, mouth corners) placed from those as `landmarks fit` places them. Against the
+    landmarks the heads were made with (`bench_landmarks.py auto`), the cast points erred a median 0.028-0.043 eye
+    spans and the placed 0.006-0.027, the game character's right blink leaving 0.30 of the gap against 0.20; on
+    Demosthenes 0.42 against -0.09. Returns (the detection, the landmarks, their confidence `(51,)`: the five's
+    as cast)."""
+    from rgbd_retarget.app.sources import load_source
+
+    from .landmarks_auto import find_landmarks
+    from .landmarks_fit import FIVE, fit_landmarks
+
+    found = find_landmarks(ctx, avatar, focus=focus)
+    fitted = fit_landmarks(avatar, load_source(), found.landmarks.only(list(FIVE)), "the automatic landmarks")
+    confidence = fitted.confidence.copy()
+    confidence[list(FIVE)] = found.confidence[list(FIVE)]
+    return found, fitted.landmarks, confidence
 
 
 def _fit(args, avatar) -> int:
@@ -307,7 +326,6 @@ def _pick(args, avatar) -> int:
     from rgbd_retarget.keyshapes.landmarks import load_landmarks
     from rgbd_retarget.render.context import headless_context
 
-    from .landmarks_auto import find_landmarks
     from .picker import Picker, serve
 
     ctx = headless_context()
@@ -316,7 +334,7 @@ def _pick(args, avatar) -> int:
         start = load_landmarks(args.start, avatar.faces, avatar.n_vertices, avatar.file_vertices, partial=True)
     else:
         try:
-            start = find_landmarks(ctx, avatar, focus=head_focus(args.avatar)).landmarks
+            start = automatic(ctx, avatar, head_focus(args.avatar))[1]
             print("starting from the automatic landmarks")
         except InputError:
             start = None
