@@ -11,7 +11,9 @@ registration left apart, the rims are pinned onto each other and registered agai
 beside their rim as the source's stand to theirs; a closed mouth's inner lips are carried from a little way out on
 each lip, not from the source's opening; the nose bridge goes down the snout's ridge (a shortest path on the
 surface from between the eyes to the tip); an eye with no opening has its lids as far apart as the source's for
-its width; a point far from where the rest of its part (an eye, a brow) puts it goes there, and is named to check.
+its width, and a closed mouth whose lower lip was carried onto the upper one (a goat's, under its muzzle) has its
+lips placed by the crease where they meet; a point far from where the rest of its part (an eye, a brow) puts it
+goes there, and is named to check.
 """
 
 from __future__ import annotations
@@ -225,7 +227,8 @@ def opened_as_source(points: np.ndarray, source: np.ndarray, eye: int, keep: np.
     lids = [dlib(i) for pair in pairs for i in pair if not keep[dlib(i)]]
     foot = a + ((points[lids] - a) @ axis)[:, None] * axis
     out = points.copy()
-    out[lids] = foot + opening(source) / opening(points) * (points[lids] - foot)
+    # at most 4x either way: lids registered onto one line would otherwise be thrown off the face
+    out[lids] = foot + np.clip(opening(source) / max(opening(points), 1e-12), 0.25, 4.0) * (points[lids] - foot)
     return out
 
 
