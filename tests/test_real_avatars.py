@@ -67,7 +67,8 @@ def test_a_vroid_like_head_goes_from_automatic_landmarks_to_a_vrm_with_arkit_sha
     # never on an eyeball, an iris, a highlight, a tooth or the tongue: on the skin and what rides on it
     assert all(("SKIN" in p or "Brow" in p or "Eyelash" in p or "Eyeline" in p) for p in parts), parts
     median, most = _error(model, marks, load_landmarks(truth, model.faces, model.n_vertices))
-    assert median < 0.05 and most < 0.15, (median, most)  # measured 0.033 / 0.104
+    # the detector's five cast, the rest placed from them: 0.009 / 0.042 (every point cast: 0.035 / 0.103)
+    assert median < 0.02 and most < 0.08, (median, most)
     # each part's kind, from its name and its place
     assert _kinds(report, "EyeWhite") == _kinds(report, "EyeIris") == _kinds(report, "EyeHighlight") == \
         set(EYE_KINDS)
@@ -162,9 +163,10 @@ def test_a_low_poly_game_character_in_uv_charts(character):
     avatar, auto, given, rig, report = character
     model, marks, parts = _landmark_parts(avatar, auto)
     assert "eyes" not in parts  # the eyeballs, seen through the lids, carry none
-    # measured 0.043 / 0.130; the lids on their slits' margins (without: lower lids mid-eye, up to 0.25)
+    # placed from the detector's five: 0.027 / 0.101 (every point cast, the lids on their slits' margins:
+    # 0.043 / 0.130; without the margins the lower lids lay mid-eye, up to 0.25 off)
     median, most = _error(model, marks, load_landmarks(given, model.faces, model.n_vertices))
-    assert median < 0.06 and most < 0.2, (median, most)
+    assert median < 0.035 and most < 0.13, (median, most)
     assert report["parts"]["eyes"].keys() == set(EYE_KINDS)  # low-poly spheres, by geometry alone
     assert report["parts"]["gear"].keys() == {"follow", "still"}  # brows and moustache; the hat stands off
     shapes = report["shapes"]
