@@ -5,7 +5,7 @@ and the time of the view search; then other ICT faces and avatars laid out as ar
 placed by hand or by construction (the goat, the statues, heads that are not human), against those, in eye
 spans (outer corner to outer corner); and the key shapes made from them beside those made from the hand-placed.
 
-    python benchmarks/bench_landmarks.py [auto|five]   (default: both)
+    python benchmarks/bench_landmarks.py [auto|five|big]   (default: all three; big: the fit on a scan's size)
 """
 
 import sys
@@ -189,7 +189,38 @@ def five():
               flush=True)
 
 
+def big():
+    """A scan's size: Nefertiti (35k vertices) subdivided to 140k and 560k, her five hand-placed points given, the
+    fit's time (median of three) and its points against her hand-placed ones (on the subdivided surface, the same
+    places)."""
+    import trimesh
+
+    from rgbd_retarget.keyshapes.method.pipeline import landmarks_on
+
+    model = load_ict(ict_dir())
+    avatar = load_model(avatar_path("nefertiti"))
+    truth = load_landmarks(HAND / "nefertiti.json", avatar.faces, avatar.n_vertices)
+    true = truth.positions(avatar.neutral, avatar.faces)
+    span = np.linalg.norm(true[dlib(36)] - true[dlib(45)])
+    print("\nA big face: Nefertiti subdivided, from her five (the fit cuts a face over 40k vertices to 2 eye spans "
+          "around the five, then decimates it to 40k)")
+    v, f = avatar.neutral, avatar.faces
+    for level in range(3):
+        if level:
+            v, f = trimesh.remesh.subdivide(v, f)
+        head = BlendshapeModel(v, f)
+        given = landmarks_on(v, f, true).only(list(FIVE))
+        times = []
+        for _ in range(3):
+            t = time.perf_counter()
+            fitted = fit_landmarks(head, model, given)
+            times.append(time.perf_counter() - t)
+        err = np.linalg.norm(fitted.landmarks.positions(v, f) - true, axis=1) / span
+        print(f"  {len(v):7d} vertices: fit {np.median(times):5.1f} s; median {np.median(err):.3f}, worst "
+              f"{err.max():.3f} eye spans", flush=True)
+
+
 if __name__ == "__main__":
-    which = sys.argv[1:] or ["auto", "five"]
+    which = sys.argv[1:] or ["auto", "five", "big"]
     for step in which:
-        {"auto": auto, "five": five}[step]()
+        {"auto": auto, "five": five, "big": big}[step]()

@@ -183,3 +183,26 @@ def test_bad_given_points_are_one_line(snouted, tmp_path, capsys, change, messag
     code, _, err = run(capsys, "landmarks", "fit", path, "--given", bad, "-o", out)
     assert code == 2 and len(err.strip().splitlines()) == 1 and re.search(message, err), err
     assert not out.exists()
+
+
+def test_a_big_face_is_fitted_on_its_neighbourhood_as_the_small_one(ict):
+    """A scan's size: over 40k vertices the face's piece is cut to the five's neighbourhood before it is decimated
+    for the registration. Nefertiti subdivided to 140k vertices gets her points where her 35k mesh does."""
+    import trimesh
+
+    from rgbd_retarget.app.avatars.landmarks_fit import fit_landmarks
+    from rgbd_retarget.keyshapes.method.pipeline import landmarks_on
+    from rgbd_retarget.keyshapes.model import BlendshapeModel
+
+    avatar = load_model(avatar_path("nefertiti"))
+    hand = load_landmarks(Path(__file__).parent / "landmarks" / "nefertiti.json", avatar.faces, avatar.n_vertices)
+    true = hand.positions(avatar.neutral, avatar.faces)
+    span = np.linalg.norm(true[dlib(36)] - true[dlib(45)])
+    small = fit_landmarks(avatar, ict, hand.only(FIVE)).landmarks.positions(avatar.neutral, avatar.faces)
+    v, f = trimesh.remesh.subdivide(avatar.neutral, avatar.faces)
+    assert len(v) > 100_000
+    got = fit_landmarks(BlendshapeModel(v, f), ict, landmarks_on(v, f, true).only(FIVE)).landmarks.positions(v, f)
+    apart = np.linalg.norm(got - small, axis=1) / span
+    assert np.median(apart) < 0.01 and apart.max() < 0.05, (np.median(apart), apart.max())
+    err = np.linalg.norm(got - true, axis=1) / span
+    assert np.median(err) < 0.04, np.median(err)

@@ -45,6 +45,7 @@ LIP_SHARE = 0.2  # how far out toward its outer lip a closed mouth's inner lip i
 # 0.98 off
 OUT_OF_PART = 0.25
 MAX_VERTICES = 40_000  # a bigger face is registered on a decimated stand-in (the pipeline's proxy size)
+FACE_REACH = 2.0  # eye spans from the five's middle: a bigger face's piece is cut to this much around it
 
 
 @dataclass
@@ -95,10 +96,17 @@ def fit_landmarks(avatar: BlendshapeModel, source: BlendshapeModel, given: Landm
     face = face_of(avatar, given)
     skin = _source_skin(source)
     target = skin.landmark_positions()
-    # the registration runs on the face's piece(s), welded at UV seams, decimated where big
+    # the registration runs on the face's piece(s), welded at UV seams; a big one (a scan, a bust) cut to the face's
+    # neighbourhood, then decimated if still big: decimating a 560k-vertex bust whole took 33 of the fit's 42 s
     v, f, _ = welded(avatar.neutral, avatar.faces[face])
     if len(np.unique(f)) > MAX_VERTICES:
-        v, f = decimated(v, f, MAX_VERTICES)
+        centre = points[list(FIVE)].mean(axis=0)
+        reach = FACE_REACH * np.linalg.norm(points[dlib(36)] - points[dlib(45)])
+        f = f[(np.linalg.norm(v[f] - centre, axis=2) < reach).all(axis=1)]
+        used, f = np.unique(f, return_inverse=True)
+        v, f = v[used], f.reshape(-1, 3)
+        if len(v) > MAX_VERTICES:
+            v, f = decimated(v, f, MAX_VERTICES)
     used, f = np.unique(f, return_inverse=True)
     v, f = v[used], f.reshape(-1, 3)
     work = Surface(v, f)
