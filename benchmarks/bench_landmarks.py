@@ -76,8 +76,6 @@ def auto():
 
     # Avatars laid out as artists export them (tests/avatar_files.py), the user's path (`retarget landmarks auto`):
     # error against the landmarks made with them, and how many land on a part that is not the face's.
-
-
     source = Source(model)
     with tempfile.TemporaryDirectory() as folder:
         vroid, vroid_truth = build(model, Path(folder), "vrm1", vroid_parts(model), "vroid")
@@ -194,8 +192,6 @@ def big():
     fit's time (median of three) and its points against her hand-placed ones (on the subdivided surface, the same
     places)."""
     import trimesh
-
-    from rgbd_retarget.keyshapes.method.pipeline import landmarks_on
 
     model = load_ict(ict_dir())
     avatar = load_model(avatar_path("nefertiti"))

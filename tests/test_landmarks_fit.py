@@ -129,7 +129,9 @@ def test_points_carried_off_their_part_are_put_by_it_and_named_to_check(ict, tmp
     confidence = np.array([p["confidence"] for p in json.loads(out.read_text())["points"]])
     far = {dlib(39), dlib(42)}
     assert err[list(far)].max() < 0.2 and err.max() < 0.5, sorted(zip(err.round(2), NAMES))[-4:]
-    for (a, b), lids in (((36, 39), ((37, 41), (38, 40))), ((42, 45), ((43, 47), (44, 46)))):
+    from rgbd_retarget.app.avatars.landmarks_fit import EYES
+
+    for (a, b), lids in EYES:
         # the lids of an eye with no opening are held as far apart as the source's for its width (ICT's 0.31,
         # the hand-placed 0.29 and 0.54): as registered they closed up to 0.13 and 0.24
         opening = np.mean([np.linalg.norm(got[dlib(u)] - got[dlib(v)]) for u, v in lids])

@@ -30,6 +30,7 @@ from rgbd_retarget.keyshapes.method.closest import Surface, barycentric
 from rgbd_retarget.keyshapes.method.gradients import mean_curvature, vertex_components
 from rgbd_retarget.keyshapes.method.parts import welded
 from rgbd_retarget.keyshapes.method.proxy import decimated
+from rgbd_retarget.keyshapes.method.quality import EYELIDS
 from rgbd_retarget.keyshapes.method.registration import register
 from rgbd_retarget.keyshapes.model import BlendshapeModel
 
@@ -217,9 +218,6 @@ def part_places(points: np.ndarray, source: np.ndarray):
     return place, np.linalg.norm(place - points, axis=1) / span
 
 
-EYES = (((36, 39), ((37, 41), (38, 40))), ((42, 45), ((43, 47), (44, 46))))  # corners, lid pairs (upper, lower)
-
-
 def opened_as_source(points: np.ndarray, source: np.ndarray, eye: int, keep: np.ndarray) -> np.ndarray:
     """`points (51,3)` with eye `eye`'s (0: the subject's right, `EYES`) four lid points moved away from its
     corners' line, each lid alike, until the eye opens as far for its width as the source's (`source (51,3)`):
@@ -269,6 +267,7 @@ def _carried(vertices: np.ndarray, faces: np.ndarray, moved: np.ndarray, target:
 # given point its rim is walked from (`rim_targets`): the eyes from their outer corners, the mouth (its rim,
 # where the lips meet the mouth's inside) from its right corner.
 OPENINGS = ((range(36, 42), (36, 39), 36), (range(42, 48), (42, 45), 45), (range(60, 68), (60, 64), 48))
+EYES = tuple((corners, EYELIDS[side]) for (_, corners, _), side in zip(OPENINGS, "RL"))  # corners, (upper, lower)s
 
 
 def rims(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, given_only: bool = False) -> list:
@@ -477,8 +476,7 @@ def crease(surface: Surface, a: np.ndarray, b: np.ndarray):
     return line
 
 
-LOWER_LIPS = [dlib(i) for i in (65, 66, 67)]  # the lower inner lips but the corner...
-UNDER_LIPS = [dlib(i) for i in (56, 57, 58)]  # ...and the outer lower lip's point under each
+LOWER_LIPS, UNDER_LIPS = INNER_LIPS[3:], OUTER_LIPS[3:]  # the lower inner lips but the corner, the outer under each
 WRONG_SIDE = 0.03  # mouth widths across the crease that put an inner lip on the other lip's side
 
 
