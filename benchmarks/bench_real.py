@@ -1,7 +1,8 @@
 """Real faces (the data folder's real/ clips, no truth) tracked as `retarget track clip` tracks them, against the
 frames labelled by looking (`tests/labels/real.json`). Per clip: the larger eyeBlink on open-eye frames
-(median, p95, share above 0.5), on shut ones (median, how many read over 0.5), on winks the shut eye's and the
-open one's, the brows (the largest of browInnerUp and browOuterUp) raised and at rest, mouthSmile (the larger
+(median, p95, share above 0.5), on shut ones (median, how many read over 0.5, and the blinks' peaks: the most
+within `REACH` frames of each labelled frame, the labels being frames inside a blink, not its extent), on winks
+the shut eye's (and its peak) and the open one's, the brows (the largest of browInnerUp and browOuterUp) raised and at rest, mouthSmile (the larger
 side) on smiling frames and on the others, jawOpen wide open and closed, mouthPucker pushed out and at rest, and
 the tracker's milliseconds a frame (median); and over every tracked frame, labelled or not, the larger eyeBlink's
 median and share above 0.5 (a clip without labels, named on the command line, gets that alone).
@@ -62,8 +63,19 @@ def track(model, clip: str, way: str):
     return weights, float(np.median(ms))
 
 
+REACH = 2  # frames either side of a labelled shut eye a blink's peak may lie (80 ms at 25 fps): a lid seen shut
+# in one frame is read shut a frame or two later (lp_d3's right wink: 0.21, 0.62, then 0.93; MediaPipe's own
+# blink score 0.27 in the first), as MediaPipe's raw scores are
+
+
 def at(weights, frames, read):
     return np.array([np.nan if weights[i] is None else read(weights[i]) for i in frames])
+
+
+def peaks(weights, frames, read):
+    """The most `read` gives within `REACH` frames of each of `frames` (NaN where none of them is tracked)."""
+    near = lambda i: [w for w in weights[max(i - REACH, 0): i + REACH + 1] if w is not None]  # noqa: E731
+    return np.array([max(map(read, near(i)), default=np.nan) for i in frames])
 
 
 def main():
@@ -82,12 +94,16 @@ def main():
                          f"{np.mean(opened > 0.5):.0%} over 0.5 ({len(opened)})")
         if "eyes_shut" in labels:
             shut = at(weights, labels["eyes_shut"], blink)
-            parts.append(f"shut {np.nanmedian(shut):.2f}, {int((shut > 0.5).sum())} of {len(shut)} over 0.5")
+            top = peaks(weights, labels["eyes_shut"], blink)
+            parts.append(f"shut {np.nanmedian(shut):.2f}, {int((shut > 0.5).sum())} of {len(shut)} over 0.5 "
+                         f"(peaks {np.nanmedian(top):.2f}, {int((top > 0.5).sum())} over 0.5)")
         for side, shut_eye, open_eye in (("left", "eyeBlink_L", "eyeBlink_R"), ("right", "eyeBlink_R", "eyeBlink_L")):
             if f"wink_{side}" in labels:
-                shut = np.nanmedian(at(weights, labels[f"wink_{side}"], lambda w: w[shut_eye]))
-                other = np.nanmedian(at(weights, labels[f"wink_{side}"], lambda w: w[open_eye]))
-                parts.append(f"{side} winks: the shut eye {shut:.2f}, the open one {other:.2f}")
+                frames = labels[f"wink_{side}"]
+                shut = np.nanmedian(at(weights, frames, lambda w: w[shut_eye]))
+                top = np.nanmedian(peaks(weights, frames, lambda w: w[shut_eye]))
+                other = np.nanmedian(at(weights, frames, lambda w: w[open_eye]))
+                parts.append(f"{side} winks: the shut eye {shut:.2f} (peaks {top:.2f}), the open one {other:.2f}")
         if "brows_raised" in labels:
             brows = lambda w: max(w[n] for n in ("browInnerUp_L", "browInnerUp_R", "browOuterUp_L",  # noqa: E731
                                                  "browOuterUp_R"))

@@ -14,9 +14,11 @@ then the means over the eight beside the issue's targets for colour only.
 
 With `--landmarks dlib mediapipe` each way is tracked with each landmark source in the same run (default dlib,
 the library's; the CLI's verbs use MediaPipe), the brows (browInnerUp_L, browOuterUp_L), mouthFunnel and
-mouthPucker scored too; `--ways webcam` keeps to the webcam's frames.
+mouthPucker scored too; `--ways webcam` keeps to the webcam's frames. `truth` is the ceiling of what the 51
+points can tell: the fit given the true landmarks with `TRUTH_PX` of noise, nothing else heard (no pupils, no
+scores, no detector): where it falls short of a target, no landmark source reaches it.
 
-    python benchmarks/bench_webcam.py [--landmarks dlib [mediapipe]] [--ways RGB-D "no depth" webcam]
+    python benchmarks/bench_webcam.py [--landmarks dlib [mediapipe] [truth]] [--ways RGB-D "no depth" webcam]
 """
 
 import argparse
@@ -42,6 +44,9 @@ FRAMES, SKIP = 240, 31
 PERFORMANCES = (5, 9, 13, 17)
 SCORED = ["eyeBlink_L", "eyeBlink_R", "jawOpen", "mouthSmile_L", "mouthSmile_R", "browInnerUp_L", "browOuterUp_L",
           "mouthFunnel", "mouthPucker"]
+# well under MediaPipe's own: its mapped points stand 0.9-3.3 px RMS (median 1.3) off the truth on the performances
+# they were mapped from (`tracking/face_mesh_51.json`'s rms_px)
+TRUTH_PX = 0.5
 TARGETS = "colour only targets: MAE <= 0.028, r(jaw) >= 0.93, r(blink) >= 0.90 both, r(smile) >= 0.85 both, gaze <= 5°"
 model = load_ict(ict_dir())
 
@@ -50,7 +55,8 @@ def score(performer, frames, landmarks: str) -> dict:
     tracker = Tracker(model, face_region=FACE, calibration=CalibrationOptions(), pupils="disc",
                       detector=face_landmarker_model() if landmarks == "mediapipe" else "dlib")
     with np.errstate(invalid="ignore", divide="ignore"):
-        r = evaluate(tracker, performer, frames, FACE, skip=SKIP, correlate=SCORED)
+        r = evaluate(tracker, performer, frames, FACE, skip=SKIP, correlate=SCORED,
+                     landmark_noise=TRUTH_PX if landmarks == "truth" else None)
     c = {n: 0.0 if np.isnan(v) else v for n, v in r["corr"].items()}  # a weight that never moves follows nothing
     return {"MAE": r["mae"], "jaw": c["jawOpen"], "blink L": c["eyeBlink_L"], "blink R": c["eyeBlink_R"],
             "smile L": c["mouthSmile_L"], "smile R": c["mouthSmile_R"], "brow in": c["browInnerUp_L"],
@@ -68,7 +74,7 @@ def row(label, s) -> str:
 
 
 parser = argparse.ArgumentParser()
-parser.add_argument("--landmarks", nargs="+", default=["dlib"], choices=["dlib", "mediapipe"])
+parser.add_argument("--landmarks", nargs="+", default=["dlib"], choices=["dlib", "mediapipe", "truth"])
 WAYS = ["RGB-D", "no depth", "webcam"]
 parser.add_argument("--ways", nargs="+", default=WAYS, choices=WAYS)
 args = parser.parse_args()

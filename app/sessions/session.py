@@ -25,6 +25,7 @@ import numpy as np
 
 from rgbd_retarget.keyshapes.arkit import ARKIT_52, ict_name, to_arkit
 from rgbd_retarget.render.camera import MODEL_TO_CAMERA, Intrinsics, front_rotation, look_at_model
+from rgbd_retarget.tracking.presence import Presence
 
 from .outputs import annotate, side_by_side
 
@@ -247,6 +248,7 @@ class Session:
         self.every_frame, self.report, self.report_every_s = every_frame, report, report_every_s
         self.max_frames = max_frames
         self.stats = Stats(fps=float(getattr(source, "fps", None) or 30.0))
+        self.presence = Presence()  # says when the face goes and comes back; its gaps end the session's lines
         # the pictures the outputs show (a network output needs none)
         self.wanted = {o.picture for o in outputs if getattr(o, "picture", None)}
         self.stop = threading.Event()
@@ -352,6 +354,9 @@ class Session:
         for part, ms in record.get("timings_ms", {}).items():  # where the tracker's own time went
             self.stats.tracker_ms.setdefault(part, []).append(ms)
         self.stats.tracked += record["status"] == "tracked"
+        said = self.presence.note(record)
+        if said and self.report:
+            self.report(said)
         self.stats.restarts = getattr(self.tracker, "restarts", 0)
         self._put(out, (frame, record, captured))
 

@@ -44,6 +44,7 @@ def cmd_track(args) -> int:
     from rgbd_retarget.app.sources import load_source
     from rgbd_retarget.keyshapes.atomic import atomic_path
     from rgbd_retarget.tracking.capture.sources import open_recording
+    from rgbd_retarget.tracking.presence import Presence
     from rgbd_retarget.tracking.process import TrackerProcess
     from rgbd_retarget.tracking.tracker import Tracker
 
@@ -57,11 +58,12 @@ def cmd_track(args) -> int:
     ready = time.perf_counter()
     bar = Progress()
     tracked = seen = 0
-    frame_ms = []
+    frame_ms, presence = [], Presence()
     try:
         with atomic_path(args.output) as tmp, open(tmp, "w") as out:
             for record in tracker.track_all(recording):
                 tracked += record["status"] == "tracked"
+                presence.note(record)
                 seen += 1
                 frame_ms.append(record["timings_ms"].get("total", 0.0))
                 out.write(json.dumps(record) + "\n")
@@ -75,6 +77,8 @@ def cmd_track(args) -> int:
     print(f"{args.output}: {tracked} of {seen} frames tracked, {1000 * seconds / max(seen, 1):.1f} ms a frame "
           f"({ready - started:.1f} s to start, {seconds:.1f} s tracking; the tracker's work a frame: median "
           f"{np.median(frame_ms or [0.0]):.1f} ms{', landmarks and fit on two cores' if two else ''})")
+    if gaps := presence.summary():
+        print(gaps)
     _say_damaged(getattr(recording, "damaged", {}))
     if tracker.calibration_s is not None:
         print(f"calibrated to the face in the first {args.calibrate_seconds:g} s ({tracker.calibration_s:.1f} s)")
@@ -141,15 +145,19 @@ def cmd_session(args) -> int:
         if needs_pictures else None
     # a live session keeps tracking with the template while the user's model is made; an offline render waits
     tracker = TrackerProcess(source_model, background=not every, **_tracker_options(args))
+    session = Session(frames, tracker, outputs, views, every_frame=every,
+                      new_context=None if ctx else headless_context)
     try:
-        stats = Session(frames, tracker, outputs, views, every_frame=every,
-                        new_context=None if ctx else headless_context).run()
+        stats = session.run()
     finally:
         tracker.close()
         if page is not None:
             page.close()
     summary = stats.summary()
     print(f"done: {stats.line()}")
+    session_gaps = session.presence.summary()
+    if session_gaps:
+        print(session_gaps)
     for video in (o for o in outputs if isinstance(o, VideoOutput) and o.count):
         print(f"{video.path}: {video.timeline.seconds(video.count):.2f} s, {video.count} frames at "
               f"{video.timeline.fps:g} fps ({video.pictures} pictures, {video.repeated} repeated where frames were "
