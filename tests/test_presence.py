@@ -1,4 +1,5 @@
-"""A face that goes and comes back: the session keeps going and says so, while it runs and at its end."""
+"""A face that goes and comes back, and a second face: the session keeps going, holds the nearer face and says
+when the face went and came back, while it runs and at its end."""
 
 import json
 
@@ -26,20 +27,44 @@ def test_a_face_gone_is_said_once_and_back_with_how_long_short_gaps_only_counted
     assert Presence().summary() is None
 
 
+def real_clip(path, frame, clip="bbaf2n.mpg", frames=75, size=(360, 288), fps=25):
+    """A real clip written again to `path`, each frame as `frame` makes it of the clip's."""
+    from rgbd_retarget.app.data import data_dir
+
+    source = cv2.VideoCapture(str(data_dir() / "real" / clip))
+    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, size)
+    for i in range(frames):
+        ok, image = source.read()
+        assert ok
+        out.write(frame(i, image))
+    out.release()
+    return path
+
+
+def test_of_two_real_faces_the_nearer_is_held(tmp_path):
+    """A clip beside a copy of itself at half its size, mirrored: MediaPipe's landmarker alone finds the small
+    face and follows it in every frame; the tracker holds the near one in every frame."""
+    from rgbd_retarget.app.cli import main
+
+    def beside(i, image):
+        canvas = np.zeros((512, 768, 3), np.uint8)
+        canvas[:, :512] = image
+        canvas[128:384, 512:] = cv2.resize(image[:, ::-1], (256, 256))
+        return canvas
+
+    clip = real_clip(tmp_path / "two.mp4", beside, "lp_d3.mp4", frames=30, size=(768, 512), fps=30)
+    assert main(["track", str(clip), "-o", str(tmp_path / "t.jsonl")]) == 0
+    records = [json.loads(line) for line in (tmp_path / "t.jsonl").read_text().splitlines()]
+    assert [r["status"] for r in records] == ["tracked"] * 30
+    assert all(max(p[0] for p in r["landmarks2d"] if p) < 512 for r in records)
+
+
 def test_track_and_replay_say_where_a_real_clip_had_no_face(ict, tmp_path, capsys):
     """A real clip (25 fps) with 1.2 s of grey in its middle, as a user brings it: `retarget track` names the
     frames, tracks the face on both sides, and `retarget replay` says when it went and came back."""
     from rgbd_retarget.app.cli import main
-    from rgbd_retarget.app.data import data_dir
 
-    source = cv2.VideoCapture(str(data_dir() / "real" / "bbaf2n.mpg"))
-    clip = tmp_path / "gap.mp4"
-    out = cv2.VideoWriter(str(clip), cv2.VideoWriter_fourcc(*"mp4v"), 25, (360, 288))
-    for i in range(75):
-        ok, image = source.read()
-        assert ok
-        out.write(np.full_like(image, 120) if 20 <= i < 50 else image)
-    out.release()
+    clip = real_clip(tmp_path / "gap.mp4", lambda i, image: np.full_like(image, 120) if 20 <= i < 50 else image)
     assert main(["track", str(clip), "-o", str(tmp_path / "t.jsonl")]) == 0
     printed = capsys.readouterr().out
     assert "45 of 75 frames tracked" in printed and "no face for 1.2 s in all: frames 20-49 (1.2 s from 0.8 s)" \

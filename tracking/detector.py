@@ -36,19 +36,16 @@ class LandmarkDetector(Protocol):
 FRAMINGS = ((1.0, 0.0, 0.0), (0.9, 0.0, 0.0), (1.1, 0.0, 0.0))
 
 
-class Dlib68:
-    """dlib HOG detector + 68-point predictor. Detections scoring under `min_score` are false faces; the
-    landmarks are the mean of the predictor's over `framings` of the box, their spread the RMS distance of the
-    framings' answers from it."""
+class FaceFinder:
+    """dlib's HOG face detector alone (no model file to load): where the faces are. Detections scoring under
+    `min_score` are false faces."""
 
-    def __init__(self, min_score: float = 0.0, upsample: int = 0, framings=FRAMINGS):
+    def __init__(self, min_score: float = 0.0, upsample: int = 0):
         import dlib
 
         self._dlib = dlib
         self._detector = dlib.get_frontal_face_detector()
-        self._predictor = dlib.shape_predictor(str(shape_predictor_68()))
         self.min_score, self.upsample = min_score, upsample
-        self.framings = np.asarray(framings, dtype=np.float64).reshape(-1, 3)
 
     def find(self, gray: np.ndarray):
         rects, scores, _ = self._detector.run(np.ascontiguousarray(gray), self.upsample, self.min_score)
@@ -77,6 +74,16 @@ class Dlib68:
             return None
         (a, b, c, d), score = found
         return (a / scale + left, b / scale + top, c / scale + left, d / scale + top), score
+
+
+class Dlib68(FaceFinder):
+    """dlib HOG detector + 68-point predictor. The landmarks are the mean of the predictor's over `framings` of
+    the box, their spread the RMS distance of the framings' answers from it."""
+
+    def __init__(self, min_score: float = 0.0, upsample: int = 0, framings=FRAMINGS):
+        super().__init__(min_score, upsample)
+        self._predictor = self._dlib.shape_predictor(str(shape_predictor_68()))
+        self.framings = np.asarray(framings, dtype=np.float64).reshape(-1, 3)
 
     def landmarks_with_spread(self, gray: np.ndarray, box) -> tuple[np.ndarray, np.ndarray]:
         gray = np.ascontiguousarray(gray)

@@ -103,12 +103,21 @@ class FaceMesh:
         # None only while `face_mesh_correspondence` makes the file, from this class's points
         self.map51 = correspondence() if CORRESPONDENCE.is_file() else None
 
-    def observe(self, image: np.ndarray, timestamp_ns: int):
+    def observe(self, image: np.ndarray, timestamp_ns: int, keep=None):
         """(points `(478,2)` pixels, scores `{ARKit name: score}`) of the biggest face in `image` (RGB or grey
         `(h,w[,3])` uint8), or None. Timestamps must grow: a frame no later than the last is given the next
-        millisecond (the landmarker's own smoothing keys on them)."""
+        millisecond (the landmarker's own smoothing keys on them). `keep` `(left, top, right, bottom)`: only that
+        part of the image is shown, the rest grey (the frame's size kept: the landmarker follows a face from
+        one frame's place in it to the next)."""
         import mediapipe as mp
 
+        if keep is not None:
+            h, w = image.shape[:2]
+            x0, y0 = (max(int(v), 0) for v in keep[:2])
+            x1, y1 = min(int(np.ceil(keep[2])), w), min(int(np.ceil(keep[3])), h)
+            shown = np.full_like(image, 128)
+            shown[y0:y1, x0:x1] = image[y0:y1, x0:x1]
+            image = shown
         if image.ndim == 2:
             image = cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
         ms = max(int(timestamp_ns // 1_000_000), self._last_ms + 1)

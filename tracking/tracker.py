@@ -29,7 +29,7 @@ from rgbd_retarget.tracking.capture.frames import RGBDFrame
 
 from .calibration import (CalibrationOptions, NeutralObservations, calibrated_model, fit_neutral, landmark_offsets,
                           mouth_offsets, pupil_offsets, scaled_to_ipd)
-from .detector import Dlib68
+from .detector import Dlib68, FaceFinder
 from .face_mesh import BLINKS, SCORE_FLOORS, SCORE_TOPS, FaceMesh, ScoreLevels, arkit_columns, model_scores
 from .filters import OneEuro
 from .fitter import FitWeights, Fitter
@@ -128,6 +128,24 @@ class FaceBox:
 SURE_BLINK, DOUBTED_BLINK = 0.9, 0.6
 
 
+# MediaPipe's landmarker is shown only the held face's region, so that it keeps to the face it follows
+# (`Detection._nearest`): its points' box grown on each side by this much of its larger side, the rest of the
+# frame grey. The landmarker crops a square 1.5 times the face's larger side around it (0.25-0.35 of it beyond
+# the points' box): at 0.3 of each side the synthetic performer's weights moved (in test_tracker's no-face test
+# their sum 0.23 -> 0.19; at 0.5, as without the grey). A face found by dlib's detector, whose box spans brows to chin, is shown grown by `FOUND_REACH`
+HELD_REACH, FOUND_REACH = 0.5, 0.15
+# a face found anew is the nearest unless dlib's detector finds one this many times as wide elsewhere (dlib's box
+# spans brows to chin, about 0.85 of MediaPipe's points' width on the same face)
+NEARER = 1.2
+
+
+def _region(lo, hi, reach: float = HELD_REACH):
+    """The box `lo`-`hi` grown by `reach` of its larger side on each side `(left, top, right, bottom)`."""
+    lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+    grow = reach * (hi - lo).max()
+    return (*(lo - grow), *(hi + grow))
+
+
 class Detection:
     """The camera's half of tracking: the face box, the 68 points and their spread, the pupils. The tracker
     runs one in its own process; `tracking.process` runs it in a process of its own beside the fit."""
@@ -144,6 +162,8 @@ class Detection:
             self.detector = None
         self.shut = ShutCue()  # each eye's open level, the session's
         self.box = FaceBox(options)
+        self.held = None  # MediaPipe's: the region of the face it follows (None: none yet, or lost)
+        self.finder = None
 
     def learnt(self) -> dict:
         """What this detection has learnt of the person over the session (each eye's open level, the scores'
@@ -203,13 +223,40 @@ class Detection:
             timings["pupils"] = 1000 * (time.perf_counter() - t)
         return points, spread[17:], found, None
 
+    def _nearest(self, gray: np.ndarray, timestamp_ns: int, seen):
+        """`seen`, MediaPipe's answer where it has just found a face, or the nearest face's: the landmarker
+        follows the face it found, which need not be the nearest (a real clip beside a copy of itself at half
+        size: it took the small one, in every frame). Where dlib's detector finds a face `NEARER` times as
+        wide elsewhere, the landmarker is shown that one's region alone: it loses the face it had in a frame
+        and finds the other in the next (each given the next millisecond)."""
+        if self.finder is None:
+            self.finder = FaceFinder()
+        found = self.finder.find(gray)
+        lo, hi = seen[0].min(axis=0), seen[0].max(axis=0)
+        if found is None:
+            return seen
+        (x0, y0, x1, y1), _ = found
+        centre = np.array([x0 + x1, y0 + y1]) / 2
+        if ((lo <= centre) & (centre <= hi)).all() or x1 - x0 < NEARER * (hi[0] - lo[0]):
+            return seen
+        keep = _region((x0, y0), (x1, y1), FOUND_REACH)
+        for _ in range(2):
+            again = self.mesh.observe(gray, timestamp_ns, keep)
+            if again is not None:
+                return again
+        return seen
+
     def _mesh(self, gray: np.ndarray, timings: dict, timestamp_ns: int):
         t = time.perf_counter()
-        seen = self.mesh.observe(gray, timestamp_ns)
+        seen = self.mesh.observe(gray, timestamp_ns, self.held)
+        if seen is not None and self.held is None:
+            seen = self._nearest(gray, timestamp_ns, seen)
         timings["landmarks"] = 1000 * (time.perf_counter() - t)
         if seen is None:
+            self.held = None
             return None
         mesh, raw = seen
+        self.held = _region(mesh.min(axis=0), mesh.max(axis=0))
         points = np.vstack([np.full((17, 2), np.nan), self.mesh.map51 @ mesh])
         scores = self.levels(np.array([raw.get(n, np.nan) for n in ARKIT_52]))
         eyes = None
