@@ -47,7 +47,8 @@ SCORED = ["eyeBlink_L", "eyeBlink_R", "jawOpen", "mouthSmile_L", "mouthSmile_R",
 # well under MediaPipe's own: its mapped points stand 0.9-3.3 px RMS (median 1.3) off the truth on the performances
 # they were mapped from (`tracking/face_mesh_51.json`'s rms_px)
 TRUTH_PX = 0.5
-TARGETS = "colour only targets: MAE <= 0.028, r(jaw) >= 0.93, r(blink) >= 0.90 both, r(smile) >= 0.85 both, gaze <= 5°"
+TARGETS = ("colour only targets: issue 31, MAE <= 0.028, r(jaw) >= 0.93, r(blink) >= 0.90 both, r(smile) >= 0.85 both, "
+           "gaze <= 5°; issue 46, MAE <= 0.02, r(blink) >= 0.95, brows >= 0.8, funnel and pucker >= 0.8")
 model = load_ict(ict_dir())
 
 
