@@ -2,8 +2,9 @@
 frames labelled by looking (`tests/labels/real.json`). Per clip: the larger eyeBlink on open-eye frames
 (median, p95, share above 0.5), on shut ones (median, how many read over 0.5, and the blinks' peaks: the most
 within `REACH` frames of each labelled frame, the labels being frames inside a blink, not its extent), on winks
-the shut eye's (and its peak) and the open one's, the brows (the largest of browInnerUp and browOuterUp) raised and at rest, mouthSmile (the larger
-side) on smiling frames and on the others, jawOpen wide open and closed, mouthPucker pushed out and at rest, and
+the shut eye's (and its peak) and the open one's, the brows (the largest of browInnerUp and browOuterUp) raised
+and at rest, mouthSmile (the larger side) on smiling frames and on the others, jawOpen wide open and closed,
+mouthPucker pushed out and at rest, and
 the tracker's milliseconds a frame (median); and over every tracked frame, labelled or not, the larger eyeBlink's
 median and share above 0.5 (a clip without labels, named on the command line, gets that alone).
 

@@ -132,10 +132,11 @@ SURE_BLINK, DOUBTED_BLINK = 0.9, 0.6
 # (`Detection._nearest`): its points' box grown on each side by this much of its larger side, the rest of the
 # frame grey. The landmarker crops a square 1.5 times the face's larger side around it (0.25-0.35 of it beyond
 # the points' box): at 0.3 of each side the synthetic performer's weights moved (in test_tracker's no-face test
-# their sum 0.23 -> 0.19; at 0.5, as without the grey). A face found by dlib's detector, whose box spans brows to chin, is shown grown by `FOUND_REACH`
+# their sum 0.23 -> 0.19; at 0.5, as without the grey). A face dlib's detector found is shown as its box grown
+# by `FOUND_REACH`, which must leave out the face the landmarker had
 HELD_REACH, FOUND_REACH = 0.5, 0.15
-# a face found anew is the nearest unless dlib's detector finds one this many times as wide elsewhere (dlib's box
-# spans brows to chin, about 0.85 of MediaPipe's points' width on the same face)
+# a face found anew is the nearest unless dlib's detector finds one elsewhere whose box is this many times as
+# wide as MediaPipe's points (on one face the two are about as wide)
 NEARER = 1.2
 
 
@@ -232,17 +233,20 @@ class Detection:
         if self.finder is None:
             self.finder = FaceFinder()
         found = self.finder.find(gray)
-        lo, hi = seen[0].min(axis=0), seen[0].max(axis=0)
         if found is None:
             return seen
-        (x0, y0, x1, y1), _ = found
-        centre = np.array([x0 + x1, y0 + y1]) / 2
-        if ((lo <= centre) & (centre <= hi)).all() or x1 - x0 < NEARER * (hi[0] - lo[0]):
+
+        def inside(points, box):
+            centre = (points.min(axis=0) + points.max(axis=0)) / 2
+            return box[0] <= centre[0] <= box[2] and box[1] <= centre[1] <= box[3]
+
+        box, (lo, hi) = found[0], (seen[0].min(axis=0), seen[0].max(axis=0))
+        if inside(np.array([box[:2], box[2:]]), (*lo, *hi)) or box[2] - box[0] < NEARER * (hi[0] - lo[0]):
             return seen
-        keep = _region((x0, y0), (x1, y1), FOUND_REACH)
+        keep = _region(box[:2], box[2:], FOUND_REACH)
         for _ in range(2):
             again = self.mesh.observe(gray, timestamp_ns, keep)
-            if again is not None:
+            if again is not None and inside(again[0], keep):
                 return again
         return seen
 
