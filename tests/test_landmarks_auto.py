@@ -78,7 +78,12 @@ def test_landmarks_verb(tmp_path, capsys):
 
     assert main(["landmarks", "auto", str(avatar_path("nefertiti")), "-o", str(tmp_path / "l.json"),
                  "--preview", str(tmp_path / "p.png")]) == 0
-    assert (tmp_path / "p.png").is_file()
+    import cv2
+
+    shown = cv2.imread(str(tmp_path / "p.png"))  # the 51 written, front and side, as `landmarks fit` shows them
+    assert shown.shape == (480, 960, 3)
+    green = (shown[..., 1] > 200) & (shown[..., 0] < 120) & (shown[..., 2] < 120)  # the five the rest came from
+    assert green.sum() > 20
     avatar = load_mesh(avatar_path("nefertiti"))
     assert len(load_landmarks(tmp_path / "l.json", avatar.faces, avatar.n_vertices).face) == 51
     assert main(["landmarks", "auto", str(avatar_path("goathead")), "-o", str(tmp_path / "g.json")]) == 2

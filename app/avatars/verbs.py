@@ -6,6 +6,7 @@ import json
 import os
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -266,10 +267,14 @@ def cmd_landmarks(args) -> int:
         raise InputError("name the landmark file to write with -o landmarks.json")
     if args.action == "fit":
         return _fit(args, avatar)
-    found, marks, confidence = automatic(headless_context(), avatar, head_focus(args.avatar))
+    ctx = headless_context()
+    found, fitted = automatic(ctx, avatar, head_focus(args.avatar))
+    marks, confidence = fitted.landmarks, fitted.confidence
     save_landmarks(args.output, marks, avatar.file_vertices, confidence)
-    if args.preview:
-        save_png(args.preview, found.image)
+    if args.preview:  # the 51 as written, as `landmarks fit` shows them: the five the rest are placed from green
+        from .landmarks_fit import preview
+
+        save_png(args.preview, preview(ctx, avatar, fitted))
     low = int((confidence < 0.3).sum())
     print(f"{args.output}: 51 landmarks (detector score {found.score:.2f}, mean confidence "
           f"{confidence.mean():.2f}{f', {low} below 0.3: check them' if low else ''})")
@@ -283,8 +288,8 @@ def automatic(ctx, avatar, focus=None):
     (outer eye corners, nose tip, mouth corners) placed from those as `landmarks fit` places them. Against the
     landmarks the heads were made with (`bench_landmarks.py auto`), the cast points erred a median 0.028-0.043 eye
     spans and the placed 0.006-0.027, the game character's right blink leaving 0.30 of the gap against 0.20; on
-    Demosthenes 0.42 against -0.09. Returns (the detection, the landmarks, their confidence `(51,)`: the five's
-    as cast)."""
+    Demosthenes 0.42 against -0.09. Returns (the detection, the `FittedLandmarks`: the five's confidence as
+    cast)."""
     from rgbd_retarget.app.sources import load_source
 
     from .landmarks_auto import find_landmarks
@@ -294,7 +299,7 @@ def automatic(ctx, avatar, focus=None):
     fitted = fit_landmarks(avatar, load_source(), found.landmarks.only(list(FIVE)), "the automatic landmarks")
     confidence = fitted.confidence.copy()
     confidence[list(FIVE)] = found.confidence[list(FIVE)]
-    return found, fitted.landmarks, confidence
+    return found, replace(fitted, confidence=confidence)
 
 
 def _fit(args, avatar) -> int:
@@ -334,7 +339,7 @@ def _pick(args, avatar) -> int:
         start = load_landmarks(args.start, avatar.faces, avatar.n_vertices, avatar.file_vertices, partial=True)
     else:
         try:
-            start = automatic(ctx, avatar, head_focus(args.avatar))[1]
+            start = automatic(ctx, avatar, head_focus(args.avatar))[1].landmarks
             print("starting from the automatic landmarks")
         except InputError:
             start = None
