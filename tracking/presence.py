@@ -47,10 +47,8 @@ class Presence:
             self._step_ns = ns - self._last[0]
         self._last = (ns, frame)
         if record["status"] != "tracked":
-            if self._missing is None:
-                self._missing = (ns, frame, frame)
-            self._missing = (*self._missing[:2], frame)
-            if not self._said and self._s(ns) - self._s(self._missing[0]) >= self.gone_s:
+            self._missing = (*(self._missing or (ns, frame))[:2], frame)  # (since, first frame, last frame)
+            if not self._said and (ns - self._missing[0]) * 1e-9 >= self.gone_s:
                 self._said = True
                 return f"no face since {self._s(self._missing[0]):.1f} s (frame {self._missing[1]}); going on"
             return None

@@ -236,17 +236,17 @@ class Detection:
         if found is None:
             return seen
 
-        def inside(points, box):
-            centre = (points.min(axis=0) + points.max(axis=0)) / 2
-            return box[0] <= centre[0] <= box[2] and box[1] <= centre[1] <= box[3]
+        def inside(lo, hi, box) -> bool:  # the middle of `lo`-`hi` in `box` (left, top, right, bottom)
+            (u, v), (left, top, right, bottom) = (np.asarray(lo) + hi) / 2, box
+            return left <= u <= right and top <= v <= bottom
 
         box, (lo, hi) = found[0], (seen[0].min(axis=0), seen[0].max(axis=0))
-        if inside(np.array([box[:2], box[2:]]), (*lo, *hi)) or box[2] - box[0] < NEARER * (hi[0] - lo[0]):
+        if inside(box[:2], box[2:], (*lo, *hi)) or box[2] - box[0] < NEARER * (hi[0] - lo[0]):
             return seen
         keep = _region(box[:2], box[2:], FOUND_REACH)
         for _ in range(2):
             again = self.mesh.observe(gray, timestamp_ns, keep)
-            if again is not None and inside(again[0], keep):
+            if again is not None and inside(again[0].min(axis=0), again[0].max(axis=0), keep):
                 return again
         return seen
 

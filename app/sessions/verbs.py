@@ -155,9 +155,8 @@ def cmd_session(args) -> int:
             page.close()
     summary = stats.summary()
     print(f"done: {stats.line()}")
-    session_gaps = session.presence.summary()
-    if session_gaps:
-        print(session_gaps)
+    if gaps := session.presence.summary():
+        print(gaps)
     for video in (o for o in outputs if isinstance(o, VideoOutput) and o.count):
         print(f"{video.path}: {video.timeline.seconds(video.count):.2f} s, {video.count} frames at "
               f"{video.timeline.fps:g} fps ({video.pictures} pictures, {video.repeated} repeated where frames were "
